@@ -11,12 +11,17 @@ scene:
     real: [0, 0, 320, 480]
     mirror: [320, 0, 320, 480]
 
+# The simulated error sources are on at realistic levels: the stage's 2 µm backlash and 0.1 µm
+# positioning error (its defaults), droplet-to-droplet jitter, a mildly distorting lens,
+# vignetting, shot and read noise (the camera's defaults).
 stage:
   type: sim                # simulated stepper XYZ stage with backlash
 strobe:
   type: sim                # simulated jetting and LED timing (drive voltage, faults)
+  position_jitter_um: 0.25 # droplet-to-droplet scatter per axis (the paper's R&R: σ ≈ 0.26 µm)
 camera:
   type: sim                # simulated 640x480 camera, lens and 45° mirror
+  distortion_corner_px: 2.0  # radial lens distortion: 2 px of pincushion at the frame corner
 detector:
   type: paper              # Gaussian filter, 50 % threshold, subpixel centroid
 

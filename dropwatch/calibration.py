@@ -7,6 +7,7 @@ the calibration file (YAML). The stage-driven procedure that gathers the targets
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import itertools
 from dataclasses import dataclass, field
@@ -16,10 +17,13 @@ from typing import Any
 import numpy as np
 import yaml
 
-from . import geometry
+from . import geometry, refine
 from .validation import load_yaml_mapping
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2 added the model, lens and view weights; version 1 files still load
+READABLE_VERSIONS = (1, 2)
+MODELS = ("dlt", "refined", "mirror")
+VIEWS = ("real", "mirror")
 
 
 class CalibrationError(ValueError):
@@ -40,11 +44,62 @@ def grid_points_um(centre_um, span_um: float, n: int) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class Lens:
+    """Radial distortion of one view (:mod:`dropwatch.refine`'s model): the observed pixel is
+    ``distort(ideal)``; triangulation undistorts centroids first."""
+
+    k: tuple[float, float]
+    centre_px: tuple[float, float]
+    scale_px: float = refine.DISTORTION_SCALE_PX
+
+    def distort(self, uv_px) -> np.ndarray:
+        return refine.distort_px(uv_px, self.k, self.centre_px, self.scale_px)
+
+    def undistort(self, uv_px) -> np.ndarray:
+        return refine.undistort_px(uv_px, self.k, self.centre_px, self.scale_px)
+
+    def to_dict(self) -> dict:
+        return {"k": [float(v) for v in self.k], "centre_px": [float(v) for v in self.centre_px],
+                "scale_px": float(self.scale_px)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Lens":
+        return cls(tuple(map(float, d["k"])), tuple(map(float, d["centre_px"])),
+                   float(d.get("scale_px", refine.DISTORTION_SCALE_PX)))
+
+
+class CalibratedPair:
+    """Everything triangulation needs from a calibration, arranged once per run: each view's
+    centroids undistorted (when the model has a lens), then Eq. 10, weighted by the views'
+    centroid precision when the calibration measured it (equal weights otherwise)."""
+
+    def __init__(self, P, Q, lens: dict[str, Lens] | None = None,
+                 view_sigma_px: tuple[float, float] | None = None) -> None:
+        self.lens = dict(lens or {})
+        self.stereo = geometry.StereoPair(P, Q, view_sigma_px or (1.0, 1.0))
+
+    def ideal_px(self, view: str, uv_px) -> np.ndarray:
+        lens = self.lens.get(view)
+        uv_px = np.asarray(uv_px, dtype=float)
+        return uv_px if lens is None else lens.undistort(uv_px)
+
+    def triangulate(self, uv_real_px, uv_mirror_px) -> tuple[np.ndarray, np.ndarray]:
+        """Stage positions (…×3, µm) and the RMS reprojection residual (px, undistorted) as
+        :func:`dropwatch.geometry.triangulate` gives them."""
+        return self.stereo.triangulate(self.ideal_px("real", uv_real_px),
+                                       self.ideal_px("mirror", uv_mirror_px))
+
+
+@dataclass(frozen=True)
 class Calibration:
     """P and Q with what they were made from and how well they fit.
 
     ``error_3d_um`` is, per calibration point, the distance between the stage position and the
-    point triangulated from its own image centroids; ``rms_px`` is the reprojection RMS per view.
+    point triangulated from its own image centroids; ``rms_px`` is the reprojection RMS per view
+    (through the model's lens, when it has one). ``model`` is how P and Q were fitted (see
+    :data:`MODELS`); ``lens`` the radial distortion per view (empty: none); ``view_sigma_px``
+    the centroid precision per view that weights triangulation (None: equal weights, Eq. 10),
+    and ``measured_sigma_px`` what calibration measured of it, with its ``source``.
     """
 
     P: np.ndarray
@@ -60,40 +115,104 @@ class Calibration:
     delay_us: float = float("nan")
     created: str = ""
     config: dict[str, Any] = field(default_factory=dict)
+    model: str = "dlt"
+    lens: dict[str, Lens] = field(default_factory=dict)
+    view_sigma_px: dict[str, float] | None = None
+    measured_sigma_px: dict[str, Any] = field(default_factory=dict)
+    mirror_plane: dict[str, Any] | None = None
 
     @property
     def mean_error_3d_um(self) -> float:
         return float(np.mean(self.error_3d_um))
 
+    def pair(self, weighted: bool = True) -> CalibratedPair:
+        """The triangulator for this calibration (``weighted=False``: equal view weights)."""
+        sigma = self.view_sigma_px if weighted else None
+        return CalibratedPair(self.P, self.Q, self.lens,
+                              None if sigma is None else (sigma["real"], sigma["mirror"]))
+
+    def project(self, view: str, world_um) -> np.ndarray:
+        """Where the model images ``world_um`` (…×3) in ``view``, px (lens applied)."""
+        uv = geometry.project(self.P if view == "real" else self.Q, world_um)
+        lens = self.lens.get(view)
+        return uv if lens is None else lens.distort(uv)
+
     def summary(self) -> str:
-        return (f"{len(self.world_um)} points; reprojection RMS real {self.rms_px['real']:.3f} px, "
-                f"mirror {self.rms_px['mirror']:.3f} px; 3-D residual mean "
-                f"{self.mean_error_3d_um:.3f} µm, max {float(np.max(self.error_3d_um)):.3f} µm")
+        weights = ("equal view weights" if self.view_sigma_px is None else
+                   "views weighted {:.4f}/{:.4f} px".format(self.view_sigma_px["real"],
+                                                           self.view_sigma_px["mirror"]))
+        terms = max((int(np.count_nonzero(lens.k)) for lens in self.lens.values()), default=0)
+        lens = f", {terms}-term lens" if terms else ""
+        return (f"{len(self.world_um)} points, model {self.model}{lens}; reprojection RMS real "
+                f"{self.rms_px['real']:.3f} px, mirror {self.rms_px['mirror']:.3f} px; 3-D "
+                f"residual mean {self.mean_error_3d_um:.3f} µm, max "
+                f"{float(np.max(self.error_3d_um)):.3f} µm; {weights}")
 
 
-def fit_calibration(world_um, uv_real_px, uv_mirror_px, **meta) -> Calibration:
-    """Fit P (direct view) and Q (mirror view) by normalised DLT; raise
-    :class:`CalibrationError` for a degenerate point set."""
+def _fit_model(model: str, radial_terms: int, world_um, uv_a, uv_b, P, Q, sigma, centre_px):
+    """P, Q, lens per view and the mirror plane (or None) of ``model``, started from the DLT."""
+    if model == "dlt":
+        return P, Q, {}, None
+    if model == "refined":
+        P, k_a, rep_a = refine.refine_projection(P, world_um, uv_a, radial=radial_terms,
+                                                 centre_px=centre_px)
+        Q, k_b, rep_b = refine.refine_projection(Q, world_um, uv_b, radial=radial_terms,
+                                                 centre_px=centre_px)
+        lens = ({"real": Lens(tuple(k_a), rep_a.centre_px, rep_a.scale_px),
+                 "mirror": Lens(tuple(k_b), rep_b.centre_px, rep_b.scale_px)}
+                if radial_terms else {})
+        return P, Q, lens, None
+    if model == "mirror":
+        from .mirror_model import fit_mirror_model  # the 14-parameter joint fit
+
+        fit = fit_mirror_model(world_um, uv_a, uv_b, P0=P, Q0=Q, radial=radial_terms,
+                               centre_px=centre_px, weights=sigma)
+        shared = Lens(tuple(map(float, fit.k)), tuple(map(float, fit.centre_px)),
+                      float(fit.scale_px))  # one lens images both views
+        plane = {"normal": [float(v) for v in fit.normal],
+                 "distance_um": float(fit.distance_um)}
+        return fit.P, fit.Q, ({"real": shared, "mirror": shared} if radial_terms else {}), plane
+    raise CalibrationError(f"unknown calibration model {model!r}; valid choices: "
+                           f"{', '.join(MODELS)}")
+
+
+def fit_calibration(world_um, uv_real_px, uv_mirror_px, *, model: str = "dlt",
+                    radial_terms: int = 0, view_sigma_px: dict[str, float] | None = None,
+                    measured_sigma_px: dict[str, Any] | None = None,
+                    distortion_centre_px: tuple[float, float] | None = None,
+                    **meta) -> Calibration:
+    """Fit P (direct view) and Q (mirror view) by normalised DLT, then by ``model`` (see
+    :data:`MODELS`) with ``radial_terms`` distortion coefficients about
+    ``distortion_centre_px`` (give the frame centre: a magnifying lens's narrow field leaves
+    the principal point of a DLT, the fallback, poorly determined); ``view_sigma_px`` weights
+    the views (in the mirror fit and in triangulation). Raise :class:`CalibrationError` for a
+    degenerate point set."""
     world_um = np.asarray(world_um, dtype=float)
     uv_real_px = np.asarray(uv_real_px, dtype=float)
     uv_mirror_px = np.asarray(uv_mirror_px, dtype=float)
+    sigma = None if view_sigma_px is None else (float(view_sigma_px["real"]),
+                                                float(view_sigma_px["mirror"]))
     try:
         P = geometry.dlt_projection(world_um, uv_real_px)
         Q = geometry.dlt_projection(world_um, uv_mirror_px)
+        condition = {"real": geometry.condition_number(world_um, uv_real_px),
+                     "mirror": geometry.condition_number(world_um, uv_mirror_px)}
+        P, Q, lens, plane = _fit_model(model, radial_terms, world_um, uv_real_px, uv_mirror_px,
+                                       P, Q, sigma, distortion_centre_px)
     except geometry.GeometryError as exc:
         raise CalibrationError(str(exc)) from exc
-    X, _ = geometry.triangulate(P, Q, uv_real_px, uv_mirror_px)
-    return Calibration(
+    cal = Calibration(
         P=P, Q=Q, world_um=world_um, uv_real_px=uv_real_px, uv_mirror_px=uv_mirror_px,
-        rms_px={"real": geometry.rms(geometry.reprojection_errors_px(P, world_um, uv_real_px)),
-                "mirror": geometry.rms(geometry.reprojection_errors_px(Q, world_um, uv_mirror_px))},
-        error_3d_um=np.linalg.norm(X - world_um, axis=1),
-        condition={"real": geometry.condition_number(world_um, uv_real_px),
-                   "mirror": geometry.condition_number(world_um, uv_mirror_px)},
+        rms_px={}, error_3d_um=np.zeros(len(world_um)), condition=condition,
         created=meta.pop("created", None) or _dt.datetime.now(_dt.timezone.utc).isoformat(
             timespec="seconds"),
-        **meta,
-    )
+        model=model, lens=lens,
+        view_sigma_px=None if sigma is None else {"real": sigma[0], "mirror": sigma[1]},
+        measured_sigma_px=dict(measured_sigma_px or {}), mirror_plane=plane, **meta)
+    X, _ = cal.pair().triangulate(uv_real_px, uv_mirror_px)
+    rms = {view: geometry.rms(np.linalg.norm(cal.project(view, world_um) - uv, axis=1))
+           for view, uv in zip(VIEWS, (uv_real_px, uv_mirror_px))}
+    return dataclasses.replace(cal, rms_px=rms, error_3d_um=np.linalg.norm(X - world_um, axis=1))
 
 
 def check_rig(cal: Calibration, rig_name: str, fingerprint: str, source: str) -> None:
@@ -111,6 +230,17 @@ def _floats(a: np.ndarray) -> list:
     return np.asarray(a, dtype=float).tolist()
 
 
+def _plain(value):
+    """numpy scalars and arrays inside ``value`` as plain floats and lists, for YAML."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value
+
+
 def save_calibration(cal: Calibration, path: str | Path) -> None:
     points = [
         {"x_um": w[0], "y_um": w[1], "z_um": w[2], "u_real_px": a[0], "v_real_px": a[1],
@@ -123,8 +253,14 @@ def save_calibration(cal: Calibration, path: str | Path) -> None:
         "rig": {"name": cal.rig_name, "fingerprint": cal.rig_fingerprint},
         "created": cal.created,
         "delay_us": float(cal.delay_us),
+        "model": cal.model,
         "P": _floats(cal.P),
         "Q": _floats(cal.Q),
+        "lens": {view: lens.to_dict() for view, lens in cal.lens.items()},
+        "view_sigma_px": (None if cal.view_sigma_px is None else
+                          {k: float(v) for k, v in cal.view_sigma_px.items()}),
+        "measured_sigma_px": _plain(cal.measured_sigma_px),
+        "mirror_plane": _plain(cal.mirror_plane),
         "residuals": {
             "reprojection_rms_px": {k: float(v) for k, v in cal.rms_px.items()},
             "error_3d_um": {"mean": cal.mean_error_3d_um,
@@ -142,9 +278,9 @@ def save_calibration(cal: Calibration, path: str | Path) -> None:
 
 def load_calibration(path: str | Path) -> Calibration:
     doc = load_yaml_mapping(Path(path), CalibrationError, "calibration fields")
-    if doc.get("dropwatch_calibration") != FORMAT_VERSION:
+    if doc.get("dropwatch_calibration") not in READABLE_VERSIONS:
         raise CalibrationError(f"{path}: not a dropwatch calibration file (format "
-                               f"{FORMAT_VERSION})")
+                               f"{' or '.join(map(str, READABLE_VERSIONS))})")
     try:
         pts = doc["points"]
         P = np.array(doc["P"], dtype=float)
@@ -163,6 +299,11 @@ def load_calibration(path: str | Path) -> Calibration:
             rig_name=doc["rig"]["name"], rig_fingerprint=doc["rig"]["fingerprint"],
             delay_us=float(doc["delay_us"]), created=str(doc["created"]),
             config=doc.get("config") or {},
+            model=str(doc.get("model", "dlt")),
+            lens={view: Lens.from_dict(d) for view, d in (doc.get("lens") or {}).items()},
+            view_sigma_px=doc.get("view_sigma_px"),
+            measured_sigma_px=doc.get("measured_sigma_px") or {},
+            mirror_plane=doc.get("mirror_plane"),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise CalibrationError(f"{path}: malformed calibration file: {exc!r}") from exc

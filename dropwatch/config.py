@@ -64,6 +64,30 @@ class CalibrationSection(_Section):
                                 "axis, so backlash is always taken up the same way.")
     delay_us: float = Field(400.0, ge=0, description="Strobe delay used while calibrating.")
     settle_timeout_s: float = Field(30.0, gt=0, description="Longest wait for a stage move.")
+    model: Literal["dlt", "refined", "mirror"] = Field(
+        "mirror", description="dlt: P and Q by normalised DLT each (the paper, 22 parameters); "
+                           "refined: each then refined by minimising its reprojection error; "
+                           "mirror: one camera P and the mirror plane, Q its exact reflection "
+                           "(14 parameters, fitted on both views at once: better from few "
+                           "points).")
+    radial_terms: int | None = Field(
+        None, ge=0, le=2, validate_default=True,
+        description="Radial lens distortion coefficients to fit (0, 1 or 2; default 1, or 0 "
+                    "for model dlt); needs model refined or mirror.")
+    weight_views: bool = Field(
+        True, description="Weight each view in triangulation by the centroid precision "
+                          "measured while calibrating (false: equal weights, the paper's "
+                          "Eq. 10).")
+
+    @field_validator("radial_terms")
+    @classmethod
+    def _radial_needs_a_model(cls, radial_terms, info):
+        if radial_terms is None:  # a lens term wherever the model can hold one
+            return 0 if info.data.get("model") == "dlt" else 1
+        if radial_terms and info.data.get("model") == "dlt":
+            raise ValueError("needs model refined or mirror (a DLT is linear and has no lens "
+                             "distortion)")
+        return radial_terms
 
 
 class ToleranceSection(_Section):

@@ -9,7 +9,6 @@ from typing import Sequence
 
 import numpy as np
 
-from . import geometry
 from .types import DetectStatus, Droplet, DropletStatus, Frame, Polarity, ViewRect, ViewResult
 
 
@@ -37,10 +36,10 @@ def droplet_status(results: Sequence[ViewResult]) -> DropletStatus:
     return DropletStatus.UNDETECTED
 
 
-def locate(results: Sequence[ViewResult], pair: geometry.StereoPair, *, cycle: int,
+def locate(results: Sequence[ViewResult], pair, *, cycle: int,
            frame: Frame) -> Droplet:
     """Triangulate the droplet of one frame from its two view results (``real``, ``mirror``)
-    through the calibration's projection pair."""
+    through the calibration's pair (:meth:`dropwatch.calibration.Calibration.pair`)."""
     status = droplet_status(results)
     base = dict(cycle=cycle, frame_index=frame.index, t_s=frame.t_s, delay_us=frame.delay_us,
                 views=tuple(results))

@@ -68,7 +68,7 @@ class Monitor:
         self.rig = rig
         self.dispatcher = dispatcher
         self._carry: list[Event] = []  # events raised by delivery itself, recorded next cycle
-        self.pair = geometry.StereoPair(calibration.P, calibration.Q)
+        self.pair = calibration.pair()
         self.monitor = monitor
         self.recorder = recorder
         self.clock = clock

@@ -17,7 +17,7 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
-from . import geometry, procedure
+from . import procedure
 from .calibration import Calibration, CalibrationError
 from .config import Config, ConfigError, PluginChoice
 from .dataset import MANIFEST, Dataset, DatasetError, Row, format_number
@@ -42,7 +42,7 @@ DETECT_FIELDS = tuple(f.name for f in dataclasses.fields(ViewResult) if f.name !
 Progress = Callable[[int, int], None]
 
 
-def _same_delay(a: float, b: float) -> bool:
+def same_delay(a: float, b: float) -> bool:
     """Delays match when equal or when either is unknown (NaN), as the replay camera matches."""
     return math.isnan(a) or math.isnan(b) or abs(a - b) <= DELAY_TOL_US
 
@@ -61,9 +61,12 @@ def detector_choice(config: Config, registry: Registry, name: str | None) -> Plu
 
 
 def open_replay_rig(dataset: Dataset, config: Config, registry: Registry,
-                    detector: PluginChoice) -> Rig:
+                    detector: PluginChoice, rows: Sequence[Row] | None = None) -> Rig:
     """The config's rig with the replay stage, strobe and camera over ``dataset``, the scene
-    (views, polarity) of its dataset.yaml and ``detector`` (see :func:`detector_choice`)."""
+    (views, polarity) of its dataset.yaml and ``detector`` (see :func:`detector_choice`).
+
+    ``rows`` (rows of ``dataset``): replay only those, in that order, so a position shared by
+    frames of several uses gives only these, and a rig never moved gives them in this order."""
     overrides = {"detector": detector}
     folder = str(dataset.folder.resolve())
     for role in ("stage", "strobe", "camera"):
@@ -71,7 +74,10 @@ def open_replay_rig(dataset: Dataset, config: Config, registry: Registry,
         if registration is None:
             raise PluginError(f"no {role} plugin of type {REPLAY!r} is installed (is the replay "
                               "plugin blocked?)")
-        settings = registration.settings.model_validate({"dataset": folder})
+        values: dict = {"dataset": folder}
+        if role == "camera" and rows is not None:  # the camera alone gives frames
+            values["rows"] = [r.line for r in rows]
+        settings = registration.settings.model_validate(values)
         overrides[role] = PluginChoice(role, REPLAY, settings, f"{role} (replay)")
     # The context is built here, not from the config's scene, because a dataset's views may be a
     # single one (detect) that the config's scene section would reject.
@@ -107,7 +113,7 @@ def calibrate_dataset(rig: Rig, dataset: Dataset, config: Config, detector: Plug
         raise DatasetError(f"{manifest}: no row has a stage position (x_um, y_um, z_um); "
                            "calibration needs them")
     delay = calibration_delay(positioned, delay_us)
-    rows = [r for r in positioned if _same_delay(r.delay_us, delay)]
+    rows = [r for r in positioned if same_delay(r.delay_us, delay)]
     if not rows:
         raise DatasetError(f"{manifest}: no row with a stage position has delay_us {delay}")
     if len(rows) < len(positioned):
@@ -126,20 +132,13 @@ def calibrate_dataset(rig: Rig, dataset: Dataset, config: Config, detector: Plug
             grab_timeout_s=config.core.monitor.grab_timeout_s, trigger="fire"))
         if progress:
             progress(i + 1, len(counts))
-    last_status: dict[str, str] = {}
-    for part in parts:
-        last_status.update(part.last_status)
-    targets = procedure.Targets(
-        world_um=np.concatenate([p.world_um for p in parts]),
-        uv_real_px=np.concatenate([p.uv_real_px for p in parts]),
-        uv_mirror_px=np.concatenate([p.uv_mirror_px for p in parts]),
-        frames_used=np.concatenate([p.frames_used for p in parts]), last_status=last_status)
+    targets = procedure.merge_targets(parts)
     meta = {"dataset": str(dataset.folder.resolve()), "polarity": dataset.polarity.value,
             "views": {v.name: [v.x_px, v.y_px, v.w_px, v.h_px] for v in dataset.views},
             "detector": {"type": detector.type,
                          "settings": detector.settings.model_dump(mode="json")}}
     try:
-        return procedure.fit_targets(targets, rig_name=f"dataset:{dataset.name}",
+        return procedure.fit_targets(targets, config.core.calibration, rig_name=f"dataset:{dataset.name}",
                                      rig_fingerprint=dataset.fingerprint(), delay_us=delay,
                                      config=meta)
     except CalibrationError as exc:
@@ -164,7 +163,7 @@ def _stage_cells(row: Row) -> dict[str, str]:
     return {c: format_number(s) for c, s in zip(STAGE_OUT, stage)}
 
 
-def _grab(rig: Rig, row: Row, timeout_s: float):
+def grab_row(rig: Rig, row: Row, timeout_s: float):
     """The row's frame, or the reason there is none. The replay camera, never moved, returns
     the frames in manifest order: one grab per row keeps the two in step."""
     try:
@@ -186,9 +185,9 @@ def measure_rows(rig: Rig, dataset: Dataset, cal: Calibration, timeout_s: float,
                  progress: Progress | None = None) -> Iterator[dict[str, str]]:
     """One output row per manifest row: the triangulated position, or why there is none."""
     n = len(dataset.rows)
-    pair = geometry.StereoPair(cal.P, cal.Q)
+    pair = cal.pair()
     for i, row in enumerate(dataset.rows):
-        frame, why = _grab(rig, row, timeout_s)
+        frame, why = grab_row(rig, row, timeout_s)
         out = {c: "" for c in MEASURE_COLUMNS}
         out.update(image=row.image, delay_us=format_number(row.delay_us))
         out.update(_stage_cells(row))
@@ -211,7 +210,7 @@ def measure_rows(rig: Rig, dataset: Dataset, cal: Calibration, timeout_s: float,
                 out.update(x_um=format_number(d.x_um), y_um=format_number(d.y_um),
                            z_um=format_number(d.z_um), residual_px=format_number(d.residual_px))
                 # Only at the calibration's delay is the droplet where the stage position says.
-                if row.stage_um is not None and _same_delay(row.delay_us, cal.delay_us):
+                if row.stage_um is not None and same_delay(row.delay_us, cal.delay_us):
                     out["error_um"] = format_number(float(np.linalg.norm(
                         d.position_um - np.asarray(row.stage_um))))
         if progress:
@@ -224,7 +223,7 @@ def detect_rows(rig: Rig, dataset: Dataset, timeout_s: float,
     """One output row per manifest row and view, with every field the detector reports."""
     n = len(dataset.rows)
     for i, row in enumerate(dataset.rows):
-        frame, why = _grab(rig, row, timeout_s)
+        frame, why = grab_row(rig, row, timeout_s)
         if frame is None:
             results = [{"status": NO_FRAME, "message": why, "view": v.name} for v in rig.views]
         else:

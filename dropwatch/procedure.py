@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
-from . import geometry
 from .calibration import Calibration, CalibrationError, cube_points_um, fit_calibration
 from .config import CalibrationSection, Config
 from .locate import detect_views, locate
@@ -27,6 +26,25 @@ class Targets:
     uv_mirror_px: np.ndarray  # N×2
     frames_used: np.ndarray  # N, frames whose both views were ok
     last_status: dict[str, str]  # the last non-ok status per view, for the error message
+    # Per view: the median standard error the detector reported for its centroids (NaN when it
+    # reports none), and the pooled scatter of the frames about each point's mean, px.
+    detector_sigma_px: dict[str, float] = field(default_factory=dict)
+    scatter_sigma_px: dict[str, float] = field(default_factory=dict)
+    frame_centre_px: tuple[float, float] | None = None  # centre of the views' bounding box
+
+    def view_sigma(self) -> tuple[dict[str, float] | None, dict]:
+        """The centroid precision per view to weight the views by, and what it came from.
+
+        The detector's own estimate is preferred: the frames' scatter at a point also holds
+        droplet-to-droplet jitter, which moves both views alike and so pulls the weights toward
+        equal (harmless, but it wastes the better view)."""
+        for source, sigma in (("detector", self.detector_sigma_px),
+                              ("scatter", self.scatter_sigma_px)):
+            values = [sigma.get(v, np.nan) for v in ("real", "mirror")]
+            if all(np.isfinite(values)) and min(values) > 0:
+                return dict(zip(("real", "mirror"), map(float, values))), {
+                    "source": source, **dict(zip(("real", "mirror"), map(float, values)))}
+        return None, {"source": "none"}
 
 
 def calibration_points(section: CalibrationSection) -> np.ndarray:
@@ -58,6 +76,8 @@ def collect_targets(rig: Rig, points_um: np.ndarray, *, frames_per_point: int, a
     uv = {v.name: np.full((n, 2), np.nan) for v in views}
     used = np.zeros(n, dtype=int)
     last_status: dict[str, str] = {}
+    reported = {v.name: [] for v in views}  # the detector's own σ, per accepted frame
+    deviations = {v.name: [] for v in views}  # frame minus its point's mean, px
     rig.strobe.set_timing(delay_us, pulse_width_us)
     for i, point in enumerate(points_um):
         visit(rig, point, approach_um, settle_timeout_s)
@@ -77,18 +97,75 @@ def collect_targets(rig: Rig, points_um: np.ndarray, *, frames_per_point: int, a
             if all(r.ok for r in results):
                 for r in results:
                     sums[r.view].append((r.u_px, r.v_px))
+                    reported[r.view].append(r.sigma_px)
         if sums[views[0].name]:
             used[i] = len(sums[views[0].name])
             for name, samples in sums.items():
                 uv[name][i] = np.mean(samples, axis=0)
+                if len(samples) > 1:
+                    deviations[name].append((np.asarray(samples) - uv[name][i],
+                                             len(samples) - 1))
         if progress:
             progress(i + 1, n)
-    return Targets(world, uv["real"], uv["mirror"], used, last_status)
+    return Targets(world, uv["real"], uv["mirror"], used, last_status,
+                   frame_centre_px=frame_centre_px(views),
+                   detector_sigma_px={k: _median(v) for k, v in reported.items()},
+                   scatter_sigma_px={k: _pooled_sigma(v) for k, v in deviations.items()})
 
 
-def fit_targets(targets: Targets, **meta) -> Calibration:
-    """Fit P and Q from the points at which both views were detected; a point without a
+def frame_centre_px(views) -> tuple[float, float]:
+    """The centre of the views' bounding box, in pixel-centre coordinates: where the lens axis
+    meets a frame that the views tile."""
+    x0 = min(v.x_px for v in views)
+    y0 = min(v.y_px for v in views)
+    x1 = max(v.x_px + v.w_px for v in views)
+    y1 = max(v.y_px + v.h_px for v in views)
+    return ((x0 + x1 - 1) / 2.0, (y0 + y1 - 1) / 2.0)
+
+
+def merge_targets(parts: list[Targets]) -> Targets:
+    """One set of targets from several collected separately (e.g. one point at a time)."""
+    last_status: dict[str, str] = {}
+    for part in parts:
+        last_status.update(part.last_status)
+    dof = np.array([max(int(p.frames_used.sum()) - len(p.frames_used), 0) for p in parts])
+    views = ("real", "mirror")
+    scatter = {}
+    for v in views:
+        s = np.array([p.scatter_sigma_px.get(v, np.nan) for p in parts])
+        has = (dof > 0) & np.isfinite(s)
+        scatter[v] = (float(np.sqrt(np.sum(s[has] ** 2 * dof[has]) / dof[has].sum()))
+                      if has.any() else np.nan)
+    return Targets(
+        world_um=np.concatenate([p.world_um for p in parts]),
+        uv_real_px=np.concatenate([p.uv_real_px for p in parts]),
+        uv_mirror_px=np.concatenate([p.uv_mirror_px for p in parts]),
+        frames_used=np.concatenate([p.frames_used for p in parts]), last_status=last_status,
+        detector_sigma_px={v: _median([p.detector_sigma_px.get(v, np.nan) for p in parts
+                                       if p.frames_used.sum()]) for v in views},
+        scatter_sigma_px=scatter, frame_centre_px=parts[0].frame_centre_px if parts else None)
+
+
+def _median(values) -> float:
+    values = np.asarray(values, dtype=float)
+    return float(np.median(values)) if values.size and np.isfinite(values).all() else np.nan
+
+
+def _pooled_sigma(deviations) -> float:
+    """Pooled within-point σ per coordinate: Σ squared deviations over Σ degrees of freedom,
+    u and v together."""
+    dof = 2 * sum(d for _, d in deviations)
+    if not dof:
+        return np.nan
+    return float(np.sqrt(sum(float(np.sum(dev**2)) for dev, _ in deviations) / dof))
+
+
+def fit_targets(targets: Targets, section: CalibrationSection | None = None,
+                **meta) -> Calibration:
+    """Fit P and Q from the points at which both views were detected, with the model, lens and
+    view weighting of ``section`` (default: the section's defaults); a point without a
     detection is dropped with a warning, and a view never detected is an error."""
+    section = section or CalibrationSection()
     ok = targets.frames_used > 0
     if not ok.any():
         statuses = ", ".join(f"{k}: {v}" for k, v in sorted(targets.last_status.items()))
@@ -98,8 +175,13 @@ def fit_targets(targets: Targets, **meta) -> Calibration:
     if not ok.all():
         log.warning("calibration: %d of %d points had no frame with the droplet in both views "
                     "and are left out: %s", (~ok).sum(), len(ok), np.flatnonzero(~ok).tolist())
+    sigma, measured = targets.view_sigma()
     return fit_calibration(targets.world_um[ok], targets.uv_real_px[ok],
-                           targets.uv_mirror_px[ok], **meta)
+                           targets.uv_mirror_px[ok], model=section.model,
+                           radial_terms=section.radial_terms,
+                           view_sigma_px=sigma if section.weight_views else None,
+                           measured_sigma_px=measured,
+                           distortion_centre_px=targets.frame_centre_px, **meta)
 
 
 def calibrate_rig(rig: Rig, config: Config, progress=None) -> Calibration:
@@ -111,7 +193,7 @@ def calibrate_rig(rig: Rig, config: Config, progress=None) -> Calibration:
         pulse_width_us=config.core.monitor.pulse_width_us,
         settle_timeout_s=section.settle_timeout_s, grab_timeout_s=config.core.monitor.grab_timeout_s,
         trigger=config.core.monitor.trigger, progress=progress)
-    return fit_targets(targets, rig_name=config.core.rig.name,
+    return fit_targets(targets, section, rig_name=config.core.rig.name,
                        rig_fingerprint=config.rig_fingerprint(), delay_us=section.delay_us,
                        config=config.raw)
 
@@ -131,7 +213,7 @@ def measure_at_points(rig: Rig, calibration: Calibration, points_um: np.ndarray,
     """Move to each point (approached as in calibration), grab one frame and locate the droplet:
     the paper's accuracy test (§4.2) when the points are a grid inside the calibrated cube."""
     rig.strobe.set_timing(delay_us, pulse_width_us)
-    pair = geometry.StereoPair(calibration.P, calibration.Q)
+    pair = calibration.pair()
     out = []
     for i, point in enumerate(np.asarray(points_um, dtype=float)):
         visit(rig, point, approach_um, settle_timeout_s)

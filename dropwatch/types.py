@@ -81,6 +81,10 @@ class ViewResult:
     contrast: float = float("nan")  # peak droplet contrast above local background, grey levels
     satellites: int = 0  # smaller blobs seen besides the droplet
     message: str = ""
+    # The detector's own estimate of its centroid's standard error per coordinate (NaN: it
+    # makes none). Calibration uses it to weight the views, because the scatter of repeated
+    # frames also holds droplet jitter, which is not detection noise.
+    sigma_px: float = float("nan")
 
     @property
     def ok(self) -> bool:

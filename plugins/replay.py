@@ -4,21 +4,25 @@ The stage records where it was sent, the strobe records the delay it was set to,
 returns the dataset's frames taken at that position and delay, cycling through them (frames whose
 delay is blank match any delay). Until the stage is first moved, the camera ignores positions and
 returns the frames in manifest order, so a detect/measure pass is one ``grab`` per manifest row.
-The three meet in ``context.shared``: the dataset under ``"replay.dataset"`` (loaded once) and
-the stage and strobe under ``"replay.stage"`` / ``"replay.strobe"``.
+The camera's ``rows`` setting replays only some rows, in the order given (e.g. the grid of a
+dataset that also holds calibration frames at the same positions). The three meet in
+``context.shared``: the dataset under ``"replay.dataset"`` (loaded once, whole) and the stage and
+strobe under ``"replay.stage"`` / ``"replay.strobe"``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 from pydantic import Field
 
 from dropwatch import Registration, RigContext, Settings, hookimpl
-from dropwatch.dataset import Dataset, Row, load_dataset, read_image
+from dropwatch.dataset import MANIFEST, Dataset, Row, load_dataset, read_image
 from dropwatch.types import Frame
 
 DATASET_KEY = "replay.dataset"
@@ -36,6 +40,9 @@ class ReplayCameraSettings(ReplaySettings):
     position_tolerance_um: float = Field(
         1e-3, gt=0, description="A recorded frame is at the stage's position when every axis is "
                                 "this close (covers rounding of positions written as text).")
+    rows: tuple[int, ...] | None = Field(
+        None, description="Replay only these rows of manifest.csv, by line number (the header is "
+                          "line 1), in this order; default: every row.")
 
 
 def _dataset(settings: ReplaySettings, context: RigContext) -> Dataset | None:
@@ -53,6 +60,17 @@ def _dataset(settings: ReplaySettings, context: RigContext) -> Dataset | None:
         return current
     shared[DATASET_KEY] = load_dataset(folder)
     return shared[DATASET_KEY]
+
+
+def select_rows(dataset: Dataset, lines: Sequence[int]) -> Dataset:
+    """``dataset`` with only its manifest rows on ``lines`` (manifest.csv line numbers), in the
+    order of ``lines``."""
+    by_line = {r.line: r for r in dataset.rows}
+    missing = [n for n in lines if n not in by_line]
+    if missing:
+        raise ValueError(f"{dataset.folder / MANIFEST}: no row on line(s) "
+                         f"{', '.join(map(str, missing))}")
+    return dataclasses.replace(dataset, rows=tuple(by_line[n] for n in lines))
 
 
 class ReplayStage:
@@ -106,7 +124,9 @@ class ReplayCamera:
         dataset = _dataset(settings, context)
         if dataset is None:
             raise ValueError("needs a `dataset:` setting (the dataset folder)")
-        self.dataset = dataset
+        # Only the camera selects: the stage and strobe record where they were sent, whatever
+        # the rows, so the shared dataset stays whole.
+        self.dataset = dataset if settings.rows is None else select_rows(dataset, settings.rows)
         self._context = context
         self._tol = settings.position_tolerance_um
         self._cursors: dict[tuple, int] = {}

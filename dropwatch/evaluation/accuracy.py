@@ -44,6 +44,8 @@ class GridResult:
     stage_um: np.ndarray  # M×3, the stage's reported positions
     true_stage_um: np.ndarray | None  # M×3 where the frames carry truth (simulator), else None
     n_total: int
+    true_droplet_um: np.ndarray | None = None  # M×3, the droplets' true positions (simulator)
+    uv_px: np.ndarray | None = None  # M×2×2, the centroids (direct, mirror) they were located from
 
     @property
     def error_um(self) -> np.ndarray:
@@ -56,6 +58,16 @@ class GridResult:
         if self.true_stage_um is None:
             return None
         err = self.measured_um - self.true_stage_um
+        return err - err.mean(axis=0)
+
+    @property
+    def droplet_error_um(self) -> np.ndarray | None:
+        """Measured minus the droplet's true position, their constant (mean) offset removed:
+        calibration maps stage positions, and the droplet is a constant flight away from the
+        nozzle; jitter of the droplet about it is real motion the measurement must see."""
+        if self.true_droplet_um is None:
+            return None
+        err = self.measured_um - self.true_droplet_um
         return err - err.mean(axis=0)
 
     @property
@@ -90,10 +102,18 @@ def _grid_result(points_um, results) -> GridResult:
     ok = [r for r in results if r.droplet.status is DropletStatus.OK]
     measured = np.array([r.droplet.position_um for r in ok]).reshape(-1, 3)
     stage = np.array([r.stage_um for r in ok]).reshape(-1, 3)
-    truth = None
-    if ok and all(r.truth and "stage_um" in r.truth for r in ok):
-        truth = np.array([r.truth["stage_um"] for r in ok], dtype=float).reshape(-1, 3)
-    return GridResult(np.asarray(points_um, float), measured, stage, truth, len(results))
+    truth = {}
+    for key in ("stage_um", "droplet_um"):
+        if ok and all(r.truth and key in r.truth for r in ok):
+            truth[key] = np.array([r.truth[key] for r in ok], dtype=float).reshape(-1, 3)
+    uv = np.array([[(v.u_px, v.v_px) for v in sorted(r.droplet.views, key=_view_order)]
+                   for r in ok], dtype=float).reshape(-1, 2, 2)
+    return GridResult(np.asarray(points_um, float), measured, stage, truth.get("stage_um"),
+                      len(results), truth.get("droplet_um"), uv)
+
+
+def _view_order(view_result) -> int:
+    return ("real", "mirror").index(view_result.view)
 
 
 def error_stats(err_um: np.ndarray) -> dict[str, float]:
@@ -173,22 +193,27 @@ def run(ctx: EvalContext) -> Section:
     return section
 
 
-def oracle_floor(ctx: EvalContext, points_um: np.ndarray) -> GridResult | None:
+def oracle_floor(ctx: EvalContext, points_um: np.ndarray,
+                 config: Config | None = None) -> GridResult | None:
     """The grid measured with the exact image centres, through a calibration made the same way
-    from the exact centres; None when the camera does not know them (the exact detector then
-    sees no droplet, and no calibration can be made)."""
-    rig = ctx.rig()  # fresh, so it sees the same droplets as ctx.calibration() did
+    (``config``'s calibration section, default ctx's) from the exact centres; None when the
+    camera does not know them (the exact detector then sees no droplet, and no calibration can
+    be made)."""
+    config = config or ctx.config
+    rig = ctx.rig(config)  # fresh, so it sees the same droplets as the detector's calibration
     try:
-        cal = calibrate_rig(oracle_rig(rig), ctx.config)
+        cal = calibrate_rig(oracle_rig(rig), config)
     except CalibrationError:
         return None
     finally:
         rig.close()
-    return measure_grid(ctx, points_um, calibration=cal, wrap=oracle_rig)
+    return measure_grid(ctx, points_um, config=config, calibration=cal, wrap=oracle_rig)
 
 
-def build_section(res: GridResult) -> Section:
-    """The section's figures, tables and plots from a measured grid."""
+def build_section(res: GridResult, grid_note: str | None = None) -> Section:
+    """The section's figures, tables and plots from a measured grid. ``grid_note`` describes the
+    grid in the first note (default: the live n×n×n grid, the first point of each axis dropped
+    for backlash), e.g. for a grid read from a recording."""
     section = Section("accuracy", TITLE)
     located = len(res.measured_um)
     n = round(res.n_total ** (1 / 3))
@@ -212,10 +237,10 @@ def build_section(res: GridResult) -> Section:
                      stage[f"{a}_mean_um"]])
     truth = res.truth_error_um
     section.plots["errors_vs_stage"] = histograms(res.error_um, "error vs stage reported position")
-    section.notes.append(
-        f"{located} of {res.n_total} grid points located ({n}×{n}×{n}, "
-        f"{section.figures['pitch_um']:g} µm pitch, the first point of each axis dropped for "
-        "backlash); errors are measured minus the stage's reported position, in µm.")
+    grid = grid_note or (f"{n}×{n}×{n}, {section.figures['pitch_um']:g} µm pitch, the first "
+                         "point of each axis dropped for backlash")
+    section.notes.append(f"{located} of {res.n_total} grid points located ({grid}); errors are "
+                         "measured minus the stage's reported position, in µm.")
     if truth is not None:
         t = error_stats(truth)
         section.figures["vs_truth_offset_removed"] = t

@@ -19,10 +19,11 @@ TITLE = "Calibration quality"
 
 
 def residuals(cal: Calibration) -> dict[str, np.ndarray]:
-    """Per calibration point: reprojection error per view (px) and the 3-D residual (µm)."""
-    return {"real_px": geometry.reprojection_errors_px(cal.P, cal.world_um, cal.uv_real_px),
-            "mirror_px": geometry.reprojection_errors_px(cal.Q, cal.world_um, cal.uv_mirror_px),
-            "error_3d_um": np.asarray(cal.error_3d_um, float)}
+    """Per calibration point: reprojection error per view (px, through the model's lens) and
+    the 3-D residual (µm)."""
+    return {f"{view}_px": np.linalg.norm(cal.project(view, cal.world_um) - uv, axis=1)
+            for view, uv in (("real", cal.uv_real_px), ("mirror", cal.uv_mirror_px))} | {
+        "error_3d_um": np.asarray(cal.error_3d_um, float)}
 
 
 def plot(cal: Calibration, r: dict[str, np.ndarray]) -> Figure:
@@ -56,6 +57,11 @@ def build_section(cal: Calibration) -> Section:
         "error_3d_max_um": float(r["error_3d_um"].max()),
         "condition_real": cond["real"],
         "condition_mirror": cond["mirror"],
+        "model": cal.model,
+        "lens": {view: lens.to_dict() for view, lens in cal.lens.items()},
+        "mirror_plane": cal.mirror_plane,
+        "view_sigma_px": cal.view_sigma_px,
+        "measured_sigma_px": cal.measured_sigma_px,
     }
     section = Section("calibration", TITLE, figures=figures)
     section.tables.append(Table("summary", ["view", "reprojection RMS (px)", "max (px)",
@@ -71,6 +77,7 @@ def build_section(cal: Calibration) -> Section:
          for i, (w, a, b, e) in enumerate(zip(cal.world_um, r["real_px"], r["mirror_px"],
                                               r["error_3d_um"]))]))
     section.plots["residuals"] = plot(cal, r)
+    section.notes.append(f"Model: {cal.summary()}.")
     section.notes.append(
         f"{figures['points']} calibration points. Reprojection error: image distance between a "
         "point's averaged centroid and the projection of its stage position (px). 3-D residual: "

@@ -31,6 +31,9 @@ class Section:
     tables: list[Table] = field(default_factory=list)
     plots: dict[str, Any] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    # Non-empty when the section could not be measured (e.g. velocity from a recorded dataset,
+    # which holds no drive voltages): the reason, which the report shows instead of figures.
+    unavailable: str = ""
 
 
 def deep_merge(base: dict, changes: dict) -> dict:
@@ -48,7 +51,9 @@ class EvalContext:
     """The config under evaluation and the means to build rigs from it.
 
     ``quick`` asks sections for fewer points and repeats (tests, previews); ``progress(label,
-    done, total)`` reports long steps.
+    done, total)`` reports long steps. ``dataset`` is set when the report is made from a
+    recorded dataset instead of a rig (a :class:`.dataset.DatasetSource`): rigs are then
+    replay rigs over it and the calibration is made from its rows.
     """
 
     config: Config
@@ -56,6 +61,7 @@ class EvalContext:
     quick: bool = False
     progress: Callable[[str, int, int], None] = lambda label, done, total: None
     _calibration: Calibration | None = None
+    dataset: Any = None  # a dataset.DatasetSource, or None for a live/simulated rig
 
     def variant(self, changes: dict) -> Config:
         """The config with ``changes`` merged into its raw YAML (e.g. ``{"camera":
@@ -65,6 +71,8 @@ class EvalContext:
 
     def rig(self, config: Config | None = None) -> Rig:
         """A freshly built rig (the caller closes it)."""
+        if self.dataset is not None and config is None:  # the recorded frames are the rig
+            return self.dataset.rig(self)
         return build_rig(config or self.config, self.registry)
 
     def calibrate(self, rig: Rig, config: Config | None = None) -> Calibration:
@@ -72,6 +80,8 @@ class EvalContext:
 
     def calibration(self) -> Calibration:
         """The calibration of the config's own rig, made once per report."""
+        if self._calibration is None and self.dataset is not None:
+            self._calibration = self.dataset.calibrate(self)  # from the dataset's own rows
         if self._calibration is None:
             rig = self.rig()
             try:

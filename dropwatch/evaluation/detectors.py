@@ -1,29 +1,40 @@
 """Detectors side by side on the same frames, against the truth and the Cramér–Rao bound.
 
-Every installed detector type (default settings) sees the same frames of a droplet that does not
-move, so frames differ by noise alone: the scatter of its centroids (px, per view) and of the
-triangulated positions (µm, per axis) is its repeatability, and its mean offset from the exact
-image centres (when the camera is simulated) its bias. Where the camera can compute the
-Cramér–Rao lower bound (the simulated one can), each scatter is shown as a multiple of it.
+Every installed detector type (default settings) sees the same frames of a droplet with the stage
+at rest: the scatter of its centroids (px, per view) and of the triangulated positions (µm, per
+axis) is its repeatability, and its mean offset from the exact image centres (when the camera is
+simulated) its bias. Where the frames know their exact centres, the scatter is taken about them,
+frame by frame, so droplet jitter (real motion) is not counted as detection noise. Where the
+camera can compute the Cramér–Rao lower bound (the simulated one can), each scatter is shown as
+a multiple of it.
+
+:func:`run` takes the frames on the rig; :func:`build_section` turns the centroids into the
+section, for recorded frames too (:mod:`.dataset`).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
+from typing import Mapping
 
 import numpy as np
 from matplotlib.figure import Figure
 
-from .. import geometry
+from ..calibration import CalibratedPair, Calibration
+from ..hookspecs import RigContext
+from ..host import Registry
 from ..locate import detect_views
 from ..procedure import visit
 from .context import EvalContext, Section, Table
 
 TITLE = "Detectors side by side: repeatability, bias and the Cramér–Rao bound"
 VIEWS = ("real", "mirror")
+MIN_FRAMES = 3  # fewer located frames give no usable scatter
 
 
-def _frames(ctx: EvalContext, rig, n: int):
+def park_frames(ctx: EvalContext, rig, n: int):
+    """``n`` frames of the droplet with the stage parked where monitoring parks it."""
     c = ctx.config.core
     visit(rig, c.monitor.stage_um or c.calibration.centre_um, c.calibration.approach_um,
           c.calibration.settle_timeout_s)
@@ -36,54 +47,100 @@ def _frames(ctx: EvalContext, rig, n: int):
     return frames
 
 
-def _measure(detector, frames, rig, pair) -> dict:
-    """Centroids (frames × views × 2, NaN where not ok), positions (frames × 3), ms per frame."""
-    uv = np.full((len(frames), len(VIEWS), 2), np.nan)
+def installed_detectors(registry: Registry, context: RigContext) -> dict:
+    """Every installed detector type with its default settings, by name, built on the rig's
+    ``context`` as the rig's own detector is."""
+    out = {}
+    for name in registry.names("detector"):
+        reg = registry.get("detector", name)
+        out[name] = reg.factory(reg.settings(), context)
+    return out
+
+
+def centroids_px(detector, image, views, polarity) -> np.ndarray:
+    """One frame's centroid per view of :data:`VIEWS` (views × 2, px; NaN where not ok)."""
+    uv = np.full((len(VIEWS), 2), np.nan)
+    for r in detect_views(detector, image, views, polarity):
+        if r.ok and r.view in VIEWS:
+            uv[VIEWS.index(r.view)] = (r.u_px, r.v_px)
+    return uv
+
+
+@dataclass(frozen=True)
+class DetectorRun:
+    """One detector on the frames: its centroids (frames × views × 2, px, NaN where not ok)
+    and the time it took per frame."""
+
+    uv_px: np.ndarray
+    ms_per_frame: float
+
+
+def _measure(detector, frames, rig) -> DetectorRun:
+    """``detector`` on every frame, timed over them all."""
     t0 = time.perf_counter()
-    for i, frame in enumerate(frames):
-        for r in detect_views(detector, frame.image, rig.views, rig.polarity):
-            if r.ok and r.view in VIEWS:
-                uv[i, VIEWS.index(r.view)] = (r.u_px, r.v_px)
+    uv = [centroids_px(detector, frame.image, rig.views, rig.polarity) for frame in frames]
     ms = 1e3 * (time.perf_counter() - t0) / len(frames)
-    X, _ = pair.triangulate(uv[:, 0], uv[:, 1])
-    return {"uv": uv, "X": X, "ms_per_frame": ms}
+    return DetectorRun(np.array(uv, dtype=float).reshape(-1, len(VIEWS), 2), ms)
 
 
 def run(ctx: EvalContext) -> Section:
-    section = Section("detectors", TITLE)
     cal = ctx.calibration()
-    pair = geometry.StereoPair(cal.P, cal.Q)
     n = ctx.n(100, 15)
     rig = ctx.rig()
     try:
-        frames = _frames(ctx, rig, n)
+        frames = park_frames(ctx, rig, n)
         truth = [f.truth for f in frames] if all(f.truth for f in frames) else None
         crlb = None
         if truth and hasattr(rig.camera, "position_crlb"):
             c = ctx.config.core
             crlb = rig.camera.position_crlb(truth[0]["droplet_um"], delay_us=c.calibration.delay_us,
                                             pulse_width_us=c.monitor.pulse_width_us)
-        results = {}
-        for name in ctx.registry.names("detector"):
-            reg = ctx.registry.get("detector", name)
-            detector = reg.factory(reg.settings(), rig.context)
-            results[name] = _measure(detector, frames, rig, pair)
+        results = {name: _measure(detector, frames, rig)
+                   for name, detector in installed_detectors(ctx.registry, rig.context).items()}
     finally:
         rig.close()
     true_uv = (np.array([[t["centres_px"][v] for v in VIEWS] for t in truth])
                if truth else None)
-    figures: dict = {"frames": n, "detectors": {}}
+    return build_section(results, cal, true_uv_px=true_uv, crlb=crlb)
+
+
+def build_section(results: Mapping[str, DetectorRun], cal: Calibration, *,
+                  true_uv_px: np.ndarray | None = None, crlb: dict | None = None,
+                  frames_are: str = "frames differ by noise alone") -> Section:
+    """The section from each detector's centroids on the same frames of a droplet that does not
+    move, triangulated with equal view weights through ``cal``. ``true_uv_px`` (frames × views
+    × 2): the frames' exact image centres, for the scatter about them and the bias; ``crlb``:
+    the camera's Cramér–Rao bound (``position_crlb``'s result); ``frames_are`` says in the
+    table's title what the frames are."""
+    section = Section("detectors", TITLE)
+    # Equal view weights: the calibration's weights are the measured precision of one detector,
+    # not of the others.
+    pair = cal.pair(weighted=False)
+    n = max((len(r.uv_px) for r in results.values()), default=0)
+
+    def noise(uv, X, triangulator):
+        """Centroids and positions minus those of the frames' exact centres, when known: the
+        droplet may jitter between frames, and only the detector's own scatter is wanted."""
+        if true_uv_px is None:
+            return uv, X
+        return uv - true_uv_px, X - triangulator.triangulate(true_uv_px[:, 0],
+                                                             true_uv_px[:, 1])[0]
+
+    figures: dict = {"frames": n, "detectors": {},
+                     "scatter_about": "exact centres" if true_uv_px is not None else "mean"}
     rows = []
     for name, res in results.items():
-        uv, X = res["uv"], res["X"]
+        uv = res.uv_px
+        X, _ = pair.triangulate(uv[:, 0], uv[:, 1])
         located = int(np.isfinite(X).all(axis=1).sum())
-        entry = {"located": located, "ms_per_frame": res["ms_per_frame"]}
-        if located >= 3:
-            entry["sigma_px"] = {v: np.nanstd(uv[:, k], axis=0, ddof=1).tolist()
+        duv, dX = noise(uv, X, pair)
+        entry = {"located": located, "ms_per_frame": res.ms_per_frame}
+        if located >= MIN_FRAMES:
+            entry["sigma_px"] = {v: np.nanstd(duv[:, k], axis=0, ddof=1).tolist()
                                  for k, v in enumerate(VIEWS)}
-            entry["sigma_um"] = np.nanstd(X, axis=0, ddof=1).tolist()
-            if true_uv is not None:
-                entry["bias_px"] = {v: np.nanmean(uv[:, k] - true_uv[:, k], axis=0).tolist()
+            entry["sigma_um"] = np.nanstd(dX, axis=0, ddof=1).tolist()
+            if true_uv_px is not None:
+                entry["bias_px"] = {v: np.nanmean(uv[:, k] - true_uv_px[:, k], axis=0).tolist()
                                     for k, v in enumerate(VIEWS)}
             if crlb is not None:
                 entry["sigma_over_crlb"] = (np.asarray(entry["sigma_um"])
@@ -94,12 +151,13 @@ def run(ctx: EvalContext) -> Section:
         rows.append([name, f"{located}/{n}", *entry.get("sigma_um", [np.nan] * 3),
                      *entry.get("sigma_over_crlb", [np.nan] * 3), *bias, entry["ms_per_frame"]])
         view_sigma = [float(np.mean(entry["sigma_px"][v])) for v in VIEWS] \
-            if located >= 3 else []
+            if located >= MIN_FRAMES else []
         if view_sigma and min(view_sigma) > 0:  # a detector that snaps to pixels has none
             # The same centroids, each view weighted by its measured centroid precision.
-            Xw, _ = geometry.StereoPair(cal.P, cal.Q, tuple(view_sigma)).triangulate(
-                uv[:, 0], uv[:, 1])
-            w = {"view_sigma_px": view_sigma, "sigma_um": np.nanstd(Xw, axis=0, ddof=1).tolist()}
+            weighted = CalibratedPair(cal.P, cal.Q, cal.lens, tuple(view_sigma))
+            _, dXw = noise(uv, weighted.triangulate(uv[:, 0], uv[:, 1])[0], weighted)
+            w = {"view_sigma_px": view_sigma,
+                 "sigma_um": np.nanstd(dXw, axis=0, ddof=1).tolist()}
             if crlb is not None:
                 w["sigma_over_crlb"] = (np.asarray(w["sigma_um"])
                                         / np.asarray(crlb["sigma_um"])).tolist()
@@ -120,7 +178,7 @@ def run(ctx: EvalContext) -> Section:
                              "one can); the ratios are left out.")
     section.figures = figures
     section.tables.append(Table(
-        "Repeatability of a droplet that does not move (frames differ by noise alone)",
+        f"Repeatability of a droplet that does not move ({frames_are})",
         ["detector", "located", "σX µm", "σY µm", "σZ µm", "σX/CRLB", "σY/CRLB", "σZ/CRLB",
          "|bias| direct px", "|bias| mirror px", "ms per frame"], rows))
     section.plots["repeatability"] = _plot(figures)

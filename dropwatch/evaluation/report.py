@@ -41,12 +41,26 @@ def write_report(sections: Sequence[Section], out_dir: str | Path, meta: dict[st
     parts = [f"<h1>dropwatch evaluation: {html.escape(str(meta.get('rig', '')))}</h1>",
              f"<p>{html.escape(str(meta.get('config', '')))} — {created}"
              f"{' — quick mode' if meta.get('quick') else ''}</p>"]
+    if meta.get("dataset"):
+        parts.append(f"<p>measured from the recorded dataset "
+                     f"{html.escape(str(meta['dataset']))}</p>")
+    # Sections that could not be measured are listed with their reason, never silently dropped.
+    unavailable = {s.key: s.unavailable for s in sections if s.unavailable}
+    if unavailable:
+        doc["unavailable"] = unavailable
+        parts.append("<p>Not measured:</p><ul>" + "".join(
+            f"<li><a href='#{k}'>{html.escape(k)}</a>: {html.escape(why)}</li>"
+            for k, why in unavailable.items()) + "</ul>")
     for section in sections:
         doc["sections"][section.key] = {"title": section.title, "figures": section.figures,
                                         "tables": [t.__dict__ for t in section.tables],
                                         "notes": section.notes,
                                         "plots": [f"{section.key}-{n}.png" for n in section.plots]}
         parts.append(f"<h2 id='{section.key}'>{html.escape(section.title)}</h2>")
+        if section.unavailable:
+            doc["sections"][section.key]["unavailable"] = section.unavailable
+            parts.append(f"<p><strong>Not measured:</strong> "
+                         f"{html.escape(section.unavailable)}</p>")
         parts += [f"<p>{html.escape(n)}</p>" for n in section.notes]
         for table in section.tables:
             head = "".join(f"<th>{html.escape(c)}</th>" for c in table.columns)

@@ -15,6 +15,9 @@ SECTIONS: dict[str, str] = {
     "mirror": "mirror_angle",  # Fig. 8
     "illumination": "illumination",  # §4.5, working environment
     "calibration": "calibration_quality",
+    "models": "models",  # beyond the paper: refinement, lens and mirror-constrained models
+    "targets": "targets",  # beyond the paper: its method and ours against the physical limits
+    "budget": "budget",  # beyond the paper: which error source dominates
 }
 
 
@@ -23,5 +26,11 @@ def section_keys() -> list[str]:
 
 
 def run_section(key: str, ctx):
+    if getattr(ctx, "dataset", None) is not None:
+        # Recorded frames, not a rig: each section is measured from the dataset's rows, or
+        # reported as unavailable with the reason (see the dataset subpackage).
+        from . import dataset
+
+        return dataset.run_section(key, ctx)
     module = importlib.import_module(f".{SECTIONS[key]}", __package__)
     return module.run(ctx)

@@ -3,6 +3,8 @@ measured through the real monitoring loop."""
 
 from __future__ import annotations
 
+from typing import Mapping
+
 import numpy as np
 from matplotlib.figure import Figure
 
@@ -35,19 +37,11 @@ def run(ctx: EvalContext) -> Section:
     f = section.figures
     f["cycles"] = len(timings)
     f["droplets_per_cycle"] = per_cycle
-    rows = []
-    for step, _ in STEPS:
-        median, p99 = float(np.median(ms[step])), float(np.percentile(ms[step], 99))
-        f[f"{step}_median_ms"] = median
-        f[f"{step}_p99_ms"] = p99
-        rows.append([step, median, p99, PAPER_MS[step]])
+    # What the cycle spends besides the three steps: velocity, tolerance check, bookkeeping.
     other = ms["total"] - ms["capture"] - ms["detection"] - ms["location"]
-    f["other_median_ms"] = float(np.median(other))  # velocity, tolerance check, bookkeeping
-    f["droplets_per_s"] = 1e3 / f["total_median_ms"] if f["total_median_ms"] > 0 else None
-    f["paper_ms"] = dict(PAPER_MS)
-    section.tables.append(Table(f"Computational cost per droplet, ms ({len(timings)} cycles)",
-                                ["step", "median ms", "p99 ms", "paper ms (Table 1)"], rows))
-    section.plots["timing_breakdown"] = _breakdown_plot(
+    section.tables.append(cost_table(ms, f, f"{len(timings)} cycles",
+                                     extra={"other_median_ms": float(np.median(other))}))
+    section.plots["timing_breakdown"] = breakdown_plot(
         {s: f[f"{s}_median_ms"] for s in ("capture", "detection", "location")})
     section.notes.append(
         "Per droplet = per cycle divided by the droplets a cycle takes "
@@ -59,7 +53,31 @@ def run(ctx: EvalContext) -> Section:
     return section
 
 
-def _breakdown_plot(measured_ms: dict[str, float]) -> Figure:
+def cost_table(ms: Mapping[str, np.ndarray], figures: dict, counted: str, *,
+               labels: Mapping[str, str] | None = None,
+               extra: Mapping[str, float] | None = None) -> Table:
+    """Table 1 from the ms per droplet of each step (``ms``: step → one value per droplet or
+    cycle): each step's median and 99th percentile into ``figures`` (``<step>_median_ms``,
+    ``<step>_p99_ms``), then ``extra``, the droplets per second and the paper's figures; the
+    table beside the paper's, titled with what was ``counted``, each step named by ``labels``
+    where given."""
+    rows = []
+    for step, values in ms.items():
+        median, p99 = float(np.median(values)), float(np.percentile(values, 99))
+        figures[f"{step}_median_ms"] = median
+        figures[f"{step}_p99_ms"] = p99
+        rows.append([(labels or {}).get(step, step), median, p99, PAPER_MS[step]])
+    figures.update(extra or {})
+    total = figures["total_median_ms"]
+    figures["droplets_per_s"] = 1e3 / total if total > 0 else None
+    figures["paper_ms"] = dict(PAPER_MS)
+    return Table(f"Computational cost per droplet, ms ({counted})",
+                 ["step", "median ms", "p99 ms", "paper ms (Table 1)"], rows)
+
+
+def breakdown_plot(measured_ms: Mapping[str, float]) -> Figure:
+    """Fig. 11: the median ms per droplet of capture, detection and location (``measured_ms``,
+    step → ms) stacked beside the paper's Table 1."""
     fig = Figure(figsize=(6.5, 3.6))
     ax = fig.add_subplot()
     labels = ["dropwatch (median)", "paper (Table 1)"]

@@ -1,7 +1,8 @@
 """The simulated rig: stage, strobe and camera modelled physically, so dropwatch runs without
 hardware.
 
-- :mod:`.optics` — pinhole cameras, the mirror plane, the virtual camera, thin-lens defocus.
+- :mod:`.optics` — pinhole cameras, the mirror plane, the virtual camera, thin-lens defocus,
+  the lens's radial distortion (``camera.distortion_corner_px``, off by default).
 - :mod:`.flight` — where a droplet is at the strobe delay; jetting faults.
 - :mod:`.render` — one frame from a scene description: backlight, blur, nozzle, noise.
 - :mod:`.crlb` — Cramér–Rao bound of the droplet position at the rig's noise

@@ -193,12 +193,12 @@ def position_crlb(renderer: Renderer, scene_at: Callable[[np.ndarray], Sequence[
 
 def projection_jacobian(rig: CatadioptricRig, view: str, point_um, step_um: float = 1.0,
                         ) -> np.ndarray:
-    """∂(u, v)/∂(X, Y, Z) of ``view`` at ``point_um``, px per µm (2×3)."""
-    cam = rig.camera(view)
+    """∂(u, v)/∂(X, Y, Z) of ``view`` at ``point_um``, px per µm (2×3), of the observed image
+    position (lens distortion included, as the rendered droplet)."""
     p = np.asarray(point_um, dtype=float)
     cols = []
     for i in range(3):
         e = np.zeros(3)
         e[i] = step_um
-        cols.append((cam.project(p + e) - cam.project(p - e)) / (2.0 * step_um))
+        cols.append((rig.image_px(view, p + e) - rig.image_px(view, p - e)) / (2.0 * step_um))
     return np.stack(cols, axis=1)

@@ -112,7 +112,8 @@ class SimCamera:
             mirror_angle_deg=s.mirror_angle_deg, mirror_tilt_deg=s.mirror_tilt_deg,
             mirror_yaw_error_deg=s.mirror_yaw_error_deg, camera_roll_deg=s.camera_roll_deg,
             focus_offset_um=s.focus_offset_um, psf_sigma_px=s.psf_sigma_px,
-            mirror_distance_um=s.mirror_distance_um)
+            mirror_distance_um=s.mirror_distance_um,
+            distortion_corner_px=s.distortion_corner_px)
         self.world.rig = self.rig
         look = Look(width_px=s.width_px, height_px=s.height_px, bit_depth=s.bit_depth,
                     polarity=context.polarity, background_grey=s.background_grey,
@@ -127,7 +128,8 @@ class SimCamera:
         self._closed = False
 
     def centres_px(self, point_um) -> dict[str, tuple[float, float]]:
-        """Exact image centres of a world point (µm) in both views, full-frame pixels."""
+        """Exact observed image centres of a world point (µm) in both views, full-frame pixels:
+        distort(project(X)), as ``Frame.truth["centres_px"]`` and the rendered disks."""
         return self.rig.centres_px(point_um)
 
     def droplet_scene(self, point_um, *, delay_us: float = 550.0, pulse_width_us: float = 1.0,
@@ -198,21 +200,31 @@ class SimCamera:
         return frame
 
     def _scene(self, nozzle: np.ndarray, droplet: DropletSample):
+        """The view contents and the truth of one flash. Every image position goes through the
+        lens distortion (``rig.image_px``). The droplet (~24 px) and satellites are small, so
+        each disk is moved as a whole by the distortion at its centre; the change of size and
+        shape across it (a relative magnification error under 3·corner shift / corner radius,
+        0.75 % at 1 px) is neglected. The capillary is drawn straight, through its distorted
+        tip along the distorted direction at the tip, where a detector looks at it."""
         s, rig = self.settings, self.rig
         contents, centres, diameters, sigmas, tips = [], {}, {}, {}, {}
         for view in VIEWS:
             cam = rig.camera(view)
-            tip_uv = cam.project(nozzle)
-            up_uv = cam.project(nozzle + np.array([0.0, 0.0, NOZZLE_AXIS_PROBE_UM]))
-            axis = (up_uv - tip_uv) / np.linalg.norm(up_uv - tip_uv)
+            tip_ideal = cam.project(nozzle)
+            up_ideal = cam.project(nozzle + np.array([0.0, 0.0, NOZZLE_AXIS_PROBE_UM]))
+            tip_uv = rig.distort(tip_ideal)
+            # The lens's Jacobian at the tip turns the pinhole axis into the distorted one (and
+            # is exactly the identity without distortion, so that image is unchanged).
+            up_dir = rig.distortion_jacobian(tip_ideal) @ (up_ideal - tip_ideal)
+            axis = up_dir / np.linalg.norm(up_dir)
             capillary = Capillary(
                 tip_u_px=float(tip_uv[0]), tip_v_px=float(tip_uv[1]),
                 axis=(float(axis[0]), float(axis[1])),
                 tip_width_px=s.nozzle_od_um * rig.scale_px_per_um(view, nozzle),
                 widening=2.0 * math.tan(math.radians(s.nozzle_taper_deg)),
                 sigma_px=rig.blur_sigma_px(view, nozzle))
-            centre = cam.project(droplet.position_um)
-            smear = cam.project(droplet.end_um) - cam.project(droplet.start_um)
+            centre = rig.image_px(view, droplet.position_um)
+            smear = rig.image_px(view, droplet.end_um) - rig.image_px(view, droplet.start_um)
             diameter = droplet.diameter_um * rig.scale_px_per_um(view, droplet.position_um)
             sigma = rig.blur_sigma_px(view, droplet.position_um)
             disks = []
@@ -220,7 +232,7 @@ class SimCamera:
                 disks.append(Disk(float(centre[0]), float(centre[1]), diameter / 2.0, sigma,
                                   (float(smear[0]), float(smear[1]))))
                 for sat in droplet.satellites_um:
-                    uv = cam.project(sat)
+                    uv = rig.image_px(view, sat)
                     r = droplet.satellite_diameter_um * rig.scale_px_per_um(view, sat) / 2.0
                     disks.append(Disk(float(uv[0]), float(uv[1]), r,
                                       rig.blur_sigma_px(view, sat),

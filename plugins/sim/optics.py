@@ -8,6 +8,13 @@ mirror plane (same K, improper rotation R·H, centre reflect(C)); its longer pat
 defocuses the mirror view.
 
 Image coordinates are full-frame pixels, pixel centres at integers (OpenCV), u right, v down.
+
+Lens distortion: the magnifying lens may add Brown radial distortion about the principal point
+(:class:`RadialDistortion`). It belongs to the lens, so it acts on the pixel coordinates of both
+views alike (the mirror view is the same lens imaging the reflected point): an observed pixel is
+``distort(project(X))``, :meth:`CatadioptricRig.image_px`. The form and scale are those of
+:func:`dropwatch.refine.distort_px`, so a calibration refined with ``radial=1`` and the frame
+centre as ``centre_px`` can remove it exactly.
 """
 
 from __future__ import annotations
@@ -17,6 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 VIEWS = ("real", "mirror")
+# Radius that makes the distortion coefficients dimensionless: k1 is the fractional radial shift
+# 1000 px from the centre. The same value as dropwatch.refine.DISTORTION_SCALE_PX (restated, not
+# imported, so the simulated lens cannot change when the core's model does).
+DISTORTION_SCALE_PX = 1000.0
 
 
 def _points(X) -> tuple[np.ndarray, bool]:
@@ -136,9 +147,86 @@ def blur_sigma_px(blur_diameter_px, psf_sigma_px: float):
     return np.sqrt((np.asarray(blur_diameter_px) / 4.0) ** 2 + psf_sigma_px**2)
 
 
+def radial_distort_px(uv, k, centre_px, scale_px: float = DISTORTION_SCALE_PX) -> np.ndarray:
+    """Brown radial distortion of ideal (pinhole) pixel coordinates ``uv`` (…×2)::
+
+        u_d = c + (u − c)·(1 + k1·ρ² + k2·ρ⁴),   ρ = |u − c| / scale_px
+
+    ``k`` = (k1, k2); positive k1 is pincushion (points move outward), negative barrel."""
+    k1, k2 = (float(x) for x in k)
+    c = np.asarray(centre_px, dtype=float)
+    d = np.asarray(uv, dtype=float) - c
+    r2 = np.sum(d**2, axis=-1, keepdims=True) / scale_px**2
+    return c + d * (1.0 + k1 * r2 + k2 * r2**2)
+
+
+def radial_distortion_jacobian(uv, k, centre_px, scale_px: float = DISTORTION_SCALE_PX,
+                               ) -> np.ndarray:
+    """∂u_d/∂u (2×2) of :func:`radial_distort_px` at one ideal pixel ``uv``: f·I + f'·d·dᵀ with
+    f = 1 + k1ρ² + k2ρ⁴ and f' = 2(k1 + 2k2ρ²)/scale². Maps an image direction at ``uv`` to the
+    distorted image's direction there (the nozzle axis)."""
+    k1, k2 = (float(x) for x in k)
+    d = np.asarray(uv, dtype=float) - np.asarray(centre_px, dtype=float)
+    r2 = float(d @ d) / scale_px**2
+    f = 1.0 + k1 * r2 + k2 * r2**2
+    return f * np.eye(2) + (2.0 * (k1 + 2.0 * k2 * r2) / scale_px**2) * np.outer(d, d)
+
+
+def corner_radius_px(width_px: int, height_px: int) -> float:
+    """Distance from the frame centre to the centre of a corner pixel, px."""
+    return math.hypot((width_px - 1) / 2.0, (height_px - 1) / 2.0)
+
+
+def k1_for_corner_shift(corner_shift_px: float, corner_radius_px: float,
+                        scale_px: float = DISTORTION_SCALE_PX) -> float:
+    """The k1 (at ``scale_px``) that moves a point at ``corner_radius_px`` from the centre by
+    ``corner_shift_px`` radially: the shift is r·k1·(r/scale)², so k1 = shift·scale²/r³.
+
+    E.g. a 640×480 frame (corner radius 399.3 px) with 1 px at the corner: k1 = 0.01571.
+    """
+    return corner_shift_px * scale_px**2 / corner_radius_px**3
+
+
+@dataclass(frozen=True)
+class RadialDistortion:
+    """The lens's radial distortion about ``centre_px`` (:func:`radial_distort_px`)."""
+
+    centre_px: tuple[float, float]
+    k: tuple[float, float] = (0.0, 0.0)
+    scale_px: float = DISTORTION_SCALE_PX
+
+    @classmethod
+    def from_corner_shift(cls, corner_shift_px: float, width_px: int, height_px: int,
+                          ) -> "RadialDistortion":
+        """One-coefficient (k1) distortion about the frame centre that moves a point imaged at
+        the frame corner by ``corner_shift_px`` radially (positive outward: pincushion)."""
+        centre = ((width_px - 1) / 2.0, (height_px - 1) / 2.0)
+        k1 = k1_for_corner_shift(corner_shift_px, corner_radius_px(width_px, height_px))
+        return cls(centre, (k1, 0.0))
+
+    @property
+    def is_identity(self) -> bool:
+        return self.k[0] == 0.0 and self.k[1] == 0.0
+
+    def apply(self, uv) -> np.ndarray:
+        """Observed pixels of ideal pixels ``uv`` (…×2). Without distortion the input comes
+        back unchanged to the bit (c + (u − c) can differ from u by rounding), so a rig without
+        distortion renders exactly as a pure pinhole does."""
+        if self.is_identity:
+            return np.asarray(uv, dtype=float)
+        return radial_distort_px(uv, self.k, self.centre_px, self.scale_px)
+
+    def jacobian(self, uv) -> np.ndarray:
+        """∂(observed)/∂(ideal) at one pixel; exactly the identity without distortion."""
+        if self.is_identity:
+            return np.eye(2)
+        return radial_distortion_jacobian(uv, self.k, self.centre_px, self.scale_px)
+
+
 @dataclass(frozen=True)
 class CatadioptricRig:
-    """The real camera, the mirror, the virtual camera and the defocus model of both views."""
+    """The real camera, the mirror, the virtual camera, the defocus model of both views and the
+    lens distortion both share (None: an exact pinhole)."""
 
     real: PinholeCamera
     mirror: Mirror
@@ -147,6 +235,7 @@ class CatadioptricRig:
     aperture_um: float
     um_per_px: float
     psf_sigma_px: float
+    distortion: RadialDistortion | None = None
 
     def camera(self, view: str) -> PinholeCamera:
         if view == "real":
@@ -156,14 +245,32 @@ class CatadioptricRig:
         raise KeyError(f"unknown view {view!r}; expected one of {VIEWS}")
 
     def projection_matrices(self) -> dict[str, np.ndarray]:
-        """The true 3×4 matrices P (real) and Q (mirror) of paper Eq. 2, world µm → pixels."""
+        """The true 3×4 matrices P (real) and Q (mirror) of paper Eq. 2, world µm → pixels: the
+        pinhole part only; with lens distortion the observed pixels are :meth:`image_px`."""
         return {v: self.camera(v).P for v in VIEWS}
 
+    def distort(self, uv) -> np.ndarray:
+        """Observed pixels of ideal (pinhole) pixels ``uv`` (…×2) through the lens."""
+        if self.distortion is None:
+            return np.asarray(uv, dtype=float)
+        return self.distortion.apply(uv)
+
+    def distortion_jacobian(self, uv) -> np.ndarray:
+        """∂(observed)/∂(ideal) (2×2) at one ideal pixel."""
+        if self.distortion is None:
+            return np.eye(2)
+        return self.distortion.jacobian(uv)
+
+    def image_px(self, view: str, X) -> np.ndarray:
+        """Where world point(s) X are observed in ``view``: distort(project(X)), (2,) or (N, 2)."""
+        return self.distort(self.camera(view).project(X))
+
     def centres_px(self, point_um) -> dict[str, tuple[float, float]]:
-        """Exact image centres (u, v) of a world point in both views, full-frame pixels."""
+        """Exact observed image centres (u, v) of a world point in both views, full-frame pixels
+        (lens distortion included)."""
         out = {}
         for v in VIEWS:
-            uv = self.camera(v).project(np.asarray(point_um, dtype=float))
+            uv = self.image_px(v, np.asarray(point_um, dtype=float))
             out[v] = (float(uv[0]), float(uv[1]))
         return out
 
@@ -185,7 +292,8 @@ def design_rig(*, width_px: int, height_px: int, um_per_px: float, working_dista
                mirror_angle_deg: float = 45.0, mirror_tilt_deg: float = 0.0,
                mirror_yaw_error_deg: float = 0.0, camera_roll_deg: float = 0.0,
                focus_offset_um: float = 0.0, psf_sigma_px: float = 0.0,
-               mirror_distance_um: float | None = None) -> CatadioptricRig:
+               mirror_distance_um: float | None = None,
+               distortion_corner_px: float = 0.0) -> CatadioptricRig:
     """Place camera and mirror as an operator aligning the rig would.
 
     The camera (principal point at the frame centre, focal length working_distance/um_per_px
@@ -194,6 +302,9 @@ def design_rig(*, width_px: int, height_px: int, um_per_px: float, working_dista
     reflection images at ``mirror_target_px`` in u (unless ``mirror_distance_um``, the distance
     from the aim to the mirror plane, is given). Then the misalignments the operator did not
     notice are applied: mirror yaw and tilt about the plane's foot point, and camera roll.
+    ``distortion_corner_px`` gives the lens radial distortion about the principal point
+    (:meth:`RadialDistortion.from_corner_shift`); the alignment aims with the pinhole part, as
+    the view targets are near the centre where the distortion is smallest.
     """
     aim = np.asarray(aim_um, dtype=float)
     cx, cy = (width_px - 1) / 2.0, (height_px - 1) / 2.0
@@ -216,10 +327,12 @@ def design_rig(*, width_px: int, height_px: int, um_per_px: float, working_dista
     mirror = Mirror.through(foot, mirror_normal(mirror_angle_deg + mirror_yaw_error_deg,
                                                 mirror_tilt_deg))
     real = PinholeCamera(K, look_along_y(camera_roll_deg), C)
+    distortion = (RadialDistortion.from_corner_shift(distortion_corner_px, width_px, height_px)
+                  if distortion_corner_px != 0.0 else None)
     return CatadioptricRig(real=real, mirror=mirror, virtual=reflect_camera(real, mirror),
                            focus_depth_um=working_distance_um + focus_offset_um,
                            aperture_um=aperture_um, um_per_px=um_per_px,
-                           psf_sigma_px=psf_sigma_px)
+                           psf_sigma_px=psf_sigma_px, distortion=distortion)
 
 
 def view_centre_px(x_px: int, y_px: int, w_px: int, h_px: int) -> tuple[float, float]:

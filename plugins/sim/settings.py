@@ -5,9 +5,11 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, ValidationInfo, field_validator
 
 from dropwatch import Settings
+
+from .optics import corner_radius_px
 
 Vec3 = tuple[float, float, float]
 
@@ -124,3 +126,25 @@ class SimCameraSettings(Settings):
                                 "its tip, µm.")
     nozzle_taper_deg: float = Field(5.0, ge=0.0, lt=45.0, description="Half-angle by which the "
                                     "capillary widens above its tip, degrees.")
+    distortion_corner_px: float = Field(
+        0.0, allow_inf_nan=False, description="Radial lens distortion, px: the radial shift "
+        "of a point imaged at the frame corner (+ pincushion, − barrel), in both views (one "
+        "lens), Brown model about the frame centre c: u_d = c + (u − c)(1 + k1·ρ²), ρ = "
+        "|u − c|/1000 px, k1 = corner_px·1000²/r³, r = centre-to-corner radius (1 px on 640×480: "
+        "k1 = 0.0157). 0: an exact pinhole.")
+
+    @field_validator("distortion_corner_px")
+    @classmethod
+    def _distortion_keeps_the_frame_one_to_one(cls, value: float, info: ValidationInfo) -> float:
+        # Barrel distortion folds the image over where 1 + 3·k1·ρ² ≤ 0; at the corner
+        # k1·ρ² = shift/r, so the frame stays one-to-one only for shift > −r/3. (The frame size
+        # is validated first, being declared first; if it failed, that error is reported.)
+        w, h = info.data.get("width_px"), info.data.get("height_px")
+        if w is None or h is None:
+            return value
+        r = corner_radius_px(w, h)
+        if value <= -r / 3.0:
+            raise ValueError(f"barrel distortion this strong folds the image over at the "
+                             f"corners; it must stay above {-r / 3.0:.1f} px for a {w}×{h} "
+                             f"frame")
+        return value

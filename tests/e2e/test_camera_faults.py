@@ -68,7 +68,7 @@ def test_corrupt_frames_become_camera_faults_and_every_alarm_arrives(dataset):
         "camera": {"type": "replay", "dataset": str(ds)},
         "detector": {"type": "paper"},
         "alarms": [{"type": "collect"}],
-        "monitor": {"tolerance": {"box_um": {"x": [-0.01, 0.01]}}},  # every droplet out of box
+        "monitor": {"tolerance": {"box_um": {"x": [500.0, 501.0]}}},  # every droplet out of box
     }, build_registry(make_plugin_manager([CollectorPlugin()])), "replayed.yaml")
     Collector.instances.clear()
     rig = build_rig(config, build_registry(make_plugin_manager([CollectorPlugin()])))

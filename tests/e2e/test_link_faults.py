@@ -26,11 +26,11 @@ def free_port():
 
 
 def monitored_run(tmp_path, alarms, cycles, on_cycle):
-    """The simulated rig with every first-delay droplet outside a ±0.01 µm box, so each cycle
+    """The simulated rig with every first-delay droplet outside a box 500 µm away, so each cycle
     raises one out_of_tolerance alarm; returns the record's alarms and the dispatcher."""
     data, _ = load_yaml(None)
     data["alarms"] = alarms
-    data["monitor"]["tolerance"] = {"box_um": {"x": [-0.01, 0.01]}}
+    data["monitor"]["tolerance"] = {"box_um": {"x": [500.0, 501.0]}}  # far from every droplet
     registry = build_registry(make_plugin_manager())
     config = parse_config(data, registry, "line.yaml")
     rig = build_rig(config, registry)

@@ -56,3 +56,12 @@ def real_strobe_ctx(sim_ctx, sim_registry, monkeypatch):
 
     monkeypatch.setattr(ctx, "rig", rig)
     return ctx
+
+
+@pytest.fixture(scope="session")
+def realistic_ctx(sim_ctx):
+    """The embedded sim rig has its error sources on: droplet jitter, a 2 px lens distortion,
+    stage error and backlash, vignetting, shot and read noise."""
+    assert sim_ctx.config.raw["strobe"]["position_jitter_um"] > 0
+    assert sim_ctx.config.raw["camera"]["distortion_corner_px"] > 0
+    return sim_ctx

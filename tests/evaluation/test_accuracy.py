@@ -53,11 +53,12 @@ def test_figures_are_computed_from_the_measured_arrays(ctx):
 
 
 def test_a_sloppier_stage_raises_the_measured_error(ctx, section):
-    # Against the stage's reported position the error is dominated by the stage's own random
-    # positioning error (σ 0.1 µm per axis); quadrupling it must show in the figures. (The sim
-    # camera's read noise is not a useful knob here: doubling it moves the error by < 1 %.)
-    # Same optics, so the context's calibration serves (and saves a second calibration).
-    sloppy = ctx.variant({"stage": {"position_error_um": 0.4}})
+    # Against the stage's reported position the error is dominated by the droplet's jitter
+    # (σ 0.25 µm per axis) and the stage's own random positioning error (σ 0.1 µm); a stage ten
+    # times sloppier must show in the figures. (The sim camera's read noise is not a useful knob
+    # here: doubling it moves the error by < 1 %.) Same optics, so the context's calibration
+    # serves (and saves a second calibration).
+    sloppy = ctx.variant({"stage": {"position_error_um": 1.0}})
     worse = accuracy.build_section(
         accuracy.measure_grid(ctx, accuracy.paper_grid(ctx), sloppy)).figures["vs_stage"]
     base = section.figures["vs_stage"]

@@ -18,7 +18,8 @@ def section(sim_ctx):
 def test_calibration_figures_are_plausible(section):
     f = section.figures
     assert f["points"] == 27
-    assert all(np.isfinite(v) for v in f.values())
+    assert all(np.isfinite(v) for v in f.values() if isinstance(v, float))
+    assert f["model"] == "mirror" and set(f["lens"]) == {"real", "mirror"}
     assert 0 < f["rms_real_px"] < 0.2 and 0 < f["rms_mirror_px"] < 0.2
     assert 0 < f["error_3d_mean_um"] <= f["error_3d_max_um"] < 1.0
     assert 1.0 < f["condition_real"] < 1e3 and 1.0 < f["condition_mirror"] < 1e3
@@ -35,8 +36,12 @@ def test_figures_match_the_calibration(ctx, section):
     assert len(per_point.rows) == 27
     assert [r[6] for r in per_point.rows] == pytest.approx(cal.error_3d_um.tolist())
     assert np.allclose([r[1:4] for r in per_point.rows], cal.world_um)
-    mirror = geometry.reprojection_errors_px(cal.Q, cal.world_um, cal.uv_mirror_px)
+    # Through the model's lens: the distorted projection of each stage position.
+    lens = cal.lens["mirror"]
+    mirror = np.linalg.norm(lens.distort(geometry.project(cal.Q, cal.world_um))
+                            - cal.uv_mirror_px, axis=1)
     assert [r[5] for r in per_point.rows] == pytest.approx(mirror.tolist())
+    assert geometry.rms(mirror) == pytest.approx(cal.rms_px["mirror"])
 
 
 def test_a_displaced_centroid_shows_at_its_point(ctx):
