@@ -5,7 +5,7 @@ measure a 10×10×10 grid at 40 µm pitch inside it and compare with the stage p
 
 Prints per-axis mean, standard deviation and max error and the mean Euclidean 3-D error, against
 the stage's reported positions (the paper's ground truth) and, on the simulated rig, against the
-true stage positions. The measurement and statistics are those of the report's accuracy section
+true stage positions and the droplets' true positions. The measurement and statistics are those of the report's accuracy section
 (:mod:`dropwatch.evaluation.accuracy`); this script only prints them.
 """
 
@@ -47,6 +47,11 @@ def main() -> None:
         # (every point is approached from one side): a constant the calibration cannot see.
         print(describe("vs true stage position", res.measured_um - res.true_stage_um))
         print(describe("vs true stage position, constant offset removed", res.truth_error_um))
+    if res.true_droplet_um is not None:
+        # What the measurement gets wrong: the droplets' own jitter about the nozzle is motion
+        # the stage does not know, so it counts against the stage but not against the droplet.
+        print(describe("vs the droplets' true positions, constant flight offset removed",
+                       res.droplet_error_um))
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ To triangulate with a refined pair, remove the distortion from the centroids fir
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,23 +72,44 @@ def distort_px(uv, k, centre, scale_px: float = DISTORTION_SCALE_PX) -> np.ndarr
 
 
 def undistort_px(uv, k, centre, scale_px: float = DISTORTION_SCALE_PX,
-                 iterations: int = 20) -> np.ndarray:
+                 iterations: int = 20, tol: float = 1e-13) -> np.ndarray:
     """Invert :func:`distort_px`: ideal pixels (…×2) from observed (distorted) pixels.
 
-    Newton's method on the radius ρ(1 + k1ρ² + k2ρ⁴) = ρ_d, started from ρ_d (exact to rounding
-    for the small distortions of a lens; the iteration count is fixed so batches vectorise)."""
+    Newton's method on the radius ρ(1 + k1ρ² + k2ρ⁴) = ρ_d, started from ρ_d; it stops once
+    every radius has converged to ``tol`` (in units of ``scale_px``: 1e-13 is 1e-10 px), which
+    for a lens's small distortion takes three or four steps — this runs once per droplet."""
     k1, k2 = _k2(k)
     c = np.asarray(centre, dtype=float)
     d = np.asarray(uv, dtype=float) - c
-    rd = np.linalg.norm(d, axis=-1, keepdims=True) / scale_px
+    if k1 == 0.0 and k2 == 0.0:
+        return c + d
+    if d.shape == (2,):  # one droplet, the live loop's case: scalar maths is 10× quicker
+        return c + d * _undistort_ratio(math.hypot(d[0], d[1]) / scale_px, k1, k2,
+                                        iterations, tol)
+    rd = np.sqrt(np.sum(d * d, axis=-1, keepdims=True)) / scale_px
     r = rd.copy()
     for _ in range(iterations):
-        f = r * (1 + k1 * r**2 + k2 * r**4) - rd
-        fp = 1 + 3 * k1 * r**2 + 5 * k2 * r**4
-        r = r - f / fp
+        r2 = r * r
+        f = r * (1 + k1 * r2 + k2 * r2 * r2) - rd
+        r = r - f / (1 + 3 * k1 * r2 + 5 * k2 * r2 * r2)
+        if not np.any(np.abs(f) > tol):  # NaN inputs do not hold the loop up
+            break
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(rd > 0, r / rd, 1.0)
     return c + d * ratio
+
+
+def _undistort_ratio(rd: float, k1: float, k2: float, iterations: int, tol: float) -> float:
+    if not rd > 0:
+        return 1.0 if rd == 0 else math.nan
+    r = rd
+    for _ in range(iterations):
+        r2 = r * r
+        f = r * (1 + k1 * r2 + k2 * r2 * r2) - rd
+        r -= f / (1 + 3 * k1 * r2 + 5 * k2 * r2 * r2)
+        if abs(f) <= tol:
+            break
+    return r / rd
 
 
 def refine_projection(P0, world_um, image_px, *, radial: bool | int = False,

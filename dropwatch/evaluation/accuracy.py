@@ -181,15 +181,20 @@ def run(ctx: EvalContext) -> Section:
         section.notes.append("This camera does not know the exact image centres, so the oracle "
                              "floor (what the calibration data allows any detector) is left out.")
     elif "vs_stage" in section.figures and len(floor.measured_um) >= 2:
-        floor_stats = error_stats(floor.error_um)
-        ratio = section.figures["vs_stage"]["mean_3d_um"] / floor_stats["mean_3d_um"]
-        section.figures["oracle_floor_vs_stage"] = floor_stats
-        section.figures["mean_3d_over_oracle_floor"] = ratio
+        rows = []
+        for key, err in (("stage", floor.error_um), ("droplet", floor.droplet_error_um)):
+            if err is None or f"vs_{key}" not in section.figures:
+                continue
+            floor_stats = error_stats(err)
+            ratio = section.figures[f"vs_{key}"]["mean_3d_um"] / floor_stats["mean_3d_um"]
+            section.figures[f"oracle_floor_vs_{key}"] = floor_stats
+            section.figures[f"mean_3d_over_oracle_floor_vs_{key}"] = ratio
+            rows.append([f"mean 3-D error vs {'stage' if key == 'stage' else 'droplet truth'} "
+                         "(µm)", section.figures[f"vs_{key}"]["mean_3d_um"],
+                         floor_stats["mean_3d_um"], ratio])
         section.tables.append(Table(
             "the detector against the oracle floor (exact image centres, same droplets, same "
-            "calibration procedure)", ["figure", "detector", "oracle floor", "ratio"],
-            [["mean 3-D error vs stage (µm)", section.figures["vs_stage"]["mean_3d_um"],
-              floor_stats["mean_3d_um"], ratio]]))
+            "calibration procedure)", ["figure", "detector", "oracle floor", "ratio"], rows))
     return section
 
 
@@ -256,6 +261,19 @@ def build_section(res: GridResult, grid_note: str | None = None) -> Section:
             "by half its backlash. Calibration is fitted to the reported positions and absorbs "
             "the lag, so it is invisible against the stage (the paper's ground truth) and shows "
             "only against the truth; it is removed before the truth statistics.")
+    droplet = res.droplet_error_um
+    if droplet is not None:
+        d = error_stats(droplet)
+        section.figures["vs_droplet"] = d
+        rows.append(["mean 3-D error vs the droplets' true positions (µm)", "—",
+                     d["mean_3d_um"]])
+        section.plots["errors_vs_droplet"] = histograms(
+            droplet, "error vs the droplet's true position, constant flight offset removed")
+        section.notes.append(
+            "Against the droplets' true positions (their constant flight from the nozzle "
+            "removed) the error is what the measurement gets wrong; against the stage it also "
+            "holds the droplets' own jitter about the nozzle and the stage's positioning error, "
+            "which are real motion, not measurement error.")
     section.tables.append(Table("paper vs this rig", ["figure", "paper", "measured"], rows))
     section.tables.append(Table(
         "error vs stage reported position (µm)", ["axis", "mean", "std", "max |e|"],

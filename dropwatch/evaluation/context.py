@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from ..calibration import Calibration
-from ..config import Config, parse_config
+from ..config import Config, ConfigError, parse_config
 from ..host import Registry
 from ..procedure import calibrate_rig
 from ..rig import Rig, build_rig
@@ -34,6 +34,9 @@ class Section:
     # Non-empty when the section could not be measured (e.g. velocity from a recorded dataset,
     # which holds no drive voltages): the reason, which the report shows instead of figures.
     unavailable: str = ""
+
+
+AT_REST = {"strobe": {"position_jitter_um": 0.0, "speed_jitter_m_s": 0.0, "delay_jitter_us": 0.0}}
 
 
 def deep_merge(base: dict, changes: dict) -> dict:
@@ -68,6 +71,18 @@ class EvalContext:
         {"ambient_light": 0.3}}``), validated again."""
         return parse_config(deep_merge(self.config.raw, changes), self.registry,
                             f"{self.config.source} (variant)")
+
+    def at_rest(self, config: Config | None = None) -> Config:
+        """``config`` (default ctx's) with the droplet at rest, where the strobe can be told so
+        (the simulator's droplet-to-droplet jitter off): repeatability is of a droplet that
+        does not move, as in the R&R study; a real strobe's droplets are as steady as they
+        are, so its config is returned as it is."""
+        config = config or self.config
+        try:
+            return parse_config(deep_merge(config.raw, AT_REST), self.registry,
+                                f"{config.source} (droplet at rest)")
+        except ConfigError:
+            return config
 
     def rig(self, config: Config | None = None) -> Rig:
         """A freshly built rig (the caller closes it)."""

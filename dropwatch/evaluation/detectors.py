@@ -86,7 +86,8 @@ def _measure(detector, frames, rig) -> DetectorRun:
 def run(ctx: EvalContext) -> Section:
     cal = ctx.calibration()
     n = ctx.n(100, 15)
-    rig = ctx.rig()
+    # Same optics as the calibration's rig, the droplet at rest: frames differ by noise alone.
+    rig = ctx.rig(ctx.at_rest()) if ctx.dataset is None else ctx.rig()
     try:
         frames = park_frames(ctx, rig, n)
         truth = [f.truth for f in frames] if all(f.truth for f in frames) else None

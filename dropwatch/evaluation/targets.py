@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..config import Config, ConfigError
+from ..config import Config
 from .accuracy import error_stats, paper_grid
 from .context import EvalContext, Section, Table
 from .methods import DROPWATCH, PAPER, measure_accuracy, measure_repeatability, method_config
@@ -24,18 +24,13 @@ TITLE = "Targets: the paper's method and dropwatch's on the same frames"
 REPEATABILITY_TARGET = 1.5  # × the Cramér–Rao bound, every axis
 ACCURACY_TARGET = 1.1  # × the oracle floor
 METHODS = (PAPER, DROPWATCH)
-# Repeatability is of a droplet that does not move (as in the R&R study): on the simulator the
-# droplet-to-droplet jitter is switched off for it, else the detectors' bias, which changes with
-# where the droplet falls on the pixel grid, would count as scatter.
-AT_REST = {"strobe": {"position_jitter_um": 0.0, "speed_jitter_m_s": 0.0, "delay_jitter_us": 0.0}}
 
 
 def at_rest(ctx: EvalContext, method) -> Config:
-    """The method's config with the droplet at rest, where the strobe can be told so."""
-    try:
-        return method_config(ctx, method, AT_REST)
-    except ConfigError:  # a real strobe: its droplets are as steady as they are
-        return method_config(ctx, method)
+    """The method's config with the droplet at rest (see :meth:`EvalContext.at_rest`): else
+    the detectors' bias, which changes with where the droplet falls on the pixel grid, would
+    count as scatter."""
+    return ctx.at_rest(method_config(ctx, method))
 
 
 def run(ctx: EvalContext) -> Section:

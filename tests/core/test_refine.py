@@ -128,3 +128,16 @@ def test_rejects_bad_input():
         refine.refine_projection(P_TRUE, world, uv, radial=3)
     with pytest.raises(geometry.GeometryError, match="at least 6"):
         refine.refine_projection(P_TRUE, world[:5], uv[:5])
+
+
+def test_undistorting_one_point_agrees_with_the_batch_and_inverts_the_lens():
+    rng = np.random.default_rng(3)
+    uv = rng.uniform(0, 640, (50, 2))
+    for k in ((0.05,), (0.05, -0.01), (-0.02, 0.0)):
+        batch = refine.undistort_px(uv, k, (319.5, 239.5))
+        one = np.array([refine.undistort_px(p, k, (319.5, 239.5)) for p in uv])
+        assert np.allclose(one, batch, rtol=0, atol=1e-9)
+        assert np.allclose(refine.distort_px(one, k, (319.5, 239.5)), uv, rtol=0, atol=1e-9)
+    assert np.array_equal(refine.undistort_px(np.array([319.5, 239.5]), (0.05,), (319.5, 239.5)),
+                          [319.5, 239.5])
+    assert np.isnan(refine.undistort_px(np.array([np.nan, 1.0]), (0.05,), (0, 0))).all()

@@ -35,7 +35,9 @@ def test_quick_run_is_plausible_and_finite(section):
     assert np.allclose(f["truth_offset_um"], 1.0, atol=0.3)
     t = f["vs_truth_offset_removed"]
     assert t["mean_3d_um"] < 0.5 and all(abs(t[f"{a}_mean_um"]) < 1e-9 for a in "xyz")
-    assert set(section.plots) == {"errors_vs_stage", "errors_vs_truth"}
+    d = f["vs_droplet"]
+    assert d["mean_3d_um"] < 0.2 and all(abs(d[f"{a}_mean_um"]) < 1e-9 for a in "xyz")
+    assert set(section.plots) == {"errors_vs_stage", "errors_vs_truth", "errors_vs_droplet"}
     assert all(isinstance(p, Figure) for p in section.plots.values())
     paper = section.tables[0]
     assert paper.rows[0][1] == 2.7 and paper.rows[0][2] == s["mean_3d_um"]
@@ -79,7 +81,7 @@ def test_report_keeps_the_figures_and_embeds_the_plots(ctx, section, tmp_path):
             assert png.startswith(b"\x89PNG")
     text = html.read_text()
     n_plots = sum(len(s.plots) for s in sections)
-    assert text.count("src='data:image/png;base64,") == n_plots == 4
+    assert text.count("src='data:image/png;base64,") == n_plots == 5
     first = text.split("src='data:image/png;base64,")[1].split("'")[0]
     assert base64.b64decode(first).startswith(b"\x89PNG")
     assert doc["sections"]["accuracy"]["figures"]["vs_stage"]["mean_3d_um"] < 1.0
@@ -90,10 +92,15 @@ def test_oracle_floor_is_measured_through_the_same_procedure(sim_ctx):
 
     section = accuracy.run(sim_ctx)
     f = section.figures
-    floor = f["oracle_floor_vs_stage"]["mean_3d_um"]
-    assert f["mean_3d_over_oracle_floor"] == pytest.approx(f["vs_stage"]["mean_3d_um"] / floor)
-    # The sim's stage error (0.1 µm) dominates both: the detector is near the floor.
-    assert 0.0 < floor < 1.0 and 0.7 < f["mean_3d_over_oracle_floor"] < 1.5
+    for key in ("stage", "droplet"):
+        floor = f[f"oracle_floor_vs_{key}"]["mean_3d_um"]
+        ratio = f[f"mean_3d_over_oracle_floor_vs_{key}"]
+        assert ratio == pytest.approx(f[f"vs_{key}"]["mean_3d_um"] / floor)
+        # Jitter and stage error dominate both: the detector is near the floor.
+        assert 0.0 < floor < 1.0 and 0.7 < ratio < 1.5
+    # Against the droplets themselves the measurement is far better than against the stage,
+    # whose reported position does not know the droplet's jitter.
+    assert f["vs_droplet"]["mean_3d_um"] < 0.5 * f["vs_stage"]["mean_3d_um"]
     rig = oracle_rig(sim_ctx.rig())
     try:
         rig.strobe.set_timing(400.0, 2.0)
