@@ -32,6 +32,24 @@ AIAG = np.array([
     [(0.60, 0.70), (0.55, 0.50), (0.85, 0.80)],
 ])
 
+# --- AIAG MSA 4th ed. appendix data set (= Minitab's gageaiag.mtw): 10 parts x 3 x 3 ----------
+# Retrieved, not typed from memory: the values below are copied from a stored copy of a public
+# repository's test file (an MSA toolkit validated against Minitab; read through the tool
+# library's read_file, id 60340443128), rows = parts, per operator A, B, C: trials 1-3. The
+# expected figures are the Minitab results that file publishes for this data set.
+AIAG4 = np.array([
+    [0.29, 0.41, 0.64, 0.08, 0.25, 0.07, 0.04, -0.11, -0.15],
+    [-0.56, -0.68, -0.58, -0.47, -1.22, -0.68, -1.38, -1.13, -0.96],
+    [1.34, 1.17, 1.27, 1.19, 0.94, 1.34, 0.88, 1.09, 0.67],
+    [0.47, 0.50, 0.64, 0.01, 1.03, 0.20, 0.14, 0.20, 0.11],
+    [-0.80, -0.92, -0.84, -0.56, -1.20, -1.28, -1.46, -1.07, -1.45],
+    [0.02, -0.11, -0.21, -0.20, 0.22, 0.06, -0.29, -0.67, -0.49],
+    [0.59, 0.75, 0.66, 0.47, 0.55, 0.83, 0.02, 0.01, 0.21],
+    [-0.31, -0.20, -0.17, -0.63, 0.08, -0.34, -0.46, -0.56, -0.49],
+    [2.26, 1.99, 2.01, 1.80, 2.12, 2.19, 1.77, 1.45, 1.87],
+    [-1.36, -1.25, -1.31, -1.68, -1.62, -1.50, -1.49, -1.77, -2.16],
+]).reshape(10, 3, 3)
+
 # --- Montgomery thermal impedance: 10 parts x 3 operators x 3 tests ---------------------------
 # Houf & Berman (1988), in Montgomery, Introduction to Statistical Quality Control (Example 8.7
 # in the 5th/6th ed.). Data from the stored copy of Vidakovic, Statistics for Bioengineering
@@ -92,6 +110,35 @@ def test_aiag_minitab_anova_table_matches_published():
     assert tot.df == 59 and close(tot.ss, 2.24913)
     # interaction p = 0.000 < 0.05: kept, as in the published output
     assert not r.interaction_pooled and r.reduced_anova is None
+
+
+def test_aiag_4th_edition_study_matches_minitab_to_every_published_digit():
+    r = grr.gauge_rr(AIAG4)
+    t = r.full_anova
+    for source, (df, ss, ms) in {"part": (9, 88.3619, 9.81799),
+                                 "operator": (2, 3.1673, 1.58363),
+                                 "part_x_operator": (18, 0.3590, 0.01994),
+                                 "repeatability": (60, 2.7589, 0.04598)}.items():
+        row = t.row(source)
+        assert row.df == df and close(row.ss, ss) and close(row.ms, ms), row
+    assert t.row("total").df == 89 and close(t.row("total").ss, 94.6471)
+    inter = t.row("part_x_operator")
+    assert close(inter.f, 0.434) and close(inter.p, 0.974)
+    # p = 0.974 > 0.05: the interaction is pooled into repeatability, as Minitab does.
+    assert r.interaction_pooled
+    rep = r.reduced_anova.row("repeatability")
+    assert rep.df == 78 and close(rep.ss, 3.1179) and close(rep.ms, 0.03997)
+    c = r.components
+    for comp, var, contrib, sv in [(c.total_grr, 0.09143, 7.76, 27.86),
+                                   (c.repeatability, 0.03997, 3.39, 18.42),
+                                   (c.reproducibility, 0.05146, 4.37, 20.90),
+                                   (c.part_to_part, 1.08647, 92.24, 96.04)]:
+        # The source quotes part-to-part as 1.08647 but checks it only to ±5e-4; the exact
+        # (MS_part − MS_pooled)/9 from its own mean squares is 1.08645, which we reproduce.
+        assert close(comp.variance, var) or comp.variance == pytest.approx(var, abs=5e-5), comp
+        assert close(comp.percent_contribution, contrib) and close(
+            comp.percent_study_variation, sv), comp
+    assert c.ndc == 4
 
 
 def test_aiag_variance_components_by_expected_mean_squares():
