@@ -14,9 +14,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..config import ConfigError
-from .accuracy import grid_um, oracle_floor
+from .accuracy import oracle_floor
 from .context import EvalContext, Section, Table, deep_merge
-from .methods import measure_accuracy
+from .methods import budget_grid, measure_accuracy
 
 TITLE = "Error budget: what the 3-D error is made of"
 ORACLE = "oracle"  # a step that replaces the detector by the exact image centres
@@ -33,14 +33,6 @@ STEPS = (
     ("calibration noise", "droplet jitter off (it scatters the calibration targets)",
      {"strobe": {"position_jitter_um": 0.0, "speed_jitter_m_s": 0.0, "delay_jitter_us": 0.0}}),
 )
-
-
-def budget_grid(ctx: EvalContext) -> np.ndarray:
-    """5×5×5 points across the calibrated cube (quick: 3×3×3): the budget needs many runs, and
-    its differences are between runs on the same droplets, so fewer points suffice."""
-    c = ctx.config.core.calibration
-    n = ctx.n(5, 3)
-    return grid_um(c.centre_um, n, c.cube_um / n, end_um=c.cube_um / 2.0)
 
 
 def _ms(err_um: np.ndarray) -> float:

@@ -9,7 +9,7 @@ from typing import Any, Callable
 from ..calibration import Calibration
 from ..config import Config, ConfigError, parse_config
 from ..host import Registry
-from ..procedure import calibrate_rig
+from ..procedure import calibrate_rig, visit
 from ..rig import Rig, build_rig
 
 
@@ -83,6 +83,19 @@ class EvalContext:
                                 f"{config.source} (droplet at rest)")
         except ConfigError:
             return config
+
+    def park_frames(self, rig: Rig, n: int) -> list:
+        """``n`` frames of the droplet with the stage parked where monitoring parks it."""
+        c = self.config.core
+        visit(rig, c.monitor.stage_um or c.calibration.centre_um, c.calibration.approach_um,
+              c.calibration.settle_timeout_s)
+        rig.strobe.set_timing(c.calibration.delay_us, c.monitor.pulse_width_us)
+        frames = []
+        for i in range(n):
+            getattr(rig.strobe, c.monitor.trigger)()
+            frames.append(rig.camera.grab(c.monitor.grab_timeout_s))
+            self.progress("frames at rest", i + 1, n)
+        return frames
 
     def rig(self, config: Config | None = None) -> Rig:
         """A freshly built rig (the caller closes it)."""

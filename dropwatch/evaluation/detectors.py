@@ -25,26 +25,12 @@ from ..calibration import CalibratedPair, Calibration
 from ..hookspecs import RigContext
 from ..host import Registry
 from ..locate import detect_views
-from ..procedure import visit
 from .context import EvalContext, Section, Table
+from .methods import Method, budget_grid, measure_accuracy, method_config
 
 TITLE = "Detectors side by side: repeatability, bias and the Cramér–Rao bound"
 VIEWS = ("real", "mirror")
 MIN_FRAMES = 3  # fewer located frames give no usable scatter
-
-
-def park_frames(ctx: EvalContext, rig, n: int):
-    """``n`` frames of the droplet with the stage parked where monitoring parks it."""
-    c = ctx.config.core
-    visit(rig, c.monitor.stage_um or c.calibration.centre_um, c.calibration.approach_um,
-          c.calibration.settle_timeout_s)
-    rig.strobe.set_timing(c.calibration.delay_us, c.monitor.pulse_width_us)
-    frames = []
-    for i in range(n):
-        getattr(rig.strobe, c.monitor.trigger)()
-        frames.append(rig.camera.grab(c.monitor.grab_timeout_s))
-        ctx.progress("detectors: frames", i + 1, n)
-    return frames
 
 
 def installed_detectors(registry: Registry, context: RigContext) -> dict:
@@ -89,7 +75,7 @@ def run(ctx: EvalContext) -> Section:
     # Same optics as the calibration's rig, the droplet at rest: frames differ by noise alone.
     rig = ctx.rig(ctx.at_rest()) if ctx.dataset is None else ctx.rig()
     try:
-        frames = park_frames(ctx, rig, n)
+        frames = ctx.park_frames(rig, n)
         truth = [f.truth for f in frames] if all(f.truth for f in frames) else None
         crlb = None
         if truth and hasattr(rig.camera, "position_crlb"):
@@ -102,7 +88,31 @@ def run(ctx: EvalContext) -> Section:
         rig.close()
     true_uv = (np.array([[t["centres_px"][v] for v in VIEWS] for t in truth])
                if truth else None)
-    return build_section(results, cal, true_uv_px=true_uv, crlb=crlb)
+    section = build_section(results, cal, true_uv_px=true_uv, crlb=crlb)
+    accuracy_side_by_side(ctx, section, list(results))
+    return section
+
+
+def accuracy_side_by_side(ctx: EvalContext, section: Section, names: list[str]) -> None:
+    """Each detector's accuracy on the same grid: the rig calibrated and measured with it (the
+    config's calibration model), against the droplets' true positions; the simulator's seeded
+    rig shows every detector the same droplets and noise."""
+    points = budget_grid(ctx)
+    rows, figures = [], {}
+    for name in names:
+        method = Method(name, name, name, {})
+        acc = measure_accuracy(ctx, method_config(ctx, method), points, floor=False)
+        stats = acc.stats("droplet")
+        if stats is None:
+            return  # no truth: the accuracy section has the detector's error against the stage
+        figures[name] = stats
+        rows.append([name, stats["mean_3d_um"], stats["max_3d_um"],
+                     *(stats[f"{a}_std_um"] for a in "xyz")])
+    section.figures["accuracy_vs_droplet"] = figures
+    section.tables.append(Table(
+        f"Accuracy of each detector on the same {len(points)} grid points, calibrated with it "
+        "(3-D error against the droplets' true positions, µm)",
+        ["detector", "mean 3-D", "max 3-D", "σX", "σY", "σZ"], rows))
 
 
 def build_section(results: Mapping[str, DetectorRun], cal: Calibration, *,

@@ -15,9 +15,8 @@ import numpy as np
 from ..config import Config, parse_config
 from ..procedure import calibrate_rig
 from ..locate import detect_views
-from .accuracy import GridResult, error_stats, measure_grid, oracle_floor
+from .accuracy import GridResult, error_stats, grid_um, measure_grid, oracle_floor
 from .context import EvalContext, deep_merge
-from .detectors import park_frames
 
 VIEWS = ("real", "mirror")
 
@@ -35,6 +34,15 @@ PAPER = Method("paper", "the paper's method: thresholded centroid, two DLTs, Eq.
 DROPWATCH = Method("dropwatch", "dropwatch: maximum-likelihood disk fit, mirror-constrained "
                    "calibration with a radial lens term, views weighted by their precision",
                    "fit", {"model": "mirror", "radial_terms": 1, "weight_views": True})
+
+
+def budget_grid(ctx: EvalContext) -> np.ndarray:
+    """5×5×5 points across the calibrated cube (quick: 3×3×3), for comparisons that calibrate
+    and measure many times: their differences are between runs on the same droplets, so fewer
+    points than the paper's 1000 suffice."""
+    c = ctx.config.core.calibration
+    n = ctx.n(5, 3)
+    return grid_um(c.centre_um, n, c.cube_um / n, end_um=c.cube_um / 2.0)
 
 
 def method_config(ctx: EvalContext, method: Method, changes: dict | None = None) -> Config:
@@ -85,7 +93,7 @@ def measure_repeatability(ctx: EvalContext, config: Config, n_frames: int) -> di
     rig = ctx.rig(config)
     try:
         cal = calibrate_rig(rig, config)
-        frames = park_frames(ctx, rig, n_frames)
+        frames = ctx.park_frames(rig, n_frames)
         if not all(f.truth and "centres_px" in f.truth for f in frames):
             return None
         uv = np.full((len(frames), 2, 2), np.nan)

@@ -1,12 +1,17 @@
 """The detectors section: every installed detector on the same frames, against the bound."""
 
 import numpy as np
+import pytest
 
 from dropwatch.evaluation import detectors
 
 
-def test_every_detector_is_measured_on_the_same_frames_against_the_bound(sim_ctx):
-    section = detectors.run(sim_ctx)
+@pytest.fixture(scope="module")
+def section(sim_ctx):
+    return detectors.run(sim_ctx)
+
+
+def test_every_detector_is_measured_on_the_same_frames_against_the_bound(sim_ctx, section):
     fig = section.figures
     assert set(fig["detectors"]) == set(sim_ctx.registry.names("detector"))
     crlb = np.array(fig["crlb_sigma_um"])
@@ -23,8 +28,19 @@ def test_every_detector_is_measured_on_the_same_frames_against_the_bound(sim_ctx
     assert section.plots["repeatability"].axes
 
 
-def test_weighting_the_views_by_their_precision_brings_z_toward_the_bound(sim_ctx):
-    paper = detectors.run(sim_ctx).figures["detectors"]["paper"]
+def test_each_detector_is_calibrated_and_measured_on_the_same_grid(sim_ctx, section):
+    acc = section.figures["accuracy_vs_droplet"]
+    assert set(acc) == set(sim_ctx.registry.names("detector"))
+    mean = {name: s["mean_3d_um"] for name, s in acc.items()}
+    # The model fit is the most accurate, the pixel-snapping Hough circle by far the least.
+    assert mean["fit"] == min(mean.values()) and mean["fit"] < mean["paper"]
+    assert mean["hough"] > 5 * mean["paper"]
+    table = section.tables[-1]
+    assert [r[0] for r in table.rows] == list(acc) and "same" in table.title
+
+
+def test_weighting_the_views_by_their_precision_brings_z_toward_the_bound(section):
+    paper = section.figures["detectors"]["paper"]
     weighted = paper["weighted_triangulation"]
     direct, mirror = weighted["view_sigma_px"]
     assert mirror > direct  # the blurred mirror view is the noisier one
