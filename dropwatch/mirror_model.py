@@ -351,9 +351,7 @@ def fit_mirror_model(world_um, uv_real_px, uv_mirror_px, *, P0=None, Q0=None,
     world_um = np.asarray(world_um, dtype=float)
     uv_real_px = np.asarray(uv_real_px, dtype=float)
     uv_mirror_px = np.asarray(uv_mirror_px, dtype=float)
-    n_radial = int(radial)
-    if n_radial not in (0, 1, 2):
-        raise ValueError(f"radial must be 0, 1 or 2 (or a bool), got {radial!r}")
+    n_radial = refine.radial_terms(radial)
     n_params = 14 + n_radial
     sigma = np.ones(2) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
     if sigma.shape != (2,) or not np.all(np.isfinite(sigma) & (sigma > 0)):

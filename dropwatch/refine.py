@@ -112,6 +112,14 @@ def _undistort_ratio(rd: float, k1: float, k2: float, iterations: int, tol: floa
     return r / rd
 
 
+def radial_terms(radial: bool | int) -> int:
+    """How many radial coefficients ``radial`` asks for: False/0, True/1 or 2."""
+    n = int(radial)
+    if n not in (0, 1, 2):
+        raise ValueError(f"radial must be False, True, 0, 1 or 2, got {radial!r}")
+    return n
+
+
 def refine_projection(P0, world_um, image_px, *, radial: bool | int = False,
                       centre_px=None, scale_px: float = DISTORTION_SCALE_PX,
                       ) -> tuple[np.ndarray, np.ndarray, RefineReport]:
@@ -130,9 +138,7 @@ def refine_projection(P0, world_um, image_px, *, radial: bool | int = False,
     world_um = np.asarray(world_um, dtype=float)
     image_px = np.asarray(image_px, dtype=float)
     P0 = np.asarray(P0, dtype=float)
-    n_radial = int(radial)
-    if n_radial not in (0, 1, 2):
-        raise ValueError(f"radial must be False, True, 1 or 2, got {radial!r}")
+    n_radial = radial_terms(radial)
     centre = principal_point_px(P0) if centre_px is None else tuple(float(v) for v in centre_px)
 
     T = geometry.hartley_normalisation(image_px)

@@ -115,7 +115,7 @@ def test_faults_become_events_and_the_loop_goes_on(tmp_path):
     # grab 3 times out, the detector crashes on frame 6; the first alarm target always fails.
     monitor, recorder, alarm = make_monitor(tmp_path, failures={3}, broken={6},
                                             box={"x": (-0.5, 0.5)})
-    stats = monitor.run(4)
+    monitor.run(4)
     monitor.dispatcher.close()
     monitor.flush()
     recorder.close()

@@ -12,21 +12,11 @@ import numpy as np
 import pytest
 import yaml
 
+from cli_helpers import read_csv, run
 from dropwatch.calibration import load_calibration
 from dropwatch.cli import main
 
 EXIT_INPUT = 2
-
-
-def run(capsys, *argv) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def read_csv(path) -> list[dict[str, str]]:
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 def derive(src, dst, *, keep=lambda row: True, edit=lambda row: row, views=None, spec=None):

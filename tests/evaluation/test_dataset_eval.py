@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
+from cli_helpers import read_csv, run
 from dropwatch.calibration import load_calibration, save_calibration
 from dropwatch.cli import main
 from dropwatch.config import load_config
@@ -32,17 +33,6 @@ EXIT_INPUT = 2
 MEASURED = ("resolution", "accuracy", "detectors", "timing", "calibration")
 NOT_FROM_A_DATASET = {"velocity": "drive voltage", "gauge_rr": "calibrations",
                       "mirror": "mirror angles", "illumination": "ambient light"}
-
-
-def run(capsys, *argv) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def read_csv(path) -> list[dict[str, str]]:
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 def report(out) -> dict:

@@ -4,7 +4,8 @@ import copy
 
 import pytest
 
-from dropwatch.config import ConfigError, parse_config
+from cli_helpers import config_error
+from dropwatch.config import parse_config
 from dropwatch_plugins.gcode.settings import GcodeAlarmSettings, GcodeStageSettings
 
 BASE = {
@@ -26,11 +27,7 @@ def config_with(**alarm):
 
 
 def error_of(registry, data) -> str:
-    with pytest.raises(ConfigError) as info:
-        parse_config(data, registry, "rig.yaml")
-    text = str(info.value)
-    assert "\n" not in text
-    return text
+    return config_error(registry, data)
 
 
 def test_a_valid_config_gets_the_documented_defaults(registry):

@@ -9,8 +9,9 @@ import math
 import numpy as np
 import pytest
 
+from cli_helpers import config_error
 from dropwatch import refine
-from dropwatch.config import ConfigError, parse_config
+from dropwatch.config import parse_config
 from dropwatch.types import Polarity
 from dropwatch_plugins.sim import crlb
 from dropwatch_plugins.sim.optics import (VIEWS, RadialDistortion, k1_for_corner_shift,
@@ -189,11 +190,7 @@ CONFIG = {
 def _config_error(registry, value) -> str:
     data = copy.deepcopy(CONFIG)
     data["camera"]["distortion_corner_px"] = value
-    with pytest.raises(ConfigError) as info:
-        parse_config(data, registry, "rig.yaml")
-    text = str(info.value)
-    assert "\n" not in text
-    return text
+    return config_error(registry, data)
 
 
 def test_the_setting_is_read_from_the_config(registry):
