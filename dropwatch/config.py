@@ -111,6 +111,11 @@ class MonitorSection(_Section):
         None, description="Where the stage parks while monitoring (None: the calibration "
                           "cube's centre).")
     grab_timeout_s: float = Field(2.0, gt=0, description="Longest wait for one frame.")
+    tracking_window_px: int = Field(
+        96, ge=0, description="Tracking mode: look for each delay's droplet in a square of this "
+                              "many pixels around the last one at that delay, and in the whole "
+                              "views only when it misses; 0: always the whole views. Wide "
+                              "enough to hold the satellites trailing a droplet, which count.")
     tolerance: ToleranceSection = Field(default_factory=ToleranceSection)
 
     @field_validator("delays_us")

@@ -24,6 +24,7 @@ from .delivery import Dispatcher
 from .locate import detect_views, locate
 from .rig import Rig
 from .tolerance import cycle_events
+from .tracking import Search, Tracker
 from .types import (CycleRecord, DetectStatus, Droplet, DropletStatus, Event, EventKind, Frame,
                     Velocity, ViewResult)
 
@@ -69,6 +70,7 @@ class Monitor:
         self.dispatcher = dispatcher
         self._carry: list[Event] = []  # events raised by delivery itself, recorded next cycle
         self.pair = calibration.pair()
+        self.tracker = Tracker(monitor.tracking_window_px) if monitor.tracking_window_px else None
         self.monitor = monitor
         self.recorder = recorder
         self.clock = clock
@@ -93,6 +95,23 @@ class Monitor:
             frame = dataclasses.replace(frame, delay_us=delay_us)
         return frame, None
 
+    def _detect(self, frame: Frame, delay_us: float) -> tuple[list[ViewResult], Search]:
+        """The frame's view results: in the tracking windows when there is a track, in the whole
+        views when there is none or a window missed."""
+        rig = self.rig
+        windows = self.tracker.windows(delay_us, rig.views) if self.tracker else None
+        search = Search.FULL
+        if windows is not None:
+            results = detect_views(rig.detector, frame.image, windows, rig.polarity)
+            if all(r.ok for r in results):
+                self.tracker.update(delay_us, results)
+                return results, Search.WINDOW
+            search = Search.MISSED
+        results = detect_views(rig.detector, frame.image, rig.views, rig.polarity)
+        if self.tracker:
+            self.tracker.update(delay_us, results)
+        return results, search
+
     def _no_frame(self, cycle: int, delay_us: float) -> Droplet:
         views = tuple(ViewResult(v.name, DetectStatus.ERROR, message="no frame")
                       for v in self.rig.views)
@@ -114,10 +133,11 @@ class Monitor:
                 faults += [fault] if fault else []
                 droplets.append(self._no_frame(cycle, delay_us))
                 continue
-            results = detect_views(self.rig.detector, frame.image, self.rig.views,
-                                   self.rig.polarity)
+            results, search = self._detect(frame, delay_us)
             tc = self.clock()
-            droplets.append(locate(results, self.pair, cycle=cycle, frame=frame))
+            droplet = locate(results, self.pair, cycle=cycle, frame=frame)
+            droplets.append(droplet if search is Search.FULL else
+                            dataclasses.replace(droplet, search=search.value))
             timing["detect_s"] += tc - tb
             timing["locate_s"] += self.clock() - tc
         velocity = self._velocity(droplets)
@@ -140,7 +160,13 @@ class Monitor:
         extra = self._carry + self.dispatcher.notices()
         if extra:
             record = dataclasses.replace(record, events=record.events + tuple(extra))
-        self.recorder.write(record)  # recorded before delivery: nothing is lost
+        # Recorded before delivery: an alarm target is only ever told what the record holds.
+        # The recorder commits in batches on its own thread; a cycle with events (rare) waits
+        # for its commit, which takes every cycle queued before it along, in order. Cheaper
+        # than committing events apart, and the record never holds an event without its cycle.
+        self.recorder.record(record)
+        if record.events:
+            self.recorder.flush()
         self._carry = self.dispatcher.submit(list(record.events))  # overflow, if any
         self.dispatcher.observe(record)
         return record
@@ -161,11 +187,13 @@ class Monitor:
         return self.stats
 
     def flush(self) -> None:
-        """Record the delivery events raised after the last cycle (overflow, lost links)."""
+        """Record the delivery events raised after the last cycle (overflow, lost links), and
+        commit everything recorded so far."""
         extra = self._carry + self.dispatcher.notices()
         self._carry = []
         if extra:
-            self.recorder.write_events(extra)
+            self.recorder.write_events(extra)  # committed when it returns
             self.stats.events.update(e.kind.value for e in extra)
             self.dispatcher.submit(extra)
+        self.recorder.flush()  # whoever reads the record now sees every cycle so far
 

@@ -86,17 +86,18 @@ def undistort_px(uv, k, centre, scale_px: float = DISTORTION_SCALE_PX,
     if d.shape == (2,):  # one droplet, the live loop's case: scalar maths is 10× quicker
         return c + d * _undistort_ratio(math.hypot(d[0], d[1]) / scale_px, k1, k2,
                                         iterations, tol)
-    rd = np.sqrt(np.sum(d * d, axis=-1, keepdims=True)) / scale_px
+    du, dv = d[..., 0], d[..., 1]  # contiguous-enough vectors: no reductions over a 2-axis
+    rd = np.hypot(du, dv) / scale_px
     r = rd.copy()
     for _ in range(iterations):
         r2 = r * r
         f = r * (1 + k1 * r2 + k2 * r2 * r2) - rd
-        r = r - f / (1 + 3 * k1 * r2 + 5 * k2 * r2 * r2)
+        r -= f / (1 + 3 * k1 * r2 + 5 * k2 * r2 * r2)
         if not np.any(np.abs(f) > tol):  # NaN inputs do not hold the loop up
             break
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(rd > 0, r / rd, 1.0)
-    return c + d * ratio
+    return np.stack([c[0] + du * ratio, c[1] + dv * ratio], axis=-1)
 
 
 def _undistort_ratio(rd: float, k1: float, k2: float, iterations: int, tol: float) -> float:

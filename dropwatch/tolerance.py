@@ -1,11 +1,37 @@
-"""Tolerance checks: from one cycle's droplets and velocity to the events to raise. Pure."""
+"""Tolerance checks: from one cycle's droplets and velocity to the events to raise, and the same
+checks for a batch of positions and speeds at once (multi-nozzle heads, offline datasets). Pure."""
 
 from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
+
 from .config import ToleranceSection
 from .types import Droplet, DropletStatus, Event, EventKind, Velocity
+
+
+AXES = ("x", "y", "z")
+
+
+def outside_box(positions_um, tolerance: ToleranceSection) -> np.ndarray:
+    """For positions …×3 (µm): True where a checked axis is outside its [min, max]. A NaN
+    position (not located) is not outside: it raises its own event."""
+    p = np.asarray(positions_um, dtype=float)
+    out = np.zeros(p.shape[:-1], dtype=bool)
+    for axis, (lo, hi) in tolerance.box_um.items():
+        v = p[..., AXES.index(axis)]
+        out |= (v < lo) | (v > hi)
+    return out
+
+
+def speed_outside(speeds_m_s, tolerance: ToleranceSection) -> np.ndarray:
+    """True where a speed (m/s) is outside the allowed band (never, without one); NaN is not."""
+    s = np.asarray(speeds_m_s, dtype=float)
+    if tolerance.speed_m_s is None:
+        return np.zeros(s.shape, dtype=bool)
+    lo, hi = tolerance.speed_m_s
+    return (s < lo) | (s > hi)
 
 
 def droplet_events(droplet: Droplet, tolerance: ToleranceSection, *, check_box: bool) -> list[Event]:

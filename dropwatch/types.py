@@ -112,6 +112,7 @@ class Droplet:
     z_um: float = float("nan")
     residual_px: float = float("nan")  # RMS reprojection residual of the triangulated point
     views: tuple[ViewResult, ...] = ()
+    search: str = "full"  # where it was looked for: dropwatch.tracking.Search's values
 
     @property
     def position_um(self) -> np.ndarray:

@@ -156,3 +156,22 @@ def test_end_of_a_recorded_stream_ends_the_run_without_a_fault(tmp_path):
     assert not [e for e in alarm.events if e.kind is EventKind.CAMERA_FAULT]
     db = sqlite3.connect(tmp_path / "run.sqlite")
     assert db.execute("SELECT count(*) FROM droplets").fetchone()[0] == 6
+
+
+def test_batch_tolerance_checks_agree_with_the_per_droplet_events():
+    from dropwatch.config import ToleranceSection
+    from dropwatch.tolerance import droplet_events, outside_box, speed_outside
+    from dropwatch.types import Droplet, DropletStatus
+
+    tol = ToleranceSection(box_um={"x": (-10, 10), "z": (-5, 5)}, speed_m_s=(0.8, 1.2))
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(-15, 15, (1000, 3))
+    pos[3] = np.nan
+    mask = outside_box(pos, tol)
+    single = [bool(droplet_events(Droplet(0, 0, 0.0, 400.0, DropletStatus.OK, *p), tol,
+                                  check_box=True)) for p in pos]
+    # (A located droplet is never NaN; the batch says a NaN row is not outside.)
+    assert mask.tolist()[:3] == single[:3] and mask.tolist()[4:] == single[4:] and not mask[3]
+    assert 0 < mask.sum() < 1000
+    assert speed_outside([0.7, 1.0, 1.3, np.nan], tol).tolist() == [True, False, True, False]
+    assert not speed_outside([5.0], ToleranceSection()).any()

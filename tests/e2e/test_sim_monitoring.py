@@ -84,6 +84,17 @@ def test_satellites_are_counted_and_never_taken_for_the_droplet(tmp_path, calibr
     assert np.abs(np.array([r[2:] for r in rows])).max() < 1.0  # the parked position, not a satellite
 
 
+def test_the_record_says_where_each_droplet_was_searched(tmp_path, calibration):
+    config = faulty_config(tmp_path)
+    record = tmp_path / "t.sqlite"
+    assert main(["run", config, "--cycles", "4", "--calibration", calibration,
+                 "--record", str(record)]) == 0
+    rows = sqlite3.connect(record).execute(
+        "SELECT cycle, search FROM droplets ORDER BY rowid").fetchall()
+    # Each delay's first droplet is searched for in the whole views, then in its window.
+    assert [s for _, s in rows] == ["full", "full"] + ["window"] * 6
+
+
 def test_plugins_command_documents_settings_with_defaults(capsys):
     assert main(["plugins", "--settings"]) == 0
     out = capsys.readouterr().out

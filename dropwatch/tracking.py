@@ -1,0 +1,63 @@
+"""Tracking mode: look for each strobe delay's droplet in a small window around where the last
+droplet at that delay was seen, instead of in the whole view.
+
+A droplet at a fixed delay lands within a fraction of a pixel of the last one (its jitter is
+≪ 1 px), so a window a few droplet diameters wide holds it; the detector is the same one, given
+the windows as its views. When a window misses (the droplet moved, or is cut by the window's
+edge), the loop searches the full views again and says so in the record. Pure apart from the
+tracker's memory of the last centroids.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import Mapping, Sequence
+
+from .types import ViewRect, ViewResult
+
+
+class Search(str, enum.Enum):
+    """Where a droplet was looked for: what the record's ``search`` column says."""
+
+    FULL = "full"  # the whole views: no track yet (first frame, tracking off)
+    WINDOW = "window"  # the tracking windows, and the droplet was found in both
+    MISSED = "full_after_miss"  # a window missed; the whole views were searched again
+
+
+def window_views(centres_px: Mapping[str, tuple[float, float]], views: Sequence[ViewRect],
+                 size_px: int) -> tuple[ViewRect, ...]:
+    """A ``size_px`` square per view, centred on that view's last centroid and kept inside the
+    view (a view smaller than the window is used whole); views without a centroid are used
+    whole."""
+    out = []
+    for v in views:
+        c = centres_px.get(v.name)
+        if c is None:
+            out.append(v)
+            continue
+        w, h = min(size_px, v.w_px), min(size_px, v.h_px)
+        x = min(max(int(round(c[0])) - w // 2, v.x_px), v.x_px + v.w_px - w)
+        y = min(max(int(round(c[1])) - h // 2, v.y_px), v.y_px + v.h_px - h)
+        out.append(ViewRect(v.name, x, y, w, h))
+    return tuple(out)
+
+
+class Tracker:
+    """The last centroids per strobe delay, and the windows they give for the next frame."""
+
+    def __init__(self, window_px: int) -> None:
+        self.window_px = int(window_px)
+        self._last: dict[float, dict[str, tuple[float, float]]] = {}
+
+    def windows(self, delay_us: float, views: Sequence[ViewRect]) -> tuple[ViewRect, ...] | None:
+        """Windows for the next frame at ``delay_us``, or None when there is no track."""
+        last = self._last.get(delay_us)
+        return None if last is None else window_views(last, views, self.window_px)
+
+    def update(self, delay_us: float, results: Sequence[ViewResult]) -> None:
+        """Keep the centroids of a frame found in every view; any other frame ends the track
+        (the next one at this delay searches the full views)."""
+        if results and all(r.ok for r in results):
+            self._last[delay_us] = {r.view: (r.u_px, r.v_px) for r in results}
+        else:
+            self._last.pop(delay_us, None)
