@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import itertools
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -77,6 +78,19 @@ class CalibratedPair:
                  view_sigma_px: tuple[float, float] | None = None) -> None:
         self.lens = dict(lens or {})
         self.stereo = geometry.StereoPair(P, Q, view_sigma_px or (1.0, 1.0))
+        # Per view (k1, k2, centre u, centre v, scale) as floats, for one droplet at a time.
+        self._lens_floats = {view: (float(lens.k[0]), float(lens.k[1]), float(lens.centre_px[0]),
+                                    float(lens.centre_px[1]), float(lens.scale_px))
+                             for view, lens in self.lens.items()}
+
+    def _ideal_one(self, view: str, u_px: float, v_px: float) -> tuple[float, float]:
+        lens = self._lens_floats.get(view)
+        if lens is None or (lens[0] == 0.0 and lens[1] == 0.0):
+            return u_px, v_px
+        k1, k2, cu, cv, scale = lens
+        du, dv = u_px - cu, v_px - cv
+        ratio = refine.undistort_ratio(math.hypot(du, dv) / scale, k1, k2)
+        return cu + du * ratio, cv + dv * ratio
 
     def ideal_px(self, view: str, uv_px) -> np.ndarray:
         lens = self.lens.get(view)
@@ -86,6 +100,11 @@ class CalibratedPair:
     def triangulate(self, uv_real_px, uv_mirror_px) -> tuple[np.ndarray, np.ndarray]:
         """Stage positions (…×3, µm) and the RMS reprojection residual (px, undistorted) as
         :func:`dropwatch.geometry.triangulate` gives them."""
+        if np.shape(uv_real_px) == (2,) and np.shape(uv_mirror_px) == (2,):  # one droplet
+            ua = self._ideal_one("real", float(uv_real_px[0]), float(uv_real_px[1]))
+            ub = self._ideal_one("mirror", float(uv_mirror_px[0]), float(uv_mirror_px[1]))
+            X, residual = self.stereo.triangulate_one(*ua, *ub)
+            return np.array(X), np.float64(residual)
         return self.stereo.triangulate(self.ideal_px("real", uv_real_px),
                                        self.ideal_px("mirror", uv_mirror_px))
 

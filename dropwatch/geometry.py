@@ -153,16 +153,22 @@ class StereoPair:
         ua = np.asarray(uv_real_px, dtype=float)
         ub = np.asarray(uv_mirror_px, dtype=float)
         if ua.shape == (2,) and ub.shape == (2,):
-            # One droplet, the live loop's case: the same arithmetic on Python floats, which is
-            # several times quicker than numpy on arrays of four.
-            X, residual = _solve(self._T, self._R, self._PQ,
-                                 (float(ua[0]), float(ua[1]), float(ub[0]), float(ub[1])))
+            X, residual = self.triangulate_one(float(ua[0]), float(ua[1]), float(ub[0]),
+                                               float(ub[1]))
             return np.array(X), np.float64(residual)
         w = np.concatenate(np.broadcast_arrays(ua, ub), axis=-1)  # …×4
         shape = w.shape[:-1]
         cols = w.reshape(-1, 4).T  # 4×N: each coordinate one contiguous vector
         X, residual = _solve(self._T, self._R, self._PQ, tuple(cols))
         return np.stack(X, axis=-1).reshape(*shape, 3), np.asarray(residual).reshape(shape)
+
+
+    def triangulate_one(self, u_real_px: float, v_real_px: float, u_mirror_px: float,
+                        v_mirror_px: float) -> tuple[tuple[float, float, float], float]:
+        """One droplet, the live loop's case: the same arithmetic on Python floats, several
+        times quicker than numpy on arrays of four. Returns (x, y, z) µm and the residual px."""
+        return _solve(self._T, self._R, self._PQ, (u_real_px, v_real_px, u_mirror_px,
+                                                   v_mirror_px))
 
 
 def _solve(T, R, PQ, w):

@@ -84,8 +84,8 @@ def undistort_px(uv, k, centre, scale_px: float = DISTORTION_SCALE_PX,
     if k1 == 0.0 and k2 == 0.0:
         return c + d
     if d.shape == (2,):  # one droplet, the live loop's case: scalar maths is 10× quicker
-        return c + d * _undistort_ratio(math.hypot(d[0], d[1]) / scale_px, k1, k2,
-                                        iterations, tol)
+        return c + d * undistort_ratio(math.hypot(d[0], d[1]) / scale_px, k1, k2,
+                                       iterations, tol)
     du, dv = d[..., 0], d[..., 1]  # contiguous-enough vectors: no reductions over a 2-axis
     rd = np.hypot(du, dv) / scale_px
     r = rd.copy()
@@ -100,7 +100,10 @@ def undistort_px(uv, k, centre, scale_px: float = DISTORTION_SCALE_PX,
     return np.stack([c[0] + du * ratio, c[1] + dv * ratio], axis=-1)
 
 
-def _undistort_ratio(rd: float, k1: float, k2: float, iterations: int, tol: float) -> float:
+def undistort_ratio(rd: float, k1: float, k2: float, iterations: int = 20,
+                    tol: float = 1e-13) -> float:
+    """Ideal over observed radius for one point at observed radius ``rd`` (in units of the
+    scale): the scalar core of :func:`undistort_px`."""
     if not rd > 0:
         return 1.0 if rd == 0 else math.nan
     r = rd

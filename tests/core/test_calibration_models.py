@@ -100,3 +100,18 @@ def test_an_unknown_model_is_a_calibration_error():
     with pytest.raises(CalibrationError, match="unknown calibration model 'bundle'; valid "
                                                "choices: dlt, refined, mirror"):
         fit_calibration(world, uv_a, uv_b, model="bundle")
+
+
+def test_one_droplet_at_a_time_gives_what_the_batch_gives():
+    world = cube_points_um((0, 0, 0), 400)
+    uv_a, uv_b = observe(world)
+    cal = fit_calibration(world, uv_a, uv_b, model="refined", radial_terms=2,
+                          distortion_centre_px=CENTRE_PX,
+                          view_sigma_px={"real": 0.003, "mirror": 0.009})
+    pair = cal.pair()
+    X, res = pair.triangulate(uv_a, uv_b)
+    for i in range(len(world)):
+        Xi, ri = pair.triangulate(tuple(uv_a[i]), uv_b[i])
+        assert np.allclose(Xi, X[i], rtol=0, atol=1e-9) and ri == pytest.approx(res[i], abs=1e-9)
+    nan, r = pair.triangulate((np.nan, 1.0), uv_b[0])
+    assert np.isnan(nan).all() and np.isnan(r)
