@@ -1,4 +1,5 @@
-"""A run killed mid-flight loses nothing it had measured; Ctrl-C ends it with a summary."""
+"""A run killed mid-flight keeps every cycle it committed, whole and in order (it can lose only
+the last uncommitted batch, ≤ the recorder's max_delay_s); Ctrl-C ends it with a summary."""
 
 import re
 import signal
