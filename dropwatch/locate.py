@@ -36,13 +36,14 @@ def droplet_status(results: Sequence[ViewResult]) -> DropletStatus:
     return DropletStatus.UNDETECTED
 
 
-def locate(results: Sequence[ViewResult], pair, *, cycle: int,
-           frame: Frame) -> Droplet:
+def locate(results: Sequence[ViewResult], pair, *, cycle: int, frame: Frame,
+           search: str = "full") -> Droplet:
     """Triangulate the droplet of one frame from its two view results (``real``, ``mirror``)
-    through the calibration's pair (:meth:`dropwatch.calibration.Calibration.pair`)."""
+    through the calibration's pair (:meth:`dropwatch.calibration.Calibration.pair`);
+    ``search`` says where it was looked for (:class:`dropwatch.tracking.Search`)."""
     status = droplet_status(results)
     base = dict(cycle=cycle, frame_index=frame.index, t_s=frame.t_s, delay_us=frame.delay_us,
-                views=tuple(results))
+                views=tuple(results), search=search)
     if status is not DropletStatus.OK:
         return Droplet(status=status, **base)
     by_view = {r.view: r for r in results}

@@ -135,9 +135,8 @@ class Monitor:
                 continue
             results, search = self._detect(frame, delay_us)
             tc = self.clock()
-            droplet = locate(results, self.pair, cycle=cycle, frame=frame)
-            droplets.append(droplet if search is Search.FULL else
-                            dataclasses.replace(droplet, search=search.value))
+            droplets.append(locate(results, self.pair, cycle=cycle, frame=frame,
+                                   search=search.value))
             timing["detect_s"] += tc - tb
             timing["locate_s"] += self.clock() - tc
         velocity = self._velocity(droplets)

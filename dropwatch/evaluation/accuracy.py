@@ -55,26 +55,28 @@ class GridResult:
     @property
     def truth_error_um(self) -> np.ndarray | None:
         """Measured minus true stage position, its constant (mean) offset removed."""
-        if self.true_stage_um is None:
-            return None
-        err = self.measured_um - self.true_stage_um
-        return err - err.mean(axis=0)
+        return _offset_removed(self.measured_um, self.true_stage_um)
 
     @property
     def droplet_error_um(self) -> np.ndarray | None:
         """Measured minus the droplet's true position, their constant (mean) offset removed:
         calibration maps stage positions, and the droplet is a constant flight away from the
         nozzle; jitter of the droplet about it is real motion the measurement must see."""
-        if self.true_droplet_um is None:
-            return None
-        err = self.measured_um - self.true_droplet_um
-        return err - err.mean(axis=0)
+        return _offset_removed(self.measured_um, self.true_droplet_um)
 
     @property
     def truth_offset_um(self) -> np.ndarray | None:
         if self.true_stage_um is None:
             return None
         return (self.measured_um - self.true_stage_um).mean(axis=0)
+
+
+def _offset_removed(measured_um: np.ndarray, truth_um: np.ndarray | None) -> np.ndarray | None:
+    """Measured minus ``truth_um`` with the constant (mean) offset removed; None without truth."""
+    if truth_um is None:
+        return None
+    err = measured_um - truth_um
+    return err - err.mean(axis=0)
 
 
 def measure_grid(ctx: EvalContext, points_um: np.ndarray, config: Config | None = None,

@@ -44,10 +44,6 @@ def refit(cal: Calibration, model: str, radial: int, subset: np.ndarray | None =
                            distortion_centre_px=centre_px)
 
 
-def frame_centre(ctx: EvalContext) -> tuple[float, float]:
-    return frame_centre_px(ctx.config.core.scene.view_rects())
-
-
 def run(ctx: EvalContext) -> Section:
     section = Section("models", TITLE)
     cal = ctx.calibration()
@@ -61,7 +57,7 @@ def run(ctx: EvalContext) -> Section:
     few = few_points(cal.world_um)
     if len(few):
         subsets["few"] = few
-    centre = frame_centre(ctx)
+    centre = frame_centre_px(ctx.config.core.scene.view_rects())
     figures: dict = {"grid_points": len(res.measured_um), "against": "droplet truth" if truth
                      else "stage", "calibration_points": {"all": len(cal.world_um),
                                                           "few": int(len(few))},
