@@ -13,8 +13,12 @@ Entries (each one call per frame, timed alone):
 - ``tracking_detect``: ``fast`` on two ``WINDOW_PX`` windows around the previous centroids of the
   frame's strobe delay (a frame whose windows lose the droplet is detected cold, within the
   same timed call, and counted);
+- ``tracking_uncached``: ``tracking`` on frames not in the core's L2 cache (fresh from memory,
+  as a zero-copy capture gives them); every other entry gets each frame just captured (read
+  whole, untimed, right before the call: the camera plugins write the frames they return);
 - ``tracking``: ``tracking_detect`` plus the triangulation of its centroids through
-  ``cal.pair()`` — tracking-mode detection and location of one droplet.
+  ``cal.pair().triangulate_one`` — tracking-mode detection and location of one droplet, as
+  the loop runs them.
 
 Until ``fast`` is installed, ``cold`` and ``tracking*`` use ``paper`` and say so in their label.
 Every entry's centroids are checked against the frames' exact centres: a fast but wrong method
@@ -34,10 +38,7 @@ from dropwatch.types import Polarity, ViewRect, ViewResult
 from . import timing
 from .frames import FAST, WINDOW_PX, Bench, fast_or_paper, make_detector
 
-try:  # the core's tracking windows, once it has them
-    from dropwatch.tracking import window_views as _core_window_views
-except ImportError:
-    _core_window_views = None
+from dropwatch.tracking import Tracker as CoreTracker
 
 NAN2 = (math.nan, math.nan)
 
@@ -105,44 +106,27 @@ def hough(image: np.ndarray, views: Sequence[ViewRect]) -> list[tuple[float, flo
 
 # --- tracking windows ----------------------------------------------------------------------------
 
-def window_views(centres_px: dict[str, tuple[float, float]], views: Sequence[ViewRect],
-                 size_px: int) -> tuple[ViewRect, ...]:
-    """``size_px`` squares centred on ``centres_px`` per view, kept inside their view;
-    :func:`dropwatch.tracking.window_views` when the core has it."""
-    if _core_window_views is not None:
-        return _core_window_views(centres_px, views, size_px)
-    out = []
-    for v in views:
-        u, w = centres_px[v.name]
-        x0 = int(round(u - (size_px - 1) / 2))
-        y0 = int(round(w - (size_px - 1) / 2))
-        x0 = min(max(x0, v.x_px), v.x_px + v.w_px - size_px)
-        y0 = min(max(y0, v.y_px), v.y_px + v.h_px - size_px)
-        out.append(ViewRect(v.name, x0, y0, size_px, size_px))
-    return tuple(out)
-
-
 class Tracker:
-    """Detect in windows around the previous centroids of the same strobe delay; re-acquire on
-    the full views when a window loses the droplet."""
+    """Tracking mode as the loop runs it (:class:`dropwatch.tracking.Tracker`): detect in
+    windows around the previous centroids of the same strobe delay; re-acquire on the full
+    views when a window loses the droplet."""
 
-    def __init__(self, detector, views, polarity, size_px: int, seed: dict[float, dict]):
-        self.detector, self.views, self.polarity, self.size_px = detector, views, polarity, size_px
-        self.last = dict(seed)  # delay_us -> {view: (u, v)}
+    def __init__(self, detector, views, polarity, size_px: int, seed: dict[float, list]):
+        self.detector, self.views, self.polarity = detector, views, polarity
+        self.track = CoreTracker(size_px)
+        for delay_us, results in seed.items():
+            self.track.update(delay_us, results)
         self.reacquired = 0
 
     def detect(self, frame) -> list[ViewResult]:
-        centres = self.last.get(frame.delay_us)
-        results = None
-        if centres is not None:
-            windows = window_views(centres, self.views, self.size_px)
+        windows = self.track.windows(frame.delay_us, self.views)
+        if windows is not None:
             results = self.detector.detect(frame.image, windows, self.polarity)
-        if results is None or not all(r.ok for r in results):
-            self.reacquired += 1
-            results = self.detector.detect(frame.image, self.views, self.polarity)
-            if not all(r.ok for r in results):
-                return results  # keep the old centres
-        self.last[frame.delay_us] = {r.view: (r.u_px, r.v_px) for r in results}
+            if self.track.update(frame.delay_us, results):
+                return results
+        self.reacquired += 1
+        results = self.detector.detect(frame.image, self.views, self.polarity)
+        self.track.update(frame.delay_us, results)
         return results
 
 
@@ -197,20 +181,20 @@ def run(bench: Bench, rounds: int, warmup_rounds: int = 1, window_px: int = WIND
     for frame in frames:
         results = fast.detect(frame.image, views, polarity)
         if all(r.ok for r in results):
-            seed[frame.delay_us] = {r.view: (r.u_px, r.v_px) for r in results}
-    trackers: dict[str, Tracker] = {}
-
-    def tracker(key: str) -> Tracker:
-        return trackers.setdefault(key, Tracker(fast, views, polarity, window_px, seed))
+            seed[frame.delay_us] = results
+    # one tracker per entry, made before timing (as the loop makes its one per run)
+    trackers = {key: Tracker(fast, views, polarity, window_px, seed)
+                for key in ("detect", "locate", "uncached")}
+    track_detect, track_locate = trackers["detect"], trackers["locate"]
 
     def tracking_detect(i: int):
-        return tracker("detect").detect(frames[i])
+        return track_detect.detect(frames[i])
 
-    def tracking(i: int):
-        results = tracker("locate").detect(frames[i])
+    def locate(tracker: Tracker, i: int):
+        results = tracker.detect(frames[i])
         by_view = {r.view: r for r in results}
         real, mirror = by_view["real"], by_view["mirror"]
-        X, residual = pair.triangulate((real.u_px, real.v_px), (mirror.u_px, mirror.v_px))
+        X = pair.triangulate_one(real.u_px, real.v_px, mirror.u_px, mirror.v_px)
         return results, X
 
     methods: dict[str, Callable[[int], Any]] = {
@@ -220,7 +204,8 @@ def run(bench: Bench, rounds: int, warmup_rounds: int = 1, window_px: int = WIND
         "paper_detector": lambda i: paper.detect(frames[i].image, views, polarity),
         "cold": lambda i: fast.detect(frames[i].image, views, polarity),
         "tracking_detect": tracking_detect,
-        "tracking": tracking,
+        "tracking": lambda i: locate(track_locate, i),
+        "tracking_uncached": lambda i: locate(trackers["uncached"], i),
     }
     labels = {
         "memory_floor": "cv2.sumElems of the frame (one plain read)",
@@ -229,9 +214,20 @@ def run(bench: Bench, rounds: int, warmup_rounds: int = 1, window_px: int = WIND
         "paper_detector": "`paper` plugin, full views",
         "cold": f"`{FAST}` plugin, full views{fallback}",
         "tracking_detect": f"`{FAST}`, two {window_px} px windows{fallback}",
-        "tracking": f"tracking_detect + cal.pair() triangulation{fallback}",
+        "tracking": f"tracking_detect + cal.pair().triangulate_one{fallback}",
+        "tracking_uncached": f"tracking, the frame not in the core's cache{fallback}",
     }
-    times, last = timing.interleaved(methods, len(frames), rounds, warmup_rounds)
+    # Every method gets each frame as the loop does: just captured. The camera plugins write
+    # the frame they return (the sim renders it, OpenCV decodes or converts it, the replay
+    # camera reads it), so it is in the core's cache when detection starts; here each frame is
+    # read whole, untimed, right before each call. ``tracking_uncached`` is not: its pass
+    # starts with no frame in L2 (a frame fresh from memory, as from a zero-copy capture).
+    def captured(i: int) -> None:
+        cv2.sumElems(frames[i].image)
+
+    times, last = timing.interleaved(
+        methods, len(frames), rounds, warmup_rounds, before_method=timing.l2_evictor(),
+        prepare={name: captured for name in methods if name != "tracking_uncached"})
     entries = {}
     for name in methods:
         entry = {"label": labels[name], **timing.summary_us(times[name])}
@@ -239,15 +235,14 @@ def run(bench: Bench, rounds: int, warmup_rounds: int = 1, window_px: int = WIND
             entry.update(check(frames, last[name], names))
         entries[name] = entry
     entries["cold"]["detector"] = entries["tracking"]["detector"] = fast_type
-    entries["tracking_detect"]["detector"] = fast_type
+    entries["tracking_detect"]["detector"] = entries["tracking_uncached"]["detector"] = fast_type
     calls = rounds + warmup_rounds
-    for key, name in (("detect", "tracking_detect"), ("locate", "tracking")):
+    for key, name in (("detect", "tracking_detect"), ("locate", "tracking"),
+                      ("uncached", "tracking_uncached")):
         entries[name]["reacquired"] = trackers[key].reacquired
         entries[name]["reacquired_fraction"] = trackers[key].reacquired / (calls * len(frames))
     frame_bytes = sum(f.image.nbytes for f in frames)
     return {"entries": entries, "frames": len(frames), "rounds": rounds,
             "warmup_rounds": warmup_rounds, "frame_set_mb": frame_bytes / 2**20,
-            "window_px": window_px, "detector_under_test": fast_type,
-            "window_views": ("dropwatch.tracking.window_views" if _core_window_views
-                             else "computed in the benchmark (no dropwatch.tracking yet)")}
+            "window_px": window_px, "detector_under_test": fast_type}
 

@@ -119,6 +119,8 @@ def figures(det: dict, lp: dict, mem: dict) -> dict:
         "loop_droplets_per_s": lp["droplets_per_s"],
         "tracking_vs_paper_detector": ratio(e["tracking"], e["paper_detector"]),
         "tracking_vs_cold": ratio(e["tracking"], e["cold"]),
+        "tracking_uncached_vs_paper": ratio(e["tracking_uncached"], e["paper_plain"]),
+        "tracking_uncached_vs_hough": ratio(e["tracking_uncached"], e["hough"]),
         "tracking_detect_vs_paper": ratio(e["tracking_detect"], e["paper_plain"]),
         "tracking_detect_vs_memory_floor": ratio(e["tracking_detect"], e["memory_floor"]),
         "cold_vs_paper": ratio(e["cold"], e["paper_plain"]),

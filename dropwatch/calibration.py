@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import itertools
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,7 +17,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from . import geometry, refine
+from . import compiled, geometry, refine
 from .validation import load_yaml_mapping
 
 FORMAT_VERSION = 2  # 2 added the model, lens and view weights; version 1 files still load
@@ -69,6 +68,9 @@ class Lens:
                    float(d.get("scale_px", refine.DISTORTION_SCALE_PX)))
 
 
+_triangulate_one = compiled.triangulate_one
+
+
 class CalibratedPair:
     """Everything triangulation needs from a calibration, arranged once per run: each view's
     centroids undistorted (when the model has a lens), then Eq. 10, weighted by the views'
@@ -82,29 +84,29 @@ class CalibratedPair:
         self._lens_floats = {view: (float(lens.k[0]), float(lens.k[1]), float(lens.centre_px[0]),
                                     float(lens.centre_px[1]), float(lens.scale_px))
                              for view, lens in self.lens.items()}
-
-    def _ideal_one(self, view: str, u_px: float, v_px: float) -> tuple[float, float]:
-        lens = self._lens_floats.get(view)
-        if lens is None or (lens[0] == 0.0 and lens[1] == 0.0):
-            return u_px, v_px
-        k1, k2, cu, cv, scale = lens
-        du, dv = u_px - cu, v_px - cv
-        ratio = refine.undistort_ratio(math.hypot(du, dv) / scale, k1, k2)
-        return cu + du * ratio, cv + dv * ratio
+        self._packed = compiled.pack(self.stereo.thirds, self.stereo.rows, P, Q,
+                                     self._lens_floats.get("real"),
+                                     self._lens_floats.get("mirror"))
 
     def ideal_px(self, view: str, uv_px) -> np.ndarray:
         lens = self.lens.get(view)
         uv_px = np.asarray(uv_px, dtype=float)
         return uv_px if lens is None else lens.undistort(uv_px)
 
+    def triangulate_one(self, u_real_px: float, v_real_px: float, u_mirror_px: float,
+                        v_mirror_px: float) -> tuple[float, float, float, float]:
+        """One droplet, the live loop's case, compiled (:mod:`dropwatch.compiled`): (x, y, z)
+        µm and the RMS reprojection residual (px, undistorted)."""
+        return _triangulate_one(self._packed, u_real_px, v_real_px, u_mirror_px, v_mirror_px)
+
     def triangulate(self, uv_real_px, uv_mirror_px) -> tuple[np.ndarray, np.ndarray]:
         """Stage positions (…×3, µm) and the RMS reprojection residual (px, undistorted) as
         :func:`dropwatch.geometry.triangulate` gives them."""
         if np.shape(uv_real_px) == (2,) and np.shape(uv_mirror_px) == (2,):  # one droplet
-            ua = self._ideal_one("real", float(uv_real_px[0]), float(uv_real_px[1]))
-            ub = self._ideal_one("mirror", float(uv_mirror_px[0]), float(uv_mirror_px[1]))
-            X, residual = self.stereo.triangulate_one(*ua, *ub)
-            return np.array(X), np.float64(residual)
+            x, y, z, residual = self.triangulate_one(
+                float(uv_real_px[0]), float(uv_real_px[1]), float(uv_mirror_px[0]),
+                float(uv_mirror_px[1]))
+            return np.array((x, y, z)), np.float64(residual)
         return self.stereo.triangulate(self.ideal_px("real", uv_real_px),
                                        self.ideal_px("mirror", uv_mirror_px))
 

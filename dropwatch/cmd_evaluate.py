@@ -4,6 +4,7 @@ and write the report."""
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -13,10 +14,13 @@ from . import offline
 from .calibration import load_calibration, save_calibration
 from .config import Config, ConfigError, load_config
 from .dataset import load_dataset
+from .cli import EXIT_RUNTIME
 from .evaluation import EvalContext
+from .evaluation import parallel as eval_parallel
 from .evaluation.report import write_report
 from .evaluation.sections import run_section, section_keys
 from .host import Registry, build_registry, make_plugin_manager
+from .parallel import WorkerCrashed, add_jobs_arg, parse_jobs
 from .status import progress_bar
 
 # Written beside the report when the calibration was made from the dataset, so the same
@@ -46,6 +50,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--detector", metavar="TYPE",
                    help="with --dataset: detector type to use instead of the config's (with its "
                         "default settings)")
+    add_jobs_arg(p, "the sections (simulated or recorded rigs only: a rig with devices is "
+                    "measured one section at a time)")
     p.set_defaults(func=evaluate_command)
 
 
@@ -61,33 +67,50 @@ def _keys(text: str | None) -> list[str]:
     return wanted
 
 
-def _run_sections(console: Console, ctx: EvalContext, keys: list[str]) -> list:
+def _run_sections(console: Console, ctx: EvalContext, keys: list[str], jobs: int) -> list:
+    def done(section, seconds: float) -> None:
+        if section.unavailable:
+            console.print(f"{section.title}: not measured: {section.unavailable}")
+        else:
+            console.print(f"{section.title}: {seconds:.1f} s")
+
+    why = eval_parallel.why_serial(ctx, jobs, keys)
+    if not why:
+        return eval_parallel.run_sections(ctx, keys, jobs, done)
+    if jobs > 1 and why != eval_parallel.NOTHING_TO_SHARE:
+        console.print(f"--jobs {jobs}: one section at a time: {why}")
     sections = []
     for key in keys:
         t0 = time.perf_counter()
         section = run_section(key, ctx)
-        if section.unavailable:
-            console.print(f"{section.title}: not measured: {section.unavailable}")
-        else:
-            console.print(f"{section.title}: {time.perf_counter() - t0:.1f} s")
+        done(section, time.perf_counter() - t0)
         sections.append(section)
     return sections
 
 
 def evaluate_command(args: argparse.Namespace) -> int:
+    try:
+        return _evaluate(args)
+    except WorkerCrashed as exc:  # one line, as the CLI's other errors; no report is written
+        print(f"dropwatch: error: {exc}", file=sys.stderr)
+        return EXIT_RUNTIME
+
+
+def _evaluate(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
+    jobs = parse_jobs(args.jobs)
     registry = build_registry(make_plugin_manager())
     config = load_config(args.config, registry)
     keys = _keys(args.sections)
     if args.dataset is not None:
-        return _evaluate_dataset(args, console, registry, config, keys)
+        return _evaluate_dataset(args, console, registry, config, keys, jobs)
     if args.calibration or args.detector:
         raise ConfigError("--calibration and --detector apply to evaluating a --dataset; the "
                           "live evaluation calibrates the rig itself with the config's detector")
     with progress_bar(console, "evaluating") as advance:
         ctx = EvalContext(config, registry, quick=args.quick,
                           progress=lambda label, done, total: advance(done, total))
-        sections = _run_sections(console, ctx, keys)
+        sections = _run_sections(console, ctx, keys, jobs)
     path = write_report(sections, args.out, {"config": config.source, "rig": config.core.rig.name,
                                              "quick": args.quick})
     console.print(f"report: {path}")
@@ -95,7 +118,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
 
 
 def _evaluate_dataset(args: argparse.Namespace, console: Console, registry: Registry,
-                      config: Config, keys: list[str]) -> int:
+                      config: Config, keys: list[str], jobs: int) -> int:
     # Imported here: only this path needs it, and it imports every section module.
     from .evaluation import dataset as dataset_eval
 
@@ -115,7 +138,7 @@ def _evaluate_dataset(args: argparse.Namespace, console: Console, registry: Regi
                           progress=lambda label, done, total: advance(done, total),
                           _calibration=calibration, dataset=source)
         cal = ctx.calibration()  # first: a dataset that cannot calibrate fails before the rest
-        sections = _run_sections(console, ctx, keys)
+        sections = _run_sections(console, ctx, keys, jobs)
     out = Path(args.out)
     meta = {"config": config.source, "rig": cal.rig_name or f"dataset:{dataset.name}",
             "quick": args.quick, "dataset": str(dataset.folder.resolve()),

@@ -6,17 +6,20 @@ from __future__ import annotations
 import argparse
 import math
 import shutil
+import sys
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 from rich.console import Console
 
-from . import offline
+from . import offline, offline_parallel
 from .calibration import load_calibration, save_calibration
+from .cli import EXIT_RUNTIME
 from .config import Config, ConfigError, load_config, load_yaml, parse_config
 from .dataset import MANIFEST, DatasetError, load_dataset
 from .host import Registry, build_registry, make_plugin_manager
+from .parallel import WorkerCrashed, add_jobs_arg, parse_jobs
 from .procedure import calibrate_rig
 from .rig import build_rig
 from .simulate import plan, record
@@ -77,6 +80,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--out", required=True, metavar="DETECTIONS.csv")
     _config_arg(p)
     _detector_arg(p)
+    add_jobs_arg(p, "the frames")
     p.set_defaults(func=detect_command)
 
     p = sub.add_parser("measure", help="locate the droplet in every frame of a dataset",
@@ -88,6 +92,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--out", required=True, metavar="RESULT.csv")
     _config_arg(p)
     _detector_arg(p)
+    add_jobs_arg(p, "the frames")
     p.set_defaults(func=measure_command)
 
 
@@ -202,21 +207,26 @@ def calibrate_command(args: argparse.Namespace) -> int:
 # --- detect, measure -----------------------------------------------------------------------
 
 
-def _dataset_rig(args: argparse.Namespace) -> tuple:
+def _crashed(exc: WorkerCrashed, out: str) -> int:
+    """A dead worker: one line naming the rows lost (the CSV keeps the rows before them)."""
+    print(f"dropwatch: error: {exc}; {out} holds the rows before them", file=sys.stderr)
+    return EXIT_RUNTIME
+
+
+def detect_command(args: argparse.Namespace) -> int:
+    jobs = parse_jobs(args.jobs)
     registry = _registry()
     config: Config = load_config(args.config_opt, registry)
     dataset = load_dataset(args.dataset)
     detector = offline.detector_choice(config, registry, args.detector)
-    return config, dataset, offline.open_replay_rig(dataset, config, registry, detector)
-
-
-def detect_command(args: argparse.Namespace) -> int:
-    config, dataset, rig = _dataset_rig(args)
+    rig = offline.open_replay_rig(dataset, config, registry, detector)
     try:
         with progress_bar(_console(), "detecting") as advance:
             rows = offline.write_table(
                 args.out, offline.detect_columns(dataset),
-                offline.detect_rows(rig, dataset, config.core.monitor.grab_timeout_s, advance))
+                offline_parallel.detect_rows(rig, dataset, config, detector, jobs, advance))
+    except WorkerCrashed as exc:
+        return _crashed(exc, args.out)
     finally:
         rig.close()
     counts = Counter(r["status"] for r in rows)
@@ -226,6 +236,7 @@ def detect_command(args: argparse.Namespace) -> int:
 
 
 def measure_command(args: argparse.Namespace) -> int:
+    jobs = parse_jobs(args.jobs)
     registry = _registry()
     config = load_config(args.config_opt, registry)
     dataset = load_dataset(args.dataset)
@@ -238,8 +249,10 @@ def measure_command(args: argparse.Namespace) -> int:
         with progress_bar(_console(), "measuring") as advance:
             rows = offline.write_table(
                 args.out, offline.measure_columns(dataset),
-                offline.measure_rows(rig, dataset, cal, config.core.monitor.grab_timeout_s,
-                                     advance))
+                offline_parallel.measure_rows(rig, dataset, cal, config, detector, jobs,
+                                              advance))
+    except WorkerCrashed as exc:
+        return _crashed(exc, args.out)
     finally:
         rig.close()
     counts = Counter(r["status"] for r in rows)

@@ -153,9 +153,9 @@ class StereoPair:
         ua = np.asarray(uv_real_px, dtype=float)
         ub = np.asarray(uv_mirror_px, dtype=float)
         if ua.shape == (2,) and ub.shape == (2,):
-            X, residual = self.triangulate_one(float(ua[0]), float(ua[1]), float(ub[0]),
-                                               float(ub[1]))
-            return np.array(X), np.float64(residual)
+            x, y, z, residual = self.triangulate_one(float(ua[0]), float(ua[1]), float(ub[0]),
+                                                     float(ub[1]))
+            return np.array((x, y, z)), np.float64(residual)
         w = np.concatenate(np.broadcast_arrays(ua, ub), axis=-1)  # …×4
         shape = w.shape[:-1]
         cols = w.reshape(-1, 4).T  # 4×N: each coordinate one contiguous vector
@@ -164,11 +164,13 @@ class StereoPair:
 
 
     def triangulate_one(self, u_real_px: float, v_real_px: float, u_mirror_px: float,
-                        v_mirror_px: float) -> tuple[tuple[float, float, float], float]:
-        """One droplet, the live loop's case: the same arithmetic on Python floats, several
-        times quicker than numpy on arrays of four. Returns (x, y, z) µm and the residual px."""
-        return _solve(self._T, self._R, self._PQ, (u_real_px, v_real_px, u_mirror_px,
-                                                   v_mirror_px))
+                        v_mirror_px: float) -> tuple[float, float, float, float]:
+        """One droplet: the same arithmetic on Python floats, several times quicker than numpy
+        on arrays of four (:mod:`dropwatch.compiled` is quicker still). Returns x, y, z µm and
+        the residual px."""
+        X, residual = _solve(self._T, self._R, self._PQ, (u_real_px, v_real_px, u_mirror_px,
+                                                          v_mirror_px))
+        return X[0], X[1], X[2], residual
 
 
 def _solve(T, R, PQ, w):

@@ -48,6 +48,5 @@ def locate(results: Sequence[ViewResult], pair, *, cycle: int, frame: Frame,
         return Droplet(status=status, **base)
     by_view = {r.view: r for r in results}
     real, mirror = by_view["real"], by_view["mirror"]
-    X, residual = pair.triangulate((real.u_px, real.v_px), (mirror.u_px, mirror.v_px))
-    return Droplet(status=status, x_um=float(X[0]), y_um=float(X[1]), z_um=float(X[2]),
-                   residual_px=float(residual), **base)
+    x, y, z, residual = pair.triangulate_one(real.u_px, real.v_px, mirror.u_px, mirror.v_px)
+    return Droplet(status=status, x_um=x, y_um=y, z_um=z, residual_px=residual, **base)

@@ -103,8 +103,7 @@ class Monitor:
         search = Search.FULL
         if windows is not None:
             results = detect_views(rig.detector, frame.image, windows, rig.polarity)
-            if all(r.ok for r in results):
-                self.tracker.update(delay_us, results)
+            if self.tracker.update(delay_us, results):
                 return results, Search.WINDOW
             search = Search.MISSED
         results = detect_views(rig.detector, frame.image, rig.views, rig.polarity)

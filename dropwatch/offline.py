@@ -86,6 +86,16 @@ def open_replay_rig(dataset: Dataset, config: Config, registry: Registry,
     return build_rig(config, registry, overrides=overrides, context=context)
 
 
+def replay_camera(rig: Rig, dataset: Dataset, registry: Registry, rows: Sequence[Row]):
+    """A replay camera over ``rows`` of ``dataset``, in that order, on ``rig``'s context (which
+    has the dataset loaded already): a worker swaps one in per chunk of rows instead of building
+    a whole rig each time."""
+    registration = registry.get("camera", REPLAY)
+    settings = registration.settings.model_validate(
+        {"dataset": str(dataset.folder.resolve()), "rows": [r.line for r in rows]})
+    return registration.factory(settings, rig.context)
+
+
 # --- calibration ---------------------------------------------------------------------------
 
 
@@ -181,41 +191,71 @@ def _problems(results: Sequence[ViewResult]) -> str:
                      for r in results if not r.ok)
 
 
+def measure_row(rig: Rig, row: Row, cal: Calibration, pair, timeout_s: float) -> dict[str, str]:
+    """The output row of one manifest row (``pair``: ``cal.pair()``, made once): the
+    triangulated position, or why there is none."""
+    frame, why = grab_row(rig, row, timeout_s)
+    out = {c: "" for c in MEASURE_COLUMNS}
+    out.update(image=row.image, delay_us=format_number(row.delay_us))
+    out.update(_stage_cells(row))
+    if frame is None:
+        out.update(status=NO_FRAME, status_real=NO_FRAME, status_mirror=NO_FRAME, message=why)
+        return out
+    results = detect_views(rig.detector, frame.image, rig.views, rig.polarity)
+    d = locate(results, pair, cycle=0, frame=frame)
+    by_view = {r.view: r for r in results}
+    out.update(status=d.status.value, message=_problems(results),
+               status_real=by_view["real"].status.value,
+               status_mirror=by_view["mirror"].status.value)
+    for name in ("real", "mirror"):
+        r = by_view[name]
+        if r.status in (DetectStatus.OK, DetectStatus.EDGE):  # edge: biased, for diagnosis
+            out.update({f"u_{name}_px": format_number(r.u_px),
+                        f"v_{name}_px": format_number(r.v_px)})
+    if d.status is DropletStatus.OK:
+        out.update(x_um=format_number(d.x_um), y_um=format_number(d.y_um),
+                   z_um=format_number(d.z_um), residual_px=format_number(d.residual_px))
+        # Only at the calibration's delay is the droplet where the stage position says.
+        if row.stage_um is not None and same_delay(row.delay_us, cal.delay_us):
+            out["error_um"] = format_number(float(np.linalg.norm(
+                d.position_um - np.asarray(row.stage_um))))
+    return out
+
+
 def measure_rows(rig: Rig, dataset: Dataset, cal: Calibration, timeout_s: float,
                  progress: Progress | None = None) -> Iterator[dict[str, str]]:
     """One output row per manifest row: the triangulated position, or why there is none."""
     n = len(dataset.rows)
     pair = cal.pair()
     for i, row in enumerate(dataset.rows):
-        frame, why = grab_row(rig, row, timeout_s)
-        out = {c: "" for c in MEASURE_COLUMNS}
-        out.update(image=row.image, delay_us=format_number(row.delay_us))
-        out.update(_stage_cells(row))
-        if frame is None:
-            out.update(status=NO_FRAME, status_real=NO_FRAME, status_mirror=NO_FRAME,
-                       message=why)
-        else:
-            results = detect_views(rig.detector, frame.image, rig.views, rig.polarity)
-            d = locate(results, pair, cycle=0, frame=frame)
-            by_view = {r.view: r for r in results}
-            out.update(status=d.status.value, message=_problems(results),
-                       status_real=by_view["real"].status.value,
-                       status_mirror=by_view["mirror"].status.value)
-            for name in ("real", "mirror"):
-                r = by_view[name]
-                if r.status in (DetectStatus.OK, DetectStatus.EDGE):  # edge: biased, for diagnosis
-                    out.update({f"u_{name}_px": format_number(r.u_px),
-                                f"v_{name}_px": format_number(r.v_px)})
-            if d.status is DropletStatus.OK:
-                out.update(x_um=format_number(d.x_um), y_um=format_number(d.y_um),
-                           z_um=format_number(d.z_um), residual_px=format_number(d.residual_px))
-                # Only at the calibration's delay is the droplet where the stage position says.
-                if row.stage_um is not None and same_delay(row.delay_us, cal.delay_us):
-                    out["error_um"] = format_number(float(np.linalg.norm(
-                        d.position_um - np.asarray(row.stage_um))))
+        out = measure_row(rig, row, cal, pair, timeout_s)
         if progress:
             progress(i + 1, n)
         yield out
+
+
+def detect_row(rig: Rig, row: Row, timeout_s: float) -> list[dict[str, str]]:
+    """The output rows of one manifest row, one per view, with every field the detector
+    reports."""
+    frame, why = grab_row(rig, row, timeout_s)
+    if frame is None:
+        results = [{"status": NO_FRAME, "message": why, "view": v.name} for v in rig.views]
+    else:
+        results = [{"view": r.view, **{f: getattr(r, f) for f in DETECT_FIELDS}}
+                   for r in detect_views(rig.detector, frame.image, rig.views, rig.polarity)]
+    out = []
+    for r in results:
+        cells = {"image": row.image, "view": r["view"], "delay_us": format_number(row.delay_us)}
+        for f in DETECT_FIELDS:
+            value = r.get(f, "")
+            if isinstance(value, DetectStatus):
+                value = value.value
+            elif isinstance(value, float):
+                value = format_number(value)
+            cells[f] = str(value)
+        cells.update(_stage_cells(row))
+        out.append(cells)
+    return out
 
 
 def detect_rows(rig: Rig, dataset: Dataset, timeout_s: float,
@@ -223,23 +263,7 @@ def detect_rows(rig: Rig, dataset: Dataset, timeout_s: float,
     """One output row per manifest row and view, with every field the detector reports."""
     n = len(dataset.rows)
     for i, row in enumerate(dataset.rows):
-        frame, why = grab_row(rig, row, timeout_s)
-        if frame is None:
-            results = [{"status": NO_FRAME, "message": why, "view": v.name} for v in rig.views]
-        else:
-            results = [{"view": r.view, **{f: getattr(r, f) for f in DETECT_FIELDS}}
-                       for r in detect_views(rig.detector, frame.image, rig.views, rig.polarity)]
-        for r in results:
-            cells = {"image": row.image, "view": r["view"], "delay_us": format_number(row.delay_us)}
-            for f in DETECT_FIELDS:
-                value = r.get(f, "")
-                if isinstance(value, DetectStatus):
-                    value = value.value
-                elif isinstance(value, float):
-                    value = format_number(value)
-                cells[f] = str(value)
-            cells.update(_stage_cells(row))
-            yield cells
+        yield from detect_row(rig, row, timeout_s)
         if progress:
             progress(i + 1, n)
 

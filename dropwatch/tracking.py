@@ -13,7 +13,7 @@ from __future__ import annotations
 import enum
 from typing import Mapping, Sequence
 
-from .types import ViewRect, ViewResult
+from .types import DetectStatus, ViewRect, ViewResult
 
 
 class Search(str, enum.Enum):
@@ -43,21 +43,42 @@ def window_views(centres_px: Mapping[str, tuple[float, float]], views: Sequence[
 
 
 class Tracker:
-    """The last centroids per strobe delay, and the windows they give for the next frame."""
+    """The last centroids per strobe delay, and the windows they give for the next frame.
+
+    A droplet at a fixed delay stays within a pixel, so its windows rarely move: they are made
+    again only when a centroid's rounded pixel changes (or the views do), and the same windows
+    object is handed out meanwhile (a detector may key its cached geometry on it)."""
 
     def __init__(self, window_px: int) -> None:
         self.window_px = int(window_px)
-        self._last: dict[float, dict[str, tuple[float, float]]] = {}
+        # per delay: [centroids by view, their rounded pixels, views, windows made for them]
+        self._tracks: dict[float, list] = {}
 
     def windows(self, delay_us: float, views: Sequence[ViewRect]) -> tuple[ViewRect, ...] | None:
         """Windows for the next frame at ``delay_us``, or None when there is no track."""
-        last = self._last.get(delay_us)
-        return None if last is None else window_views(last, views, self.window_px)
+        track = self._tracks.get(delay_us)
+        if track is None:
+            return None
+        if track[3] is None or track[2] is not views:
+            track[2], track[3] = views, window_views(track[0], views, self.window_px)
+        return track[3]
 
-    def update(self, delay_us: float, results: Sequence[ViewResult]) -> None:
-        """Keep the centroids of a frame found in every view; any other frame ends the track
-        (the next one at this delay searches the full views)."""
-        if results and all(r.ok for r in results):
-            self._last[delay_us] = {r.view: (r.u_px, r.v_px) for r in results}
+    def update(self, delay_us: float, results: Sequence[ViewResult]) -> bool:
+        """Keep the centroids of a frame found in every view and say True; any other frame
+        ends the track (the next one at this delay searches the full views): False."""
+        centres, pixels = {}, []
+        for r in results:  # a plain loop: this runs for every frame
+            if r.status is not DetectStatus.OK:
+                self._tracks.pop(delay_us, None)
+                return False
+            centres[r.view] = (r.u_px, r.v_px)
+            pixels.append((round(r.u_px), round(r.v_px)))
+        if not centres:
+            self._tracks.pop(delay_us, None)
+            return False
+        track = self._tracks.get(delay_us)
+        if track is not None and track[1] == pixels:
+            track[0] = centres  # the same windows
         else:
-            self._last.pop(delay_us, None)
+            self._tracks[delay_us] = [centres, pixels, None, None]
+        return True

@@ -15,6 +15,9 @@ from typing import Any, Mapping
 import numpy as np
 
 
+_NAN = float("nan")
+
+
 class Polarity(str, enum.Enum):
     """Which way the droplet's contrast points."""
 
@@ -67,7 +70,7 @@ class Frame:
     truth: Mapping[str, Any] | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class ViewResult:
     """A detector's report for one view. Centroids are full-frame pixels; NaN unless status is ok
     (an ``edge`` result still carries the biased centroid, for diagnosis)."""
@@ -85,6 +88,15 @@ class ViewResult:
     # makes none). Calibration uses it to weight the views, because the scatter of repeated
     # frames also holds droplet jitter, which is not detection noise.
     sigma_px: float = float("nan")
+
+    def __init__(self, view: str, status: DetectStatus, u_px: float = _NAN, v_px: float = _NAN,
+                 diameter_px: float = _NAN, circularity: float = _NAN, contrast: float = _NAN,
+                 satellites: int = 0, message: str = "", sigma_px: float = _NAN) -> None:
+        # The fields above, set in one write: the loop makes two of these per frame, and the
+        # frozen dataclass's own __init__ (one object.__setattr__ per field) costs twice as much.
+        self.__dict__.update(view=view, status=status, u_px=u_px, v_px=v_px,
+                             diameter_px=diameter_px, circularity=circularity, contrast=contrast,
+                             satellites=satellites, message=message, sigma_px=sigma_px)
 
     @property
     def ok(self) -> bool:

@@ -21,6 +21,8 @@ from pydantic import Field
 
 from dropwatch import Registration, RigContext, Settings, hookimpl
 
+from .serial_port import close_quietly
+
 log = logging.getLogger(__name__)
 
 PROTOCOL_VERSION = 1
@@ -164,12 +166,8 @@ class SerialStrobe:
 
     def _drop(self) -> None:
         self._held = {}  # unknown once the link is gone (and reopening resets an Uno)
-        if self._ser is not None:
-            try:
-                self._ser.close()
-            except (serial.SerialException, OSError):
-                pass
-            self._ser = None
+        close_quietly(self._ser)
+        self._ser = None
 
     def _fail(self, what: str, exc: Exception | None = None) -> ConnectionError:
         self._drop()

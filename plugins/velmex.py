@@ -21,6 +21,8 @@ from pydantic import Field, model_validator
 
 from dropwatch import Registration, RigContext, Settings, hookimpl
 
+from .serial_port import close_quietly
+
 Vec3 = tuple[float, float, float]
 Sign = Literal[-1, 1]
 QUERY = {1: b"X", 2: b"Y", 3: b"Z", 4: b"T"}  # position query letter of each motor
@@ -167,12 +169,8 @@ class VelmexStage:
         return self._ser
 
     def _drop(self) -> None:
-        if self._ser is not None:
-            try:
-                self._ser.close()
-            except (serial.SerialException, OSError):
-                pass
-            self._ser = None
+        close_quietly(self._ser)
+        self._ser = None
 
     def _fail(self, what: str, exc: Exception) -> ConnectionError:
         self._drop()

@@ -23,7 +23,8 @@ class Table:
 @dataclass
 class Section:
     """One section of the report. ``figures`` holds plain numbers (what report.json keeps);
-    ``plots`` maps a file stem to a matplotlib Figure; ``notes`` are sentences for the reader."""
+    ``plots`` maps a file stem to a matplotlib Figure (or its PNG bytes, rendered where the
+    section ran); ``notes`` are sentences for the reader."""
 
     key: str
     title: str

@@ -62,7 +62,11 @@ class DetectorRun:
 
 
 def _measure(detector, frames, rig) -> DetectorRun:
-    """``detector`` on every frame, timed over them all."""
+    """``detector`` on every frame, timed over them all after one untimed call: a detector's
+    one-time costs (numba loading its compiled code, buffers allocated on first use) are not
+    per frame, and would otherwise land on whichever section first uses it in a process."""
+    if frames:
+        centroids_px(detector, frames[0].image, rig.views, rig.polarity)
     t0 = time.perf_counter()
     uv = [centroids_px(detector, frame.image, rig.views, rig.polarity) for frame in frames]
     ms = 1e3 * (time.perf_counter() - t0) / len(frames)

@@ -18,7 +18,10 @@ matplotlib.use("Agg")  # no display: the report is files
 from .context import Section  # noqa: E402
 
 
-def _png(fig) -> bytes:
+def png(fig) -> bytes:
+    """``fig`` as PNG bytes; a plot already rendered (bytes, from a worker process) as it is."""
+    if isinstance(fig, bytes):
+        return fig
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     return buf.getvalue()
@@ -69,9 +72,10 @@ def write_report(sections: Sequence[Section], out_dir: str | Path, meta: dict[st
             parts.append(f"<table><caption>{html.escape(table.title)}</caption><tr>{head}</tr>"
                          f"{body}</table>")
         for name, fig in section.plots.items():
-            data = _png(fig)
+            data = png(fig)
             (out / f"{section.key}-{name}.png").write_bytes(data)
-            plt.close(fig)
+            if not isinstance(fig, bytes):
+                plt.close(fig)
             parts.append(f"<figure><img alt='{html.escape(name)}' src='data:image/png;base64,"
                          f"{base64.b64encode(data).decode()}'><figcaption>"
                          f"{html.escape(name)}</figcaption></figure>")

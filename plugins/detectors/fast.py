@@ -1,12 +1,14 @@
-"""The ``fast`` detector: the monitoring loop's hot path, a few OpenCV calls per view.
+"""The ``fast`` detector: the monitoring loop's hot path, window mode compiled.
 
 The loop calls it with small **windows** (tracking mode: a square of ``tracking_window_px``
 around the last droplet, named ``real``/``mirror``) and, on a miss, with the full **views**. A
 view of at most ``window_max_px`` on both sides is searched as a window, a larger one cold. No
-Python loop runs over pixels, no copy of the frame is made (OpenCV reads numpy views of it), and
-the arrays OpenCV writes are scratch buffers kept per shape in the detector object.
+copy of the frame is made: window mode is one compiled call per window
+(:func:`~dropwatch_plugins.detectors.fast_window.window_kernel`, numba; both windows of a frame
+in one call when the tracker hands the same windows again), cold mode a few OpenCV calls on
+numpy views of the frame into scratch buffers kept per shape in the detector object.
 
-Window mode (per view; ~9 OpenCV calls on the quick path):
+Window mode (per view, in the kernel):
 
 1. the ground: the means of four half-strips (upper and lower halves of a strip
    ``ground_strip_px`` wide, ``ground_gap_px`` left and right of the window, reaching
@@ -14,28 +16,27 @@ Window mode (per view; ~9 OpenCV calls on the quick path):
    window. They lie inside the rig's view of the window's name when the detector knows the views
    (the ``RigContext`` its factory gets), else they are the window's own two outer columns on
    each side. The strips are beside the droplet; the nozzle and satellites are above it;
-2. the peak contrast (``cv2.minMaxLoc``): ground − darkest pixel (``dark``) or brightest pixel
-   − ground (``bright``); below ``min_contrast_grey8`` the view is ``none``;
-3. the weights in one saturating ``cv2.addWeighted``: contrast − ``weight_fraction`` × peak,
-   zero below, so a weight starts continuously. The contrast is taken against one ground level
-   (the window's centre's), so the cut is kept at least half the minimum contrast above the
-   ground's plane everywhere in the window (noise and a steep vignetting stay below it);
-4. the blobs. Quick path: the weighted pixels fill their bounding box (``cv2.boundingRect``,
-   ``cv2.countNonZero``) like one disk and are not spread like two blobs, clear of the
-   window's border. Otherwise ``cv2.findContours``: the droplet is the heaviest blob clear of
-   the border (in cold mode, the one at the coarse position); another blob inside the window is
-   a second droplet (``several``) when it weighs more than ``several_weight_ratio`` of the
-   droplet, else a satellite if its peak contrast reaches the minimum; blobs cut by the
-   window's border (the nozzle reaching in) are left to the full view's search. The droplet
-   touching the window's border is ``edge`` (the loop then searches the full views);
-5. ``cv2.moments`` of the weights in the droplet's box (another blob masked out only if it
-   reaches into the box): the intensity-weighted centroid, corrected in closed form from the
-   same moments for the ground's plane (the weights took one level) and, with
+2. the peak contrast: ground − darkest pixel (``dark``) or brightest pixel − ground
+   (``bright``); below ``min_contrast_grey8`` the view is ``none``;
+3. the weights: contrast − ``weight_fraction`` × peak, zero below, so a weight starts
+   continuously. The contrast is taken against one ground level (the window's centre's), so the
+   cut is kept at least half the minimum contrast above the ground's plane everywhere in the
+   window (noise and a steep vignetting stay below it);
+4. the blobs: the runs of weighted pixels row by row, joined into 8-connected blobs where they
+   touch (union–find), each with its moments. The droplet is the heaviest blob clear of the
+   border and droplet-sized (in cold mode, the one at the coarse position); another blob inside
+   the window is a second droplet (``several``) when it weighs more than
+   ``several_weight_ratio`` of the droplet, else a satellite if its peak contrast reaches the
+   minimum; blobs cut by the window's border (the nozzle reaching in) are left to the full
+   view's search. The droplet touching the window's border is ``edge`` (the loop then searches
+   the full views);
+5. the intensity-weighted centroid of the droplet's own pixels, corrected in closed form from
+   its moments for the ground's plane (the weights took one level) and, with
    ``shading_correction``, for the shading of the light across the droplet (its contrast scales
    with the light, which the ground's level above ``black_level_grey8`` measures; a front-lit
    ground must be ``min_ground_grey8`` above black for that);
 6. the diameter of the disk whose area is the droplet's integrated contrast over its peak (its
-   area for a disk of even contrast, whatever the blur; from the moments, no extra call).
+   area for a disk of even contrast, whatever the blur; from the moments).
 
 Cold mode (a full view): halve the view log2(``decimation``) times with ``cv2.INTER_AREA``
 (into buffers kept per view shape); take the local ground as a running max (``dark``) or min
@@ -55,10 +56,10 @@ The detector keeps only scratch buffers and cached window geometry between calls
 are a function of its inputs (and of the rig's views).
 
 Measured on the simulated rig (default frames: nozzle, satellite, vignetting, defocused mirror):
-centroid errors ~0.005 px (direct) and ~0.01 px (mirror) mean, under 0.03 px at most, in
+centroid errors ~0.004 px (direct) and ~0.01 px (mirror) mean, under 0.03 px at most, in
 windows and cold, both polarities, 8 and 16 bits (as ``paper`` and ``weighted``); on one core
-of the development machine ~32 µs for two 48 px windows, ~70 µs for two 96 px windows holding
-satellites (the contour path), ~110–140 µs for both full views cold.
+of the development machine ~11 µs for two 48 px windows of a frame in cache (~16 µs for a
+frame fresh from memory), ~90 µs for both full views cold (see ``benchmarks/``).
 """
 
 from __future__ import annotations
@@ -73,32 +74,27 @@ from pydantic import Field
 from dropwatch import Registration, RigContext, Settings, hookimpl
 from dropwatch.types import DetectStatus, Polarity, ViewRect, ViewResult
 
+from . import fast_window
+
 _OK, _NONE, _EDGE = DetectStatus.OK, DetectStatus.NONE, DetectStatus.EDGE
 _SEVERAL, _ERROR = DetectStatus.SEVERAL, DetectStatus.ERROR
+_STATUS = {fast_window.OK: _OK, fast_window.NONE: _NONE, fast_window.EDGE: _EDGE,
+           fast_window.SEVERAL: _SEVERAL}
+_kernel = fast_window.window_kernel
+_pair_kernel = fast_window.window_pair_kernel
 _NAN = float("nan")
 _INV_PI = 1.0 / math.pi
-_INV_4PI = 1.0 / (4.0 * math.pi)
 _SCALE = {np.dtype(np.uint8): 1.0, np.dtype(np.uint16): 257.0}
 
 # OpenCV entry points bound once (a global lookup is cheaper than an attribute lookup).
 _sum = cv2.sumElems
 _minmax = cv2.minMaxLoc
-_addw = cv2.addWeighted
 _compare = cv2.compare
 _contours = cv2.findContours
 _rect = cv2.boundingRect
-_moments = cv2.moments
-_count = cv2.countNonZero
 _GT = cv2.CMP_GT
 _EXTERNAL, _SIMPLE = cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
 
-# The quick path of window mode takes the weighted pixels as one blob when they fill at least
-# QUICK_FILL of their bounding box (a disk fills π/4 ≈ 0.785 of it; a droplet with a satellite
-# 32 px away, ~0.45–0.55) and their spread 2π·J/n is at most QUICK_SPREAD (≤ 0.9 for one blob,
-# J the second moment about the centroid, n the pixel count). Otherwise the blobs are separated
-# (cv2.findContours): the same result for one blob, only slower.
-QUICK_FILL = 0.7
-QUICK_SPREAD = 1.0
 MAX_BUFFERS = 64  # scratch buffer shapes kept (the cold mode's windows vary in size)
 _BEYOND = ("the droplet's blob reaches beyond its search window (larger or more blurred than "
            "max_diameter_px, or merged with another blob)")
@@ -163,7 +159,9 @@ class FastDetectorSettings(Settings):
     ground_extend_px: int = Field(
         24, ge=0,
         description="The ground strips reach this far above and below the window, pixels "
-                    "(within the view): a longer lever for the vertical gradient.")
+                    "(within the view): a longer lever for the vertical gradient (on the "
+                    "simulated front-lit rig 24 px gives a mean centroid error of 0.009 px, "
+                    "0 px 0.014 px), at the cost of reading more of the frame.")
     decimation: Literal[1, 2, 4, 8] = Field(
         4, description="Cold mode: the view is searched at 1/decimation of its resolution.")
     cold_threshold_fraction: float = Field(
@@ -176,24 +174,6 @@ class FastDetectorSettings(Settings):
                     "droplet's decimated blob on each side, pixels (its blurred skirt).")
 
 
-def _strip(x0: int, x1: int, bx0: int, bx1: int, k: int, gap: int, left: bool
-           ) -> tuple[int, int]:
-    """Columns [a, b) of the ground strip ``k`` wide, ``gap`` left (or right) of the window's
-    columns [x0, x1), inside the allowed columns [bx0, bx1): as far out as there is room for, or
-    the window's own two outer columns when there is less than two columns of room."""
-    if left:
-        if x0 - gap - k >= bx0:
-            return x0 - gap - k, x0 - gap
-        if x0 - bx0 >= 2:
-            return bx0, bx0 + min(k, x0 - bx0)
-        return x0, x0 + 2
-    if x1 + gap + k <= bx1:
-        return x1 + gap, x1 + gap + k
-    if bx1 - x1 >= 2:
-        return bx1 - min(k, bx1 - x1), bx1
-    return x1 - 2, x1
-
-
 class FastDetector:
     """Window mode for tracking windows, cold mode for full views (see the module's doc).
 
@@ -204,18 +184,20 @@ class FastDetector:
                  context: RigContext | None = None) -> None:
         s = self.settings = settings or FastDetectorSettings()
         self._views = {v.name: v for v in (context.views if context is not None else ())}
-        # the settings the hot path reads, as plain attributes
-        self._f = float(s.weight_fraction)
-        self._floor8 = float(s.min_contrast_grey8)
-        self._ratio = float(s.several_weight_ratio)
-        self._min_sat = int(s.min_satellite_area_px)
-        self._dmin, self._dmax = float(s.min_diameter_px), float(s.max_diameter_px)
-        self._shade = bool(s.shading_correction)
-        self._black8, self._ground8 = float(s.black_level_grey8), float(s.min_ground_grey8)
         k = int(math.ceil(s.max_diameter_px / s.decimation)) + 1
         self._kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k | 1, k | 1))
         self._buffers: dict[tuple, tuple[np.ndarray, ...]] = {}
         self._geometry: dict[tuple, tuple] = {}
+        self._params: dict[tuple, np.ndarray] = {}
+        # pairs of windows seen before, by id() of the views object (checked with ``is``): the
+        # tracker hands each delay the same windows object while its droplet stays put; each
+        # entry holds the views, the frame's shape and the two windows' geometries
+        self._pairs: dict[int, tuple] = {}
+        # the compiled window mode's scratch: the runs of weighted pixels and their union-find
+        # parents (grown for larger windows), the blobs' statistics
+        self._runs = np.empty((0, fast_window.R_SIZE))
+        self._parent = np.empty(0, np.int64)
+        self._blobs = np.empty((fast_window.MAX_BLOBS, fast_window.B_SIZE))
 
     # -- the protocol ---------------------------------------------------------------------------
 
@@ -228,14 +210,30 @@ class FastDetector:
                        f"{getattr(image, 'dtype', type(image).__name__)} of shape "
                        f"{getattr(image, 'shape', '?')}")
             return [ViewResult(v.name, _ERROR, message=message) for v in views]
+        shape = image.shape
+        pair = self._pairs.get(id(views))
+        if pair is not None and pair[0] is views and pair[1] == shape:  # the tracking windows
+            return self._window_pair(image, views, pair, dark, scale)
         out = []
         wmax = self.settings.window_max_px
         for view in views:
             try:
-                if view.w_px <= wmax and view.h_px <= wmax:
+                geo = self._geometry.get((view, shape))
+                if geo is not None:  # a window seen before (tracking): straight to the kernel
+                    out.append(self._window(image, view.name, geo, dark, scale))
+                elif view.w_px <= wmax and view.h_px <= wmax:
                     out.append(self._window_view(image, view, dark, scale))
                 else:
                     out.append(self._cold(image, view, dark, scale))
+                    continue
+                if len(views) == 2 and len(out) == 2:  # both windows: next time in one call
+                    ga = self._geometry.get((views[0], shape))
+                    gb = self._geometry.get((views[1], shape))
+                    if ga is not None and gb is not None:
+                        if len(self._pairs) >= MAX_BUFFERS:
+                            self._pairs.clear()
+                        self._pairs[id(views)] = (views, shape, ga, gb)
+                        self._reserve(max(ga[1], gb[1]))
             except Exception as exc:  # noqa: BLE001 — a detector reports, never raises
                 out.append(ViewResult(view.name, _ERROR,
                                       message=f"fast detector failed: {type(exc).__name__}: "
@@ -244,10 +242,33 @@ class FastDetector:
 
     # -- window mode ----------------------------------------------------------------------------
 
+    def _window_pair(self, image, views, pair, dark: bool, scale: float) -> list[ViewResult]:
+        """Both tracking windows in one compiled call (see :meth:`_window`)."""
+        p = self._params.get((dark, scale))
+        if p is None:
+            p = self._params_for(dark, scale)
+        try:
+            ra, rb = _pair_kernel(image, pair[2][0], pair[3][0], p, self._runs, self._parent,
+                                  self._blobs)
+        except Exception as exc:  # noqa: BLE001 — a detector reports, never raises
+            message = f"fast detector failed: {type(exc).__name__}: {exc}"
+            return [ViewResult(v.name, _ERROR, message=message) for v in views]
+        if ra[0] == 0 and rb[0] == 0:  # both ok, the usual case: no message to make
+            return [ViewResult(views[0].name, _OK, ra[2], ra[3], ra[4], _NAN, ra[5], int(ra[6])),
+                    ViewResult(views[1].name, _OK, rb[2], rb[3], rb[4], _NAN, rb[5], int(rb[6]))]
+        return [self._result(views[0].name, ra, p), self._result(views[1].name, rb, p)]
+
+    def _result(self, name: str, r, p) -> ViewResult:
+        status, code, u, v, diameter, peak, sats, count = r
+        if status == 0:  # ok
+            return ViewResult(name, _OK, u, v, diameter, _NAN, peak, int(sats))
+        return ViewResult(name, _STATUS[status], u, v, diameter, _NAN, peak, int(sats),
+                          self._message(code, peak, diameter, count, p))
+
     def _window_view(self, image, view: ViewRect, dark: bool, scale: float) -> ViewResult:
         """A tracking window: the ground may be sampled around it inside the rig's view of the
         same name (when known and holding the window), else inside the window only."""
-        key = (view.name, view.x_px, view.y_px, view.w_px, view.h_px, image.shape)
+        key = (view, image.shape)
         geo = self._geometry.get(key)
         if geo is None:
             ih, iw = image.shape
@@ -265,214 +286,81 @@ class FastDetector:
                 if fx0 <= x0 and fy0 <= y0 and x1 <= fx1 and y1 <= fy1:
                     bounds = (fx0, fy0, fx1, fy1)
             geo = self._geometry_of(x0, y0, x1, y1, bounds)
-            if len(self._geometry) >= 4 * MAX_BUFFERS:
-                self._geometry.clear()
-            self._geometry[key] = geo
+            self._keep(key, geo)
         return self._window(image, view.name, geo, dark, scale)
 
-    def _geometry_of(self, x0: int, y0: int, x1: int, y1: int, bounds) -> tuple:
-        """What window mode needs of a window [x0, x1) × [y0, y1) (full-frame pixels) whose
-        ground may be sampled inside ``bounds`` (x0, y0, x1, y1): the window's slices and size,
-        the ground's four half-strips (slices and 1/pixel count) and the coefficients that turn
-        their means into the ground's level at the window's centre and its gradient."""
-        bx0, by0, bx1, by1 = bounds
+    def _geometry_of(self, x0: int, y0: int, x1: int, y1: int, bounds, view=None):
         s = self.settings
-        inside = bounds == (x0, y0, x1, y1)
-        k = 2 if inside else s.ground_strip_px
-        gap = 0 if inside else s.ground_gap_px
-        ext = 0 if inside else s.ground_extend_px
-        la, lb = _strip(x0, x1, bx0, bx1, k, gap, True)
-        ra, rb = _strip(x0, x1, bx0, bx1, k, gap, False)
-        ya, yb = max(y0 - ext, by0), min(y1 + ext, by1)
-        ym = (ya + yb) // 2
-        if ym <= ya:  # a window too flat for halves: both "halves" are the whole strip
-            ym = yb
-        xl, xr = 0.5 * (la + lb - 1), 0.5 * (ra + rb - 1)
-        upper, lower = (ya, ym), ((ym, yb) if yb > ym else (ya, ym))
-        yt, ybt = 0.5 * (upper[0] + upper[1] - 1), 0.5 * (lower[0] + lower[1] - 1)
-        w, h = x1 - x0, y1 - y0
-        xc, yc = 0.5 * (w - 1), 0.5 * (h - 1)  # the window's centre, window pixels
-        strips = tuple((slice(*rows), slice(a, b), 1.0 / ((rows[1] - rows[0]) * (b - a)))
-                       for a, b in ((la, lb), (ra, rb)) for rows in (upper, lower))
-        kx = 0.5 / (xr - xl) if xr > xl else 0.0
-        ky = 0.5 / (ybt - yt) if ybt > yt else 0.0
-        # the strips' mean is the ground at their middle (xm, ymid); its offset to the centre
-        dxc, dyc = x0 + xc - 0.5 * (xl + xr), y0 + yc - 0.5 * (yt + ybt)
-        return ((slice(y0, y1), slice(x0, x1)), w, h, x0, y0, x1, y1, strips, kx, ky, dxc, dyc,
-                xc, yc)
+        return (fast_window.window_geometry(x0, y0, x1, y1, bounds, s.ground_strip_px,
+                                            s.ground_gap_px, s.ground_extend_px, view),
+                (y1 - y0) * ((x1 - x0) // 2 + 1))  # the most runs the window can hold
 
-    def _buffers_for(self, h: int, w: int, scale: float, dtype) -> tuple[np.ndarray, np.ndarray]:
-        """New scratch arrays for an h × w window: the weights and a binary image."""
-        if len(self._buffers) >= MAX_BUFFERS:
-            self._buffers.clear()
-        bufs = self._buffers[(h, w, scale)] = (np.empty((h, w), dtype), np.empty((h, w), np.uint8))
-        return bufs
+    def _reserve(self, max_runs: int) -> None:
+        """Scratch for at least ``max_runs`` runs (a larger window than any before)."""
+        if max_runs > len(self._runs):
+            self._runs = np.empty((max_runs, fast_window.R_SIZE))
+            self._parent = np.empty(max_runs, np.int64)
+
+    def _keep(self, key, geo) -> None:
+        if len(self._geometry) >= 4 * MAX_BUFFERS:
+            self._geometry.clear()
+        self._geometry[key] = geo
+
+    def _params_for(self, dark: bool, scale: float) -> np.ndarray:
+        key = (dark, scale)
+        p = self._params.get(key)
+        if p is None:
+            s = self.settings
+            p = np.full(fast_window.P_SIZE, np.nan)
+            p[fast_window.P_FRACTION] = s.weight_fraction
+            p[fast_window.P_FLOOR] = s.min_contrast_grey8 * scale
+            p[fast_window.P_RATIO] = s.several_weight_ratio
+            p[fast_window.P_MIN_SAT] = s.min_satellite_area_px
+            p[fast_window.P_DMIN], p[fast_window.P_DMAX] = s.min_diameter_px, s.max_diameter_px
+            p[fast_window.P_SHADE] = 1.0 if s.shading_correction else 0.0
+            p[fast_window.P_BLACK] = s.black_level_grey8 * scale
+            p[fast_window.P_GROUND] = s.min_ground_grey8 * scale
+            p[fast_window.P_DARK] = 1.0 if dark else 0.0
+            p[fast_window.P_SATELLITES] = 0.0
+            p = self._params[key] = p
+        return p
 
     def _window(self, image, name: str, geo, dark: bool, scale: float, seed=None,
-                satellites: int = 0, view=None) -> ViewResult:
-        """Window mode on ``geo`` (see :meth:`_geometry_of`). Cold mode passes ``seed``, a
-        full-frame point in the droplet's blob (else the heaviest blob is the droplet),
-        ``satellites``, the number it found in the view (reported when the window holds fewer),
-        and ``view``, the view's (x0, y0, x1, y1), to tell its border from the window's."""
-        win_sl, w, h, x0, y0, x1, y1, strips, kx, ky, dxc, dyc, xc, yc = geo
-        if w < 8 or h < 8:
-            return ViewResult(name, _NONE, message=f"window too small: {w}×{h} px in the frame")
-        # 1. the ground: the means of the four half-strips → its level at the window's centre
-        # and its gradient (grey levels per pixel)
-        (s_lt, s_lb, s_rt, s_rb) = strips
-        lt = _sum(image[s_lt[0], s_lt[1]])[0] * s_lt[2]
-        lbm = _sum(image[s_lb[0], s_lb[1]])[0] * s_lb[2]
-        rt = _sum(image[s_rt[0], s_rt[1]])[0] * s_rt[2]
-        rbm = _sum(image[s_rb[0], s_rb[1]])[0] * s_rb[2]
-        gx = kx * (rt + rbm - lt - lbm)
-        gy = ky * (lbm + rbm - lt - rt)
-        gc = 0.25 * (lt + lbm + rt + rbm) + gx * dxc + gy * dyc
-        # 2. the peak contrast, against the ground's plane at the extreme pixel
-        win = image[win_sl]
-        lo, hi, lo_at, hi_at = _minmax(win)
-        if dark:
-            peak = gc + gx * (lo_at[0] - xc) + gy * (lo_at[1] - yc) - lo
-        else:
-            peak = hi - gc - gx * (hi_at[0] - xc) - gy * (hi_at[1] - yc)
-        floor = self._floor8 * scale
-        if not peak >= floor:
-            return ViewResult(name, _NONE, contrast=max(peak, 0.0),
-                              message=f"peak contrast {peak:.1f} below {floor:.1f}")
-        # 3. the weights: contrast above the cut, against the ground's level at the window's
-        # centre. The cut stays at least half the minimum contrast above the ground everywhere
-        # in the window (where the ground's plane departs from that level), out of the noise
-        t = self._f * peak
-        low = 0.5 * floor + abs(gx) * xc + abs(gy) * yc
-        if t < low:
-            t = low
-        bufs = self._buffers.get((h, w, scale))
-        wgt, binary = bufs if bufs is not None else self._buffers_for(h, w, scale, win.dtype)
-        if dark:
-            _addw(win, -1.0, win, 0.0, gc - t, dst=wgt)
-        else:
-            _addw(win, 1.0, win, 0.0, -(gc + t), dst=wgt)
-        # 4. the blobs. Quick path: the box of all weighted pixels holds one disk-like blob
-        # (one compact blob fills π/4 of its box; a satellite or a second blob outside it
-        # stretches the box) away from the window's border
-        if scale == 1.0:  # 8-bit weights: their box directly
-            bx, by, bw, bh = _rect(wgt)
-        else:
-            _compare(wgt, 0, _GT, dst=binary)
-            bx, by, bw, bh = _rect(binary)
-        status, message, m = _OK, "", None
-        n = _count(wgt)  # in the quick path, the droplet's pixel count
-        if bx > 0 and by > 0 and bx + bw < w and by + bh < h and n >= QUICK_FILL * bw * bh:
-            roi = wgt[by:by + bh, bx:bx + bw]
-            m = _moments(roi)
-            # …and is not spread like two blobs (a single one has 2π·J/n ≤ 1, J the weights'
-            # second moment about their centroid: a last guard for a blob in a box corner)
-            if not (m["m00"] > 0 and 2.0 * math.pi * (m["mu20"] + m["mu02"])
-                    <= QUICK_SPREAD * m["m00"] * n):
-                m = None
-        if m is None:  # the blobs one by one; the droplet is the heaviest (or the seed's)
-            if scale == 1.0:
-                _compare(wgt, 0, _GT, dst=binary)
-            found = _contours(binary, _EXTERNAL, _SIMPLE)[0]
-            if not found:  # cannot happen (the peak pixel has weight), but never raise
-                return ViewResult(name, _NONE, contrast=peak,
-                                  message="no blob above the weight cut")
-            if len(found) == 1:
-                drop = found[0]
-                bx, by, bw, bh = _rect(drop)
-                others = ()
-            else:
-                rects = [_rect(c) for c in found]
-                mass = [_sum(wgt[y:y + hh, x:x + ww])[0] for x, y, ww, hh in rects]
-                i = self._pick(rects, mass, seed, x0, y0, w, h, self._dmin)
-                drop, (bx, by, bw, bh), heaviest = found[i], rects[i], mass[i]
-                others = rects[:i] + rects[i + 1:]
-                # the other blobs inside the window (one cut by its border, such as the nozzle
-                # reaching in, is left to the full view's search): a second droplet if of
-                # comparable weight, else a satellite if its peak contrast reaches the minimum
-                # (not a speck of noise above the weight cut)
-                big = n_sat = 0
-                for j, (x, y, ww, hh) in enumerate(rects):  # loop over blobs
-                    if j == i or x == 0 or y == 0 or x + ww == w or y + hh == h:
-                        continue
-                    if mass[j] > self._ratio * heaviest:
-                        big += 1
-                    elif (ww * hh >= self._min_sat
-                          and _minmax(wgt[y:y + hh, x:x + ww])[1] + t >= floor):
-                        n_sat += 1
-                if big:
-                    return ViewResult(name, _SEVERAL, contrast=peak,
-                                      satellites=n_sat,
-                                      message=f"{1 + big} droplet-sized blobs in the window")
-                if n_sat > satellites:
-                    satellites = n_sat
-            if bx == 0 or by == 0 or bx + bw == w or by + bh == h:
-                status, message = _EDGE, "the droplet touches the window's border"
-                if view is not None:
-                    vx0, vy0, vx1, vy1 = view
-                    on_view = ((bx == 0 and x0 == vx0) or (by == 0 and y0 == vy0)
-                               or (bx + bw == w and x1 == vx1) or (by + bh == h and y1 == vy1))
-                    message = "the droplet touches the view's border" if on_view else _BEYOND
-            # the moments of the droplet's box (other blobs masked out if one reaches into it)
-            roi = wgt[by:by + bh, bx:bx + bw]
-            if others and any(r[0] < bx + bw and bx < r[0] + r[2] and r[1] < by + bh
-                              and by < r[1] + r[3] for r in others):
-                mask = np.zeros((bh, bw), np.uint8)
-                cv2.drawContours(mask, [drop], -1, 255, cv2.FILLED, offset=(-bx, -by))
-                roi = cv2.bitwise_and(roi, roi, mask=mask)
-            m = _moments(roi)
-            n = _count(roi)
-            if others:  # the peak may have been another blob's (a darker nozzle): its own
-                peak = _minmax(roi)[1] + t
-        # 5. the centroid of the weights, corrected for the ground's plane and the shading
-        m00 = m["m00"]
-        if not m00 > 0:
-            return ViewResult(name, _NONE, contrast=peak, message="no weight in the droplet")
-        inv = 1.0 / m00
-        u, v = m["m10"] * inv, m["m01"] * inv
-        s2 = n * n * _INV_4PI  # Σ (x − u)² over the weighted pixels, for a disk of n pixels
-        # the ground's plane: the weights took its level at the window's centre
-        if dark:
-            u += gx * s2 * inv
-            v += gy * s2 * inv
-        else:
-            u -= gx * s2 * inv
-            v -= gy * s2 * inv
-        # the shading: the contrast scales with the light, the ground's level above black
-        if self._shade:
-            light = gc + gx * (bx + u - xc) + gy * (by + v - yc) - self._black8 * scale
-            if light >= self._ground8 * scale:
-                rx, ry, mu11, ts2 = gx / light, gy / light, m["mu11"], t * s2
-                u -= (rx * (m["mu20"] + ts2) + ry * mu11) * inv
-                v -= (rx * mu11 + ry * (m["mu02"] + ts2)) * inv
-        # 6. the diameter: of the disk whose area is the droplet's integrated contrast over its
-        # peak contrast (the weights give back the cut t on each of their n pixels)
-        diameter = 2.0 * math.sqrt((m00 + t * n) / peak * _INV_PI)
-        if status is _OK and not self._dmin <= diameter <= self._dmax:
-            kind = "satellite-sized" if diameter < self._dmin else "too large"
-            return ViewResult(name, _NONE, diameter_px=diameter, contrast=peak,
-                              satellites=satellites,
-                              message=f"the largest blob is {kind} ({diameter:.1f} px)")
-        return ViewResult(name, status, x0 + bx + u, y0 + by + v, diameter, _NAN, peak,
-                          satellites, message)
+                satellites: int = 0) -> ViewResult:
+        """Window mode on ``geo`` (see :meth:`_geometry_of`), compiled
+        (:func:`~dropwatch_plugins.detectors.fast_window.window_kernel`). Cold mode passes
+        ``seed``, a full-frame point in the droplet's blob (else the heaviest blob is the
+        droplet), and ``satellites``, the number it found in the view (reported when the window
+        holds fewer)."""
+        g, max_runs = geo
+        if max_runs > len(self._runs):
+            self._reserve(max_runs)
+        p = self._params.get((dark, scale))
+        if p is None:
+            p = self._params_for(dark, scale)
+        if seed is not None:
+            p = p.copy()
+            p[fast_window.P_SEED_U], p[fast_window.P_SEED_V] = seed
+            p[fast_window.P_SATELLITES] = satellites
+        return self._result(name, _kernel(image, g, p, self._runs, self._parent, self._blobs), p)
 
     @staticmethod
-    def _pick(rects, mass, seed, x0: int, y0: int, w: int, h: int, dmin: float) -> int:
-        """The droplet among several blobs in a w × h window at (x0, y0): the one whose box
-        holds the seed point (else the nearest to it), or the heaviest of those clear of the
-        window's border (the nozzle may reach in) and at least ``dmin`` wide and high, or the
-        heaviest."""
-        if seed is None:
-            clear = [i for i, (x, y, ww, hh) in enumerate(rects) if x > 0 and y > 0
-                     and x + ww < w and y + hh < h and ww >= dmin and hh >= dmin]
-            return max(clear or range(len(rects)), key=mass.__getitem__)
-        sx, sy = seed[0] - x0, seed[1] - y0
-        best, best_d = 0, float("inf")
-        for i, (x, y, ww, hh) in enumerate(rects):  # loop over blobs
-            dx = max(x - sx, 0.0, sx - (x + ww - 1))
-            dy = max(y - sy, 0.0, sy - (y + hh - 1))
-            if dx * dx + dy * dy < best_d:
-                best, best_d = i, dx * dx + dy * dy
-        return best
+    def _message(code: int, peak: float, diameter: float, count: float, p) -> str:
+        fw = fast_window
+        if code == fw.M_LOW_PEAK:
+            return f"peak contrast {peak:.1f} below {p[fw.P_FLOOR]:.1f}"
+        if code == fw.M_NO_WEIGHT:
+            return "no weight in the droplet"
+        if code in (fw.M_SMALL, fw.M_LARGE):
+            kind = "satellite-sized" if code == fw.M_SMALL else "too large"
+            return f"the largest blob is {kind} ({diameter:.1f} px)"
+        if code == fw.M_SEVERAL:
+            return f"{int(count)} droplet-sized blobs in the window"
+        if code == fw.M_VIEW_EDGE:
+            return "the droplet touches the view's border"
+        if code == fw.M_BEYOND:
+            return _BEYOND
+        return "the droplet touches the window's border"
 
     # -- cold mode ------------------------------------------------------------------------------
 
@@ -535,12 +423,9 @@ class FastDetector:
             key = (wx0, wy0, wx1, wy1, vx0, vy0, vx1, vy1)
             geo = self._geometry.get(key)
             if geo is None:
-                geo = self._geometry_of(wx0, wy0, wx1, wy1, bounds)
-                if len(self._geometry) >= 4 * MAX_BUFFERS:
-                    self._geometry.clear()
-                self._geometry[key] = geo
-            res = self._window(image, view.name, geo, dark, scale, (cx, cy), len(free) - 1,
-                               bounds)
+                geo = self._geometry_of(wx0, wy0, wx1, wy1, bounds, bounds)
+                self._keep(key, geo)
+            res = self._window(image, view.name, geo, dark, scale, (cx, cy), len(free) - 1)
             if res.status is not _EDGE or res.message is not _BEYOND:
                 break
             half *= 2.0

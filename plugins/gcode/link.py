@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import serial
 
+from ..serial_port import close_quietly
 from .ports import open_port
 from .protocol import ReplyKind, classify, frame
 
@@ -71,11 +72,7 @@ class GcodeLink:
 
     def close(self) -> None:
         with self.lock:
-            if self._ser is not None:
-                try:
-                    self._ser.close()
-                except (serial.SerialException, OSError):
-                    pass  # already gone: closing is all we wanted
+            close_quietly(self._ser)
             self._ser = None
             self._buf.clear()
 

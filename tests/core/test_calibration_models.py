@@ -113,5 +113,9 @@ def test_one_droplet_at_a_time_gives_what_the_batch_gives():
     for i in range(len(world)):
         Xi, ri = pair.triangulate(tuple(uv_a[i]), uv_b[i])
         assert np.allclose(Xi, X[i], rtol=0, atol=1e-9) and ri == pytest.approx(res[i], abs=1e-9)
+        # the loop's compiled path (dropwatch.compiled), on plain floats
+        *xyz, r1 = pair.triangulate_one(*map(float, uv_a[i]), *map(float, uv_b[i]))
+        assert np.allclose(xyz, X[i], rtol=0, atol=1e-9) and r1 == pytest.approx(res[i], abs=1e-9)
     nan, r = pair.triangulate((np.nan, 1.0), uv_b[0])
     assert np.isnan(nan).all() and np.isnan(r)
+    assert all(np.isnan(pair.triangulate_one(np.nan, 1.0, *map(float, uv_b[0]))))

@@ -32,8 +32,27 @@ def test_a_track_per_delay_starts_on_a_full_find_and_ends_on_a_miss():
     t.update(400.0, ok)
     assert [v.name for v in t.windows(400.0, VIEWS)] == ["real", "mirror"]
     assert t.windows(700.0, VIEWS) is None  # another delay: its own track
-    t.update(400.0, [ok[0], ViewResult("mirror", DetectStatus.EDGE, 470.0, 200.0)])
+    assert not t.update(400.0, [ok[0], ViewResult("mirror", DetectStatus.EDGE, 470.0, 200.0)])
     assert t.windows(400.0, VIEWS) is None
+
+
+def test_the_same_windows_are_handed_out_until_a_centroid_moves_a_pixel():
+    """A detector may key its cached window geometry on the windows object, so the tracker
+    keeps it while the droplets stay on their pixels, and makes new ones when one moves."""
+    t = Tracker(40)
+
+    def found(u_real):
+        return [ViewResult("real", DetectStatus.OK, u_real, 200.0),
+                ViewResult("mirror", DetectStatus.OK, 480.0, 210.0)]
+
+    assert t.update(400.0, found(100.1))
+    first = t.windows(400.0, VIEWS)
+    assert t.update(400.0, found(99.8))  # the same pixel (rounded): the same windows
+    assert t.windows(400.0, VIEWS) is first
+    assert t.update(400.0, found(101.2))  # a pixel on: new windows, centred on it
+    moved = t.windows(400.0, VIEWS)
+    assert moved is not first and moved[0] == ViewRect("real", 81, 180, 40, 40)
+    assert t.windows(400.0, tuple(VIEWS)[::-1]) is not moved  # other views: made for them
 
 
 @pytest.fixture(scope="module")

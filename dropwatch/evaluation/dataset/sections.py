@@ -147,6 +147,8 @@ def _detector_pass(ctx: EvalContext, rows: Sequence[Row]
             return
         if not built:  # on the rig's context, as the live section builds them
             built.update(detectors.installed_detectors(ctx.registry, rig.context))
+            for detector in built.values():  # one untimed call: see detectors._measure
+                detectors.centroids_px(detector, frame.image, rig.views, rig.polarity)
         for name, detector in built.items():
             t0 = time.perf_counter()
             uv[name][index[row.line]] = detectors.centroids_px(detector, frame.image, rig.views,

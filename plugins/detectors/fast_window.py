@@ -1,0 +1,458 @@
+"""Window mode of the ``fast`` detector, compiled: one call per window, no Python per pixel.
+
+:func:`window_kernel` is a pure function of arrays (the frame, the window's geometry, the
+settings) compiled by numba; it writes only the scratch arrays it is given. It does in one call
+what the steps in :mod:`dropwatch_plugins.detectors.fast` describe: the ground's plane from four
+half-strips, the peak contrast, the weights, the 8-connected blobs with their moments, the
+droplet's pick, the corrected centroid and the diameter. :func:`window_geometry` turns a window
+and the rig's view holding it into the geometry array the kernel reads.
+
+The weights are floating point (not rounded to grey levels), and each blob's moments are its own
+pixels' (another blob's pixels in its box do not count).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# status codes the kernel returns, and which message goes with them
+OK, NONE, EDGE, SEVERAL = 0, 1, 2, 3
+M_NONE, M_LOW_PEAK, M_NO_WEIGHT, M_SMALL, M_LARGE, M_WINDOW_EDGE, M_VIEW_EDGE, M_BEYOND, \
+    M_SEVERAL = range(9)
+
+# the geometry array (float64): where each quantity sits
+G_X0, G_Y0, G_X1, G_Y1 = 0, 1, 2, 3  # the window, full-frame pixels [x0, x1) × [y0, y1)
+G_STRIPS = 4  # 4 half-strips × (row0, row1, col0, col1, 1 / pixel count): left upper, left
+# lower, right upper, right lower
+G_KX, G_KY, G_DXC, G_DYC = 24, 25, 26, 27  # strip means → gradient; strips' middle → centre
+G_VX0, G_VY0, G_VX1, G_VY1 = 28, 29, 30, 31  # the view holding the window (its border ≠ edge)
+G_SIZE = 32
+
+# the parameter array (float64)
+P_FRACTION, P_FLOOR, P_RATIO, P_MIN_SAT, P_DMIN, P_DMAX, P_SHADE, P_BLACK, P_GROUND, P_DARK, \
+    P_SEED_U, P_SEED_V, P_SATELLITES = range(13)
+P_SIZE = 13
+
+MAX_BLOBS = 256  # blob statistics kept; further blobs (specks of noise) are left out
+# the blob statistics' columns
+# (B_HI: pixels weighing at least what a satellite's peak must reach; B_ROOT: its first run)
+B_N, B_PX, B_PY, B_PXX, B_PYY, B_PXY, B_M00, B_M10, B_M01, B_M20, B_M02, B_M11, B_HI, \
+    B_X0, B_Y0, B_X1, B_Y1, B_ROOT = range(18)
+B_SIZE = 18
+# the runs' columns: row, first and last column, weight sums, satellite-high pixels, blob
+R_Y, R_XA, R_XB, R_S0, R_S1, R_S2, R_HI, R_BLOB = range(8)
+R_SIZE = 8
+
+_INV_PI = 1.0 / math.pi
+
+
+def _strip(x0: int, x1: int, bx0: int, bx1: int, k: int, gap: int, left: bool
+           ) -> tuple[int, int]:
+    """Columns [a, b) of the ground strip ``k`` wide, ``gap`` left (or right) of the window's
+    columns [x0, x1), inside the allowed columns [bx0, bx1): as far out as there is room for, or
+    the window's own two outer columns when there is less than two columns of room."""
+    if left:
+        if x0 - gap - k >= bx0:
+            return x0 - gap - k, x0 - gap
+        if x0 - bx0 >= 2:
+            return bx0, bx0 + min(k, x0 - bx0)
+        return x0, x0 + 2
+    if x1 + gap + k <= bx1:
+        return x1 + gap, x1 + gap + k
+    if bx1 - x1 >= 2:
+        return bx1 - min(k, bx1 - x1), bx1
+    return x1 - 2, x1
+
+
+def window_geometry(x0: int, y0: int, x1: int, y1: int, bounds: tuple[int, int, int, int],
+                    strip_px: int, gap_px: int, extend_px: int,
+                    view: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """The geometry array of the window [x0, x1) × [y0, y1) (full-frame pixels) whose ground may
+    be sampled inside ``bounds`` (x0, y0, x1, y1): the window, its four ground half-strips and
+    the coefficients that turn their means into the ground's level at the window's centre and
+    its gradient; ``view`` (default: the window) is the view whose border is not the window's."""
+    bx0, by0, bx1, by1 = bounds
+    inside = bounds == (x0, y0, x1, y1)
+    k = 2 if inside else strip_px
+    gap = 0 if inside else gap_px
+    ext = 0 if inside else extend_px
+    la, lb = _strip(x0, x1, bx0, bx1, k, gap, True)
+    ra, rb = _strip(x0, x1, bx0, bx1, k, gap, False)
+    ya, yb = max(y0 - ext, by0), min(y1 + ext, by1)
+    ym = (ya + yb) // 2
+    if ym <= ya:  # a window too flat for halves: both "halves" are the whole strip
+        ym = yb
+    xl, xr = 0.5 * (la + lb - 1), 0.5 * (ra + rb - 1)
+    upper, lower = (ya, ym), ((ym, yb) if yb > ym else (ya, ym))
+    yt, ybt = 0.5 * (upper[0] + upper[1] - 1), 0.5 * (lower[0] + lower[1] - 1)
+    g = np.zeros(G_SIZE)
+    g[G_X0:G_Y1 + 1] = x0, y0, x1, y1
+    i = G_STRIPS
+    for a, b in ((la, lb), (ra, rb)):
+        for r0, r1 in (upper, lower):
+            g[i:i + 5] = r0, r1, a, b, 1.0 / ((r1 - r0) * (b - a))
+            i += 5
+    g[G_KX] = 0.5 / (xr - xl) if xr > xl else 0.0
+    g[G_KY] = 0.5 / (ybt - yt) if ybt > yt else 0.0
+    xc, yc = 0.5 * (x1 - x0 - 1), 0.5 * (y1 - y0 - 1)  # the window's centre, window pixels
+    # the strips' mean is the ground at their middle; its offset to the window's centre
+    g[G_DXC], g[G_DYC] = x0 + xc - 0.5 * (xl + xr), y0 + yc - 0.5 * (yt + ybt)
+    g[G_VX0:G_VY1 + 1] = view if view is not None else (x0, y0, x1, y1)
+    return g
+
+
+# Compiled with the fast-math flags that let LLVM vectorise the sums, not those assuming no NaN
+# (a NaN seed means "none").
+_FLAGS = {"reassoc", "contract", "arcp", "nsz"}
+# error_model="numpy": a division by zero gives inf/NaN (as numpy) instead of a check per
+# division that raises; the kernel guards the divisions that matter itself.
+_jit = njit(cache=True, nogil=True, fastmath=_FLAGS, error_model="numpy")
+
+
+@_jit
+def _strip_mean(image, g, at):
+    """The mean grey level of the half-strip at ``g[at:at + 5]``."""
+    r0, r1, c0, c1 = int(g[at]), int(g[at + 1]), int(g[at + 2]), int(g[at + 3])
+    s = 0
+    for y in range(r0, r1):
+        row = image[y, c0:c1]  # a contiguous row: its loop vectorises
+        for x in range(row.shape[0]):
+            s += row[x]
+    return s * g[at + 4]
+
+
+@_jit
+def _ground(image, g):
+    """The mean grey levels of the four half-strips of the geometry ``g`` (left upper, left
+    lower, right upper, right lower)."""
+    return (_strip_mean(image, g, G_STRIPS), _strip_mean(image, g, G_STRIPS + 5),
+            _strip_mean(image, g, G_STRIPS + 10), _strip_mean(image, g, G_STRIPS + 15))
+
+
+@_jit
+def _extreme(image, x0, y0, x1, y1, dark, row_extremes):
+    """The window's darkest (``dark``) or brightest grey level and where it first is (window
+    pixels): each row's extreme (kept in ``row_extremes``) in a loop that vectorises, then a
+    search of the extreme's row."""
+    best, best_y = image[y0, x0], y0
+    for y in range(y0, y1):
+        row = image[y, x0:x1]
+        e = row[0]
+        if dark:
+            for x in range(row.shape[0]):
+                q = row[x]
+                e = q if q < e else e
+            if e < best:
+                best, best_y = e, y
+        else:
+            for x in range(row.shape[0]):
+                q = row[x]
+                e = q if q > e else e
+            if e > best:
+                best, best_y = e, y
+        row_extremes[y - y0] = e
+    row = image[best_y, x0:x1]
+    for x in range(row.shape[0]):
+        if row[x] == best:
+            return best, x, best_y - y0
+    return best, 0, best_y - y0
+
+
+@_jit
+def _runs(image, x0, y0, w, h, dark, level, high, row_extremes, runs):
+    """The runs of weighted pixels, row after row, into ``runs`` (R_SIZE columns); returns
+    their number. A pixel's weight is its contrast against ``level`` (dark: level − grey,
+    bright: grey − level), zero below; ``high`` is the weight a satellite's peak must reach.
+    A row whose extreme (``row_extremes``) has no weight is not read again."""
+    # the contrast a + b·q of grey level q, one formula for both polarities (no branch in the
+    # pixel loops, which vectorise); in integers, q has weight iff sq·q < thr
+    if dark:
+        a, b, sq, thr = level, -1.0, np.int32(1), np.int32(math.ceil(level))
+    else:
+        a, b, sq, thr = -level, 1.0, np.int32(-1), np.int32(-math.floor(level))
+    nr = 0
+    for y in range(h):
+        if sq * row_extremes[y] >= thr:
+            continue  # not even the row's extreme has weight
+        row = image[y0 + y, x0:x0 + w]
+        # the ends of the row's weighted pixels (selects and min/max)
+        first, last = np.int32(w), np.int32(-1)
+        for x in range(w):
+            pos = sq * np.int32(row[x]) < thr
+            xi = np.int32(x)
+            first = min(first, xi if pos else np.int32(w))
+            last = max(last, xi if pos else np.int32(-1))
+        if last < 0:
+            continue
+        # the sums of the weights between them, and how many are weighted
+        s0 = s1 = s2 = c0 = hi = 0.0
+        for x in range(first, last + 1):
+            c = a + b * row[x]
+            wt = c if c > 0.0 else 0.0
+            fx = float(x)
+            s0 += wt
+            s1 += wt * fx
+            s2 += wt * fx * fx
+            c0 += 1.0 if c > 0.0 else 0.0
+            hi += 1.0 if c >= high else 0.0
+        if c0 == last - first + 1.0:  # one run (the usual row of a droplet)
+            _put(runs, nr, y, first, last, s0, s1, s2, hi)
+            nr += 1
+            continue
+        # gaps: the row's runs one by one
+        start = -1
+        s0 = s1 = s2 = hi = 0.0
+        for x in range(first, last + 2):
+            c = a + b * row[x] if x <= last else 0.0
+            if c > 0.0:
+                if start < 0:
+                    start = x
+                    s0 = s1 = s2 = hi = 0.0
+                fx = float(x)
+                s0 += c
+                s1 += c * fx
+                s2 += c * fx * fx
+                hi += 1.0 if c >= high else 0.0
+            elif start >= 0:
+                _put(runs, nr, y, start, x - 1, s0, s1, s2, hi)
+                nr += 1
+                start = -1
+    return nr
+
+
+@_jit
+def _put(runs, i, y, xa, xb, s0, s1, s2, hi):
+    r = runs[i]
+    r[R_Y], r[R_XA], r[R_XB], r[R_S0], r[R_S1], r[R_S2], r[R_HI] = y, xa, xb, s0, s1, s2, hi
+
+
+@_jit
+def _root(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]  # path halving
+        i = parent[i]
+    return i
+
+
+@_jit
+def _blobs(runs, nr, parent, blobs):
+    """The 8-connected blobs of the runs (a run joins those of the row above that it touches,
+    diagonally too), each with its statistics in a row of ``blobs``; returns their number (at
+    most MAX_BLOBS: further ones, specks of noise, are left out)."""
+    prev_a = prev_b = 0  # the runs of the row above: [prev_a, prev_b)
+    cur_a = 0
+    y_cur = -1.0
+    for i in range(nr):
+        parent[i] = i
+        y = runs[i, R_Y]
+        if y != y_cur:
+            prev_a, prev_b = (cur_a, i) if y == y_cur + 1.0 else (i, i)
+            cur_a, y_cur = i, y
+        xa, xb = runs[i, R_XA], runs[i, R_XB]
+        for j in range(prev_a, prev_b):
+            if runs[j, R_XA] <= xb + 1.0 and runs[j, R_XB] >= xa - 1.0:
+                ri, rj = _root(parent, i), _root(parent, j)
+                if ri != rj:
+                    parent[max(ri, rj)] = min(ri, rj)
+    nb = 0
+    for i in range(nr):  # a root comes before its runs: it is the lowest index of its blob
+        r = _root(parent, i)
+        if r == i:
+            if nb == MAX_BLOBS:
+                runs[i, R_BLOB] = -1.0  # left out, with its runs
+                continue
+            blobs[nb, :] = 0.0
+            blobs[nb, B_X0], blobs[nb, B_Y0] = runs[i, R_XA], runs[i, R_Y]
+            blobs[nb, B_X1], blobs[nb, B_Y1] = runs[i, R_XB], runs[i, R_Y]
+            blobs[nb, B_ROOT] = i
+            runs[i, R_BLOB] = nb
+            nb += 1
+        else:
+            runs[i, R_BLOB] = runs[r, R_BLOB]
+        k = int(runs[i, R_BLOB])
+        if k < 0:
+            continue
+        fa, fb, fy = runs[i, R_XA], runs[i, R_XB], runs[i, R_Y]
+        s0, s1 = runs[i, R_S0], runs[i, R_S1]
+        fn = fb - fa + 1.0
+        sx = 0.5 * (fa + fb) * fn  # Σ x over the run, and Σ x² below: closed forms
+        sxx = (fb * (fb + 1.0) * (2.0 * fb + 1.0) - (fa - 1.0) * fa * (2.0 * fa - 1.0)) / 6.0
+        b = blobs[k]
+        b[B_N] += fn
+        b[B_PX] += sx
+        b[B_PXX] += sxx
+        b[B_PY] += fy * fn
+        b[B_PYY] += fy * fy * fn
+        b[B_PXY] += fy * sx
+        b[B_M00] += s0
+        b[B_M10] += s1
+        b[B_M20] += runs[i, R_S2]
+        b[B_M01] += fy * s0
+        b[B_M02] += fy * fy * s0
+        b[B_M11] += fy * s1
+        b[B_HI] += runs[i, R_HI]
+        b[B_X0], b[B_X1] = min(b[B_X0], fa), max(b[B_X1], fb)
+        b[B_Y1] = max(b[B_Y1], fy)
+    return nb
+
+
+@_jit
+def _blob_peak(image, x0, y0, dark, level, runs, nr, k):
+    """The highest weight in blob ``k`` (weights as in :func:`_runs`)."""
+    top = 0.0
+    for i in range(nr):
+        if runs[i, R_BLOB] != k:
+            continue
+        row = image[y0 + int(runs[i, R_Y])]
+        for x in range(int(runs[i, R_XA]), int(runs[i, R_XB]) + 1):
+            c = level - row[x0 + x] if dark else row[x0 + x] - level
+            top = c if c > top else top
+    return top
+
+
+@_jit
+def window_kernel(image, g, p, runs, parent, blobs):
+    """Window mode on ``image`` (2-D uint8/uint16, C-contiguous) in the window of geometry ``g``
+    with the parameters ``p`` (grey levels already on the frame's scale). ``runs`` (float64,
+    at least h·(w + 1)/2 × R_SIZE), ``parent`` (int64, as many) and ``blobs`` (float64,
+    MAX_BLOBS × B_SIZE) are scratch. Returns (status, message, u, v, diameter, peak contrast,
+    satellites, count): full-frame centroid; ``count`` is the number of droplet-sized blobs for
+    SEVERAL."""
+    nan = np.nan
+    x0, y0, x1, y1 = int(g[G_X0]), int(g[G_Y0]), int(g[G_X1]), int(g[G_Y1])
+    w, h = x1 - x0, y1 - y0
+    dark = p[P_DARK] > 0.5
+    floor = p[P_FLOOR]
+    sats_in = p[P_SATELLITES]
+    # 1. the ground: its level at the window's centre and its gradient
+    lt, lbm, rt, rbm = _ground(image, g)
+    gx = g[G_KX] * (rt + rbm - lt - lbm)
+    gy = g[G_KY] * (lbm + rbm - lt - rt)
+    gc = 0.25 * (lt + lbm + rt + rbm) + gx * g[G_DXC] + gy * g[G_DYC]
+    xc, yc = 0.5 * (w - 1), 0.5 * (h - 1)
+    # 2. the peak contrast, against the ground's plane at the extreme pixel
+    extreme, ex, ey = _extreme(image, x0, y0, x1, y1, dark, parent)  # parent: scratch here
+    plane = gc + gx * (ex - xc) + gy * (ey - yc)
+    peak = plane - float(extreme) if dark else float(extreme) - plane
+    if not peak >= floor:
+        return NONE, M_LOW_PEAK, nan, nan, nan, max(peak, 0.0), sats_in, 0.0
+    # 3. the weights: contrast above the cut, against the ground's level at the window's centre;
+    # the cut stays at least half the minimum contrast above the ground's plane everywhere
+    t = p[P_FRACTION] * peak
+    low = 0.5 * floor + abs(gx) * xc + abs(gy) * yc
+    if t < low:
+        t = low
+    # 4. the blobs: runs of weighted pixels, row after row, joined where they touch
+    level = (gc - t) if dark else (gc + t)
+    nr = _runs(image, x0, y0, w, h, dark, level, floor - t, parent, runs)
+    nb = _blobs(runs, nr, parent, blobs)
+    seed_u, seed_v = p[P_SEED_U], p[P_SEED_V]
+    if nb == 0:  # cannot happen (the peak pixel has weight), but never fail
+        return NONE, M_NO_WEIGHT, nan, nan, nan, peak, sats_in, 0.0
+    # the droplet: the blob holding the seed (else the nearest to it), or the heaviest clear of
+    # the border and droplet-sized, or the heaviest
+    i = 0
+    if nb > 1:
+        if seed_u == seed_u:  # a seed (not NaN)
+            su, sv = seed_u - x0, seed_v - y0
+            best = np.inf
+            for j in range(nb):
+                dx = max(blobs[j, B_X0] - su, 0.0, su - blobs[j, B_X1])
+                dy = max(blobs[j, B_Y0] - sv, 0.0, sv - blobs[j, B_Y1])
+                if dx * dx + dy * dy < best:
+                    best, i = dx * dx + dy * dy, j
+        else:
+            dmin = p[P_DMIN]
+            best = -1.0
+            for j in range(nb):
+                clear = (blobs[j, B_X0] > 0 and blobs[j, B_Y0] > 0 and blobs[j, B_X1] < w - 1
+                         and blobs[j, B_Y1] < h - 1
+                         and blobs[j, B_X1] - blobs[j, B_X0] + 1 >= dmin
+                         and blobs[j, B_Y1] - blobs[j, B_Y0] + 1 >= dmin)
+                if clear and blobs[j, B_M00] > best:
+                    best, i = blobs[j, B_M00], j
+            if best < 0.0:
+                for j in range(nb):
+                    if blobs[j, B_M00] > best:
+                        best, i = blobs[j, B_M00], j
+    satellites = sats_in
+    if nb > 1:
+        # the other blobs clear of the window's border (one cut by it, such as the nozzle
+        # reaching in, is left to the full view's search): a second droplet if of comparable
+        # weight, else a satellite if its peak contrast reaches the minimum (not noise)
+        big, n_sat = 0, 0
+        heaviest = blobs[i, B_M00]
+        for j in range(nb):
+            if j == i or blobs[j, B_X0] == 0 or blobs[j, B_Y0] == 0 \
+                    or blobs[j, B_X1] == w - 1 or blobs[j, B_Y1] == h - 1:
+                continue
+            if blobs[j, B_M00] > p[P_RATIO] * heaviest:
+                big += 1
+            elif ((blobs[j, B_X1] - blobs[j, B_X0] + 1) * (blobs[j, B_Y1] - blobs[j, B_Y0] + 1)
+                  >= p[P_MIN_SAT] and blobs[j, B_HI] > 0.0):
+                n_sat += 1
+        if big > 0:
+            return SEVERAL, M_SEVERAL, nan, nan, nan, peak, float(n_sat), float(1 + big)
+        if n_sat > satellites:
+            satellites = float(n_sat)
+        # the peak may have been another blob's (a darker nozzle)
+        peak = _blob_peak(image, x0, y0, dark, level, runs, nr, i) + t
+    status, message = OK, M_NONE
+    bx0, by0, bx1, by1 = blobs[i, B_X0], blobs[i, B_Y0], blobs[i, B_X1], blobs[i, B_Y1]
+    if bx0 == 0 or by0 == 0 or bx1 == w - 1 or by1 == h - 1:
+        status, message = EDGE, M_WINDOW_EDGE
+        if not (g[G_VX0] == x0 and g[G_VY0] == y0 and g[G_VX1] == x1 and g[G_VY1] == y1):
+            on_view = ((bx0 == 0 and x0 == g[G_VX0]) or (by0 == 0 and y0 == g[G_VY0])
+                       or (bx1 == w - 1 and x1 == g[G_VX1]) or (by1 == h - 1 and y1 == g[G_VY1]))
+            message = M_VIEW_EDGE if on_view else M_BEYOND
+    # 5. the centroid of the weights, corrected for the ground's plane and the shading
+    m00 = blobs[i, B_M00]
+    if not m00 > 0.0:
+        return NONE, M_NO_WEIGHT, nan, nan, nan, peak, satellites, 0.0
+    n = blobs[i, B_N]
+    px, py = blobs[i, B_PX], blobs[i, B_PY]
+    inv = 1.0 / m00
+    u, v = blobs[i, B_M10] * inv, blobs[i, B_M01] * inv
+    # the weights took the ground's level at the window's centre, not its plane: to first order
+    # each pixel's weight lacks g·(x − centre) (dark; bright: has it too much)
+    sxu = blobs[i, B_PXX] - (u + xc) * px + xc * u * n  # Σ (x − xc)(x − u)
+    syv = blobs[i, B_PYY] - (v + yc) * py + yc * v * n  # Σ (y − yc)(y − v)
+    sxv = blobs[i, B_PXY] - v * px - xc * py + xc * v * n  # Σ (x − xc)(y − v)
+    syu = blobs[i, B_PXY] - u * py - yc * px + yc * u * n  # Σ (y − yc)(x − u)
+    sign = 1.0 if dark else -1.0
+    du = sign * (gx * sxu + gy * syu) * inv
+    dv = sign * (gx * sxv + gy * syv) * inv
+    # the shading: the contrast scales with the light, the ground's level above black
+    if p[P_SHADE] > 0.5:
+        light = gc + gx * (u - xc) + gy * (v - yc) - p[P_BLACK]
+        if light >= p[P_GROUND]:
+            rx, ry = gx / light, gy / light
+            # Σ c (x − u)² etc. of the contrast c = weight + t over the droplet's pixels
+            mu20 = blobs[i, B_M20] - u * blobs[i, B_M10] + t * (blobs[i, B_PXX] - 2 * u * px
+                                                                 + u * u * n)
+            mu02 = blobs[i, B_M02] - v * blobs[i, B_M01] + t * (blobs[i, B_PYY] - 2 * v * py
+                                                                 + v * v * n)
+            mu11 = blobs[i, B_M11] - u * blobs[i, B_M01] + t * (blobs[i, B_PXY] - u * py - v * px
+                                                                 + u * v * n)
+            du -= (rx * mu20 + ry * mu11) * inv
+            dv -= (rx * mu11 + ry * mu02) * inv
+    u += du
+    v += dv
+    # 6. the diameter of the disk whose area is the droplet's integrated contrast over its peak
+    diameter = 2.0 * math.sqrt((m00 + t * n) / peak * _INV_PI)
+    if status == OK and not (p[P_DMIN] <= diameter <= p[P_DMAX]):
+        return NONE, (M_SMALL if diameter < p[P_DMIN] else M_LARGE), nan, nan, diameter, peak, \
+            satellites, 0.0
+    return status, message, x0 + u, y0 + v, diameter, peak, satellites, 0.0
+
+
+@_jit
+def window_pair_kernel(image, g_a, g_b, p, runs, parent, blobs):
+    """:func:`window_kernel` on two windows (the two views of one frame) in one call: the
+    tracking loop's case, one dispatch from Python instead of two."""
+    return (window_kernel(image, g_a, p, runs, parent, blobs),
+            window_kernel(image, g_b, p, runs, parent, blobs))
+
