@@ -110,7 +110,7 @@ def triangulation_table(c: Console, r: dict) -> None:
                     f"single: {tri['single_n']} droplets a round)", title_justify="left")
     for col in ("entry", "median µs", "p99 µs", "µs / droplet", "droplets/s", "max err µm"):
         t.add_column(col, justify="left" if col == "entry" else "right")
-    for name in ("pair_batch", "stereo_batch", "pair_single"):
+    for name in ("pair_batch", "stereo_batch", "pair_single", "pair_one"):
         x = tri[name]
         t.add_row(name, _n(x["median_us"]), _n(x["p99_us"]), _n(x["per_droplet_us"], 3),
                   _n(x["droplets_per_s"]), f"{x['max_error_um']:.1e}")

@@ -8,7 +8,9 @@ time. Entries, interleaved over rounds:
   views, then the weighted Eq. 10 (what the loop calls);
 - ``stereo_batch``: ``geometry.StereoPair.triangulate`` alone (the same pair's Eq. 10 solver)
   on the ideal, undistorted image points;
-- ``pair_single``: ``cal.pair().triangulate`` called once per droplet (``single_n`` of them).
+- ``pair_single``: ``cal.pair().triangulate`` called once per droplet (``single_n`` of them);
+- ``pair_one``: ``cal.pair().triangulate_one`` once per droplet on plain floats, the loop's
+  compiled path (:mod:`dropwatch.compiled`).
 """
 
 from __future__ import annotations
@@ -41,13 +43,17 @@ def run(bench: Bench, rounds: int, single_n: int = 1000, warmup_rounds: int = 1,
         "stereo_batch": lambda i: stereo.triangulate(ideal_real, ideal_mirror),
         # one call per droplet: item i of a round is droplet i
         "pair_single": lambda i: pair.triangulate(uv_real[i], uv_mirror[i]),
+        "pair_one": lambda i: pair.triangulate_one(*floats[i]),
     }
+    floats = [(*map(float, a), *map(float, b)) for a, b in zip(uv_real, uv_mirror)]
     batch = {k: methods[k] for k in ("pair_batch", "stereo_batch")}
     times, last = timing.interleaved(batch, 1, rounds, warmup_rounds)
     single_times, single_last = timing.interleaved(
-        {"pair_single": methods["pair_single"]}, single_n, max(1, rounds // 5), warmup_rounds)
+        {k: methods[k] for k in ("pair_single", "pair_one")}, single_n, max(1, rounds // 5),
+        warmup_rounds)
     times.update(single_times)
-    X_single = np.array([X for X, _ in single_last["pair_single"]])
+    X_single = {"pair_single": np.array([X for X, _ in single_last["pair_single"]]),
+                "pair_one": np.array([r[:3] for r in single_last["pair_one"]])}
 
     out = {"droplets": N_DROPLETS, "rounds": rounds, "single_n": single_n}
     for name in batch:
@@ -56,11 +62,12 @@ def run(bench: Bench, rounds: int, single_n: int = 1000, warmup_rounds: int = 1,
         out[name] = {**s, "per_droplet_us": s["median_us"] / N_DROPLETS,
                      "droplets_per_s": N_DROPLETS / (s["median_us"] * 1e-6),
                      "max_error_um": float(np.max(np.linalg.norm(X - world, axis=1)))}
-    s = timing.summary_us(times["pair_single"])
-    out["pair_single"] = {**s, "per_droplet_us": s["median_us"],
-                          "droplets_per_s": 1e6 / s["median_us"],
-                          "max_error_um": float(np.max(np.linalg.norm(
-                              X_single - world[:single_n], axis=1)))}
+    for name in ("pair_single", "pair_one"):
+        s = timing.summary_us(times[name])
+        out[name] = {**s, "per_droplet_us": s["median_us"],
+                     "droplets_per_s": 1e6 / s["median_us"],
+                     "max_error_um": float(np.max(np.linalg.norm(
+                         X_single[name] - world[:single_n], axis=1)))}
     out["batch_vs_single_per_droplet"] = (out["pair_single"]["per_droplet_us"]
                                           / out["pair_batch"]["per_droplet_us"])
     return out

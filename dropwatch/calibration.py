@@ -107,8 +107,7 @@ class CalibratedPair:
                 float(uv_real_px[0]), float(uv_real_px[1]), float(uv_mirror_px[0]),
                 float(uv_mirror_px[1]))
             return np.array((x, y, z)), np.float64(residual)
-        return self.stereo.triangulate(self.ideal_px("real", uv_real_px),
-                                       self.ideal_px("mirror", uv_mirror_px))
+        return compiled.triangulate_batch(self._packed, uv_real_px, uv_mirror_px)
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 :func:`triangulate_one` is :class:`dropwatch.calibration.CalibratedPair`'s arithmetic for one
 droplet — each view's centroid undistorted by its radial lens (:func:`dropwatch.refine.
-undistort_ratio`'s Newton iteration), then the weighted Eq. 10 in closed form
+undistort_px`'s Newton iteration), then the weighted Eq. 10 in closed form
 (:func:`dropwatch.geometry._solve`) — on scalars, in about a microsecond where Python floats
 take ~10. A pure function of its arguments; :func:`pack` lays a calibrated pair out for it.
 """
@@ -17,7 +17,7 @@ from numba import njit
 # the packed array: T (4×4), R (4×4), P and Q (6×4), then per view (k1, k2, centre u, centre v,
 # scale) of its lens (zeros: none)
 _T, _R, _PQ, _LENS_REAL, _LENS_MIRROR, SIZE = 0, 16, 32, 56, 61, 66
-NEWTON_ITERATIONS, NEWTON_TOL = 20, 1e-13  # as refine.undistort_ratio
+NEWTON_ITERATIONS, NEWTON_TOL = 20, 1e-13  # as refine.undistort_px
 
 
 def pack(thirds, rows, P, Q, lens_real=None, lens_mirror=None) -> np.ndarray:
@@ -35,6 +35,23 @@ def pack(thirds, rows, P, Q, lens_real=None, lens_mirror=None) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
+def undistort_ratio(rd, k1, k2, iterations=NEWTON_ITERATIONS, tol=NEWTON_TOL):
+    """Ideal over observed radius for one point at observed radius ``rd`` (in units of the
+    lens's scale): Newton's method on ρ(1 + k1ρ² + k2ρ⁴) = ρ_d, started from ρ_d, until the
+    step's residual is at most ``tol``. 1 at the centre, NaN for a NaN radius."""
+    if not rd > 0.0:
+        return 1.0 if rd == 0.0 else math.nan
+    r = rd
+    for _ in range(iterations):
+        r2 = r * r
+        f = r * (1.0 + k1 * r2 + k2 * r2 * r2) - rd
+        r -= f / (1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2)
+        if abs(f) <= tol:
+            break
+    return r / rd
+
+
+@njit(cache=True, nogil=True)
 def _ideal(k, at, u, v):
     """The undistorted pixel of (u, v) through the lens at ``k[at:at + 5]``."""
     k1, k2 = k[at], k[at + 1]
@@ -42,17 +59,7 @@ def _ideal(k, at, u, v):
         return u, v
     cu, cv, scale = k[at + 2], k[at + 3], k[at + 4]
     du, dv = u - cu, v - cv
-    rd = math.sqrt(du * du + dv * dv) / scale
-    if not rd > 0.0:
-        return (u, v) if rd == 0.0 else (math.nan, math.nan)
-    r = rd
-    for _ in range(NEWTON_ITERATIONS):
-        r2 = r * r
-        f = r * (1.0 + k1 * r2 + k2 * r2 * r2) - rd
-        r -= f / (1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2)
-        if abs(f) <= NEWTON_TOL:
-            break
-    ratio = r / rd
+    ratio = undistort_ratio(math.sqrt(du * du + dv * dv) / scale, k1, k2)
     return cu + du * ratio, cv + dv * ratio
 
 
@@ -105,3 +112,24 @@ def triangulate_one(k, u_real_px, v_real_px, u_mirror_px, v_mirror_px):
         du, dv = h0 / h2 - w[2 * view], h1 / h2 - w[2 * view + 1]
         s += du * du + dv * dv
     return x, y, z, math.sqrt(s / 2.0)
+
+
+@njit(cache=True, nogil=True)
+def triangulate_many(k, uv_real_px, uv_mirror_px, out):
+    """:func:`triangulate_one` for N droplets (N×2 centroid arrays, float64) into ``out``
+    (N×4: x, y, z µm and the residual px), in one compiled loop."""
+    for i in range(uv_real_px.shape[0]):
+        x, y, z, r = triangulate_one(k, uv_real_px[i, 0], uv_real_px[i, 1], uv_mirror_px[i, 0],
+                                     uv_mirror_px[i, 1])
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = x, y, z, r
+
+
+def triangulate_batch(k, uv_real_px, uv_mirror_px) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`triangulate_many` on broadcastable …×2 centroid arrays: (…×3 µm, … residual px)."""
+    ua, ub = np.broadcast_arrays(np.asarray(uv_real_px, dtype=float),
+                                 np.asarray(uv_mirror_px, dtype=float))
+    shape = ua.shape[:-1]
+    out = np.empty((int(np.prod(shape)), 4))
+    triangulate_many(k, np.ascontiguousarray(ua.reshape(-1, 2)),
+                     np.ascontiguousarray(ub.reshape(-1, 2)), out)
+    return out[:, :3].reshape(*shape, 3), out[:, 3].reshape(shape)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import compiled
 from .units import um_per_us_to_m_s
 
 MIN_CALIBRATION_POINTS = 6
@@ -143,65 +144,24 @@ class StereoPair:
         weight = np.array([1 / sigma_a, 1 / sigma_a, 1 / sigma_b, 1 / sigma_b])[:, None]
         self.rows = np.stack([P[0], P[1], Q[0], Q[1]]) * weight
         self.thirds = np.stack([P[2], P[2], Q[2], Q[2]]) * weight
-        # The same as nested lists of floats: indexing them in the solver is cheap for one
-        # droplet and broadcasts against vectors for a batch.
-        self._R, self._T = self.rows.tolist(), self.thirds.tolist()
-        self._PQ = np.concatenate([P, Q]).tolist()  # 6×4: rows of P then of Q
+        self._packed = compiled.pack(self.thirds, self.rows, P, Q)  # for the compiled solver
 
     def triangulate(self, uv_real_px, uv_mirror_px) -> tuple[np.ndarray, np.ndarray]:
-        """See :func:`triangulate`."""
+        """See :func:`triangulate`: Eq. 10 in closed form per droplet, compiled
+        (:mod:`dropwatch.compiled`)."""
         ua = np.asarray(uv_real_px, dtype=float)
         ub = np.asarray(uv_mirror_px, dtype=float)
         if ua.shape == (2,) and ub.shape == (2,):
             x, y, z, residual = self.triangulate_one(float(ua[0]), float(ua[1]), float(ub[0]),
                                                      float(ub[1]))
             return np.array((x, y, z)), np.float64(residual)
-        w = np.concatenate(np.broadcast_arrays(ua, ub), axis=-1)  # …×4
-        shape = w.shape[:-1]
-        cols = w.reshape(-1, 4).T  # 4×N: each coordinate one contiguous vector
-        X, residual = _solve(self._T, self._R, self._PQ, tuple(cols))
-        return np.stack(X, axis=-1).reshape(*shape, 3), np.asarray(residual).reshape(shape)
-
+        return compiled.triangulate_batch(self._packed, ua, ub)
 
     def triangulate_one(self, u_real_px: float, v_real_px: float, u_mirror_px: float,
                         v_mirror_px: float) -> tuple[float, float, float, float]:
-        """One droplet: the same arithmetic on Python floats, several times quicker than numpy
-        on arrays of four (:mod:`dropwatch.compiled` is quicker still). Returns x, y, z µm and
-        the residual px."""
-        X, residual = _solve(self._T, self._R, self._PQ, (u_real_px, v_real_px, u_mirror_px,
-                                                          v_mirror_px))
-        return X[0], X[1], X[2], residual
-
-
-def _solve(T, R, PQ, w):
-    """Eq. 10 in closed form for one droplet (``w`` four floats) or a batch (four N-vectors):
-    row k of the 4×3 system is A_k = w_k · T_k[:3] − R_k[:3], b_k = R_k[3] − w_k · T_k[3]; the
-    normal equations AᵀA X = Aᵀb are solved by the adjugate of the symmetric 3×3 (the two
-    views are ~45° apart and the rows are in pixels: well conditioned, no underflow). NaN
-    inputs give NaN. Returns X (three values) and the RMS reprojection residual per view, px."""
-    A = [[w[k] * T[k][i] - R[k][i] for i in range(3)] for k in range(4)]
-    b = [R[k][3] - w[k] * T[k][3] for k in range(4)]
-
-    def dot(i, j):
-        return A[0][i] * A[0][j] + A[1][i] * A[1][j] + A[2][i] * A[2][j] + A[3][i] * A[3][j]
-
-    m00, m01, m02, m11, m12, m22 = dot(0, 0), dot(0, 1), dot(0, 2), dot(1, 1), dot(1, 2), dot(2, 2)
-    r = [A[0][i] * b[0] + A[1][i] * b[1] + A[2][i] * b[2] + A[3][i] * b[3] for i in range(3)]
-    c00 = m11 * m22 - m12 * m12
-    c01 = m02 * m12 - m01 * m22
-    c02 = m01 * m12 - m02 * m11
-    c11 = m00 * m22 - m02 * m02
-    c12 = m01 * m02 - m00 * m12
-    c22 = m00 * m11 - m01 * m01
-    det = m00 * c00 + m01 * c01 + m02 * c02
-    with np.errstate(invalid="ignore", divide="ignore"):
-        X = ((c00 * r[0] + c01 * r[1] + c02 * r[2]) / det,
-             (c01 * r[0] + c11 * r[1] + c12 * r[2]) / det,
-             (c02 * r[0] + c12 * r[1] + c22 * r[2]) / det)
-        x = [PQ[j][0] * X[0] + PQ[j][1] * X[1] + PQ[j][2] * X[2] + PQ[j][3] for j in range(6)]
-        d = (x[0] / x[2] - w[0], x[1] / x[2] - w[1], x[3] / x[5] - w[2], x[4] / x[5] - w[3])
-        residual = ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + d[3] * d[3]) / 2) ** 0.5
-    return X, residual
+        """One droplet: x, y, z µm and the RMS reprojection residual per view, px."""
+        return compiled.triangulate_one(self._packed, u_real_px, v_real_px, u_mirror_px,
+                                        v_mirror_px)
 
 
 def triangulate(P: np.ndarray, Q: np.ndarray, uv_real_px: np.ndarray,

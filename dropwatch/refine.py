@@ -28,6 +28,7 @@ import scipy.linalg
 from scipy.optimize import least_squares
 
 from . import geometry
+from .compiled import undistort_ratio  # the scalar core, compiled
 
 DISTORTION_SCALE_PX = 1000.0
 
@@ -98,22 +99,6 @@ def undistort_px(uv, k, centre, scale_px: float = DISTORTION_SCALE_PX,
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(rd > 0, r / rd, 1.0)
     return np.stack([c[0] + du * ratio, c[1] + dv * ratio], axis=-1)
-
-
-def undistort_ratio(rd: float, k1: float, k2: float, iterations: int = 20,
-                    tol: float = 1e-13) -> float:
-    """Ideal over observed radius for one point at observed radius ``rd`` (in units of the
-    scale): the scalar core of :func:`undistort_px`."""
-    if not rd > 0:
-        return 1.0 if rd == 0 else math.nan
-    r = rd
-    for _ in range(iterations):
-        r2 = r * r
-        f = r * (1 + k1 * r2 + k2 * r2 * r2) - rd
-        r -= f / (1 + 3 * k1 * r2 + 5 * k2 * r2 * r2)
-        if abs(f) <= tol:
-            break
-    return r / rd
 
 
 def radial_terms(radial: bool | int) -> int:

@@ -51,7 +51,8 @@ class Tracker:
 
     def __init__(self, window_px: int) -> None:
         self.window_px = int(window_px)
-        # per delay: [centroids by view, their rounded pixels, views, windows made for them]
+        # per delay: [the last results, their centroids' rounded pixels, views, windows made
+        # for them]
         self._tracks: dict[float, list] = {}
 
     def windows(self, delay_us: float, views: Sequence[ViewRect]) -> tuple[ViewRect, ...] | None:
@@ -60,25 +61,26 @@ class Tracker:
         if track is None:
             return None
         if track[3] is None or track[2] is not views:
-            track[2], track[3] = views, window_views(track[0], views, self.window_px)
+            centres = {r.view: (r.u_px, r.v_px) for r in track[0]}
+            track[2], track[3] = views, window_views(centres, views, self.window_px)
         return track[3]
 
     def update(self, delay_us: float, results: Sequence[ViewResult]) -> bool:
         """Keep the centroids of a frame found in every view and say True; any other frame
         ends the track (the next one at this delay searches the full views): False."""
-        centres, pixels = {}, []
+        ok = DetectStatus.OK
+        pixels = []
         for r in results:  # a plain loop: this runs for every frame
-            if r.status is not DetectStatus.OK:
+            if r.status is not ok:
                 self._tracks.pop(delay_us, None)
                 return False
-            centres[r.view] = (r.u_px, r.v_px)
             pixels.append((round(r.u_px), round(r.v_px)))
-        if not centres:
+        if not pixels:
             self._tracks.pop(delay_us, None)
             return False
         track = self._tracks.get(delay_us)
         if track is not None and track[1] == pixels:
-            track[0] = centres  # the same windows
+            track[0] = results  # the same windows
         else:
-            self._tracks[delay_us] = [centres, pixels, None, None]
+            self._tracks[delay_us] = [results, pixels, None, None]
         return True

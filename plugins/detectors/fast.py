@@ -190,8 +190,8 @@ class FastDetector:
         self._geometry: dict[tuple, tuple] = {}
         self._params: dict[tuple, np.ndarray] = {}
         # pairs of windows seen before, by id() of the views object (checked with ``is``): the
-        # tracker hands each delay the same windows object while its droplet stays put; each
-        # entry holds the views, the frame's shape and the two windows' geometries
+        # tracker hands each delay the same windows object while its droplet stays put (see
+        # _window_pair for what an entry holds)
         self._pairs: dict[int, tuple] = {}
         # the compiled window mode's scratch: the runs of weighted pixels and their union-find
         # parents (grown for larger windows), the blobs' statistics
@@ -203,6 +203,10 @@ class FastDetector:
 
     def detect(self, image: np.ndarray, views: Sequence[ViewRect],
                polarity: Polarity) -> list[ViewResult]:
+        pair = self._pairs.get(id(views))
+        if (pair is not None and pair[0] is views and pair[3] is polarity
+                and pair[2] is getattr(image, "dtype", None) and pair[1] == image.shape):
+            return self._window_pair(image, views, pair)  # the tracking windows, seen before
         dark = polarity is Polarity.DARK or polarity == "dark"
         scale = _SCALE.get(getattr(image, "dtype", None))
         if scale is None or image.ndim != 2:
@@ -211,9 +215,6 @@ class FastDetector:
                        f"{getattr(image, 'shape', '?')}")
             return [ViewResult(v.name, _ERROR, message=message) for v in views]
         shape = image.shape
-        pair = self._pairs.get(id(views))
-        if pair is not None and pair[0] is views and pair[1] == shape:  # the tracking windows
-            return self._window_pair(image, views, pair, dark, scale)
         out = []
         wmax = self.settings.window_max_px
         for view in views:
@@ -232,7 +233,11 @@ class FastDetector:
                     if ga is not None and gb is not None:
                         if len(self._pairs) >= MAX_BUFFERS:
                             self._pairs.clear()
-                        self._pairs[id(views)] = (views, shape, ga, gb)
+                        p = self._params.get((dark, scale))
+                        if p is None:
+                            p = self._params_for(dark, scale)
+                        self._pairs[id(views)] = (views, shape, image.dtype, polarity, ga[0],
+                                                  gb[0], p)
                         self._reserve(max(ga[1], gb[1]))
             except Exception as exc:  # noqa: BLE001 — a detector reports, never raises
                 out.append(ViewResult(view.name, _ERROR,
@@ -242,13 +247,13 @@ class FastDetector:
 
     # -- window mode ----------------------------------------------------------------------------
 
-    def _window_pair(self, image, views, pair, dark: bool, scale: float) -> list[ViewResult]:
-        """Both tracking windows in one compiled call (see :meth:`_window`)."""
-        p = self._params.get((dark, scale))
-        if p is None:
-            p = self._params_for(dark, scale)
+    def _window_pair(self, image, views, pair) -> list[ViewResult]:
+        """Both tracking windows in one compiled call (see :meth:`_window`); ``pair`` is what
+        :meth:`detect` kept of them: (views, frame shape, dtype, polarity, the two windows'
+        geometry arrays, the kernel's parameters)."""
+        p = pair[6]
         try:
-            ra, rb = _pair_kernel(image, pair[2][0], pair[3][0], p, self._runs, self._parent,
+            ra, rb = _pair_kernel(image, pair[4], pair[5], p, self._runs, self._parent,
                                   self._blobs)
         except Exception as exc:  # noqa: BLE001 — a detector reports, never raises
             message = f"fast detector failed: {type(exc).__name__}: {exc}"

@@ -109,7 +109,10 @@ def test_one_droplet_at_a_time_gives_what_the_batch_gives():
                           distortion_centre_px=CENTRE_PX,
                           view_sigma_px={"real": 0.003, "mirror": 0.009})
     pair = cal.pair()
-    X, res = pair.triangulate(uv_a, uv_b)
+    X, res = pair.triangulate(uv_a, uv_b)  # compiled (dropwatch.compiled)
+    # …as numpy does it: undistort (refine.undistort_px), then geometry.StereoPair's Eq. 10
+    X_np, res_np = pair.stereo.triangulate(pair.ideal_px("real", uv_a), pair.ideal_px("mirror", uv_b))
+    assert np.allclose(X, X_np, rtol=0, atol=1e-9) and np.allclose(res, res_np, rtol=0, atol=1e-9)
     for i in range(len(world)):
         Xi, ri = pair.triangulate(tuple(uv_a[i]), uv_b[i])
         assert np.allclose(Xi, X[i], rtol=0, atol=1e-9) and ri == pytest.approx(res[i], abs=1e-9)
