@@ -38,10 +38,10 @@ P_SIZE = 13
 
 MAX_BLOBS = 256  # blob statistics kept; further blobs (specks of noise) are left out
 # the blob statistics' columns
-# (B_HI: pixels weighing at least what a satellite's peak must reach; B_ROOT: its first run)
+# (B_HI: pixels weighing at least what a satellite's peak must reach)
 B_N, B_PX, B_PY, B_PXX, B_PYY, B_PXY, B_M00, B_M10, B_M01, B_M20, B_M02, B_M11, B_HI, \
-    B_X0, B_Y0, B_X1, B_Y1, B_ROOT = range(18)
-B_SIZE = 18
+    B_X0, B_Y0, B_X1, B_Y1 = range(17)
+B_SIZE = 17
 # the runs' columns: row, first and last column, weight sums, satellite-high pixels, blob
 R_Y, R_XA, R_XB, R_S0, R_S1, R_S2, R_HI, R_BLOB = range(8)
 R_SIZE = 8
@@ -267,7 +267,6 @@ def _blobs(runs, nr, parent, blobs):
             blobs[nb, :] = 0.0
             blobs[nb, B_X0], blobs[nb, B_Y0] = runs[i, R_XA], runs[i, R_Y]
             blobs[nb, B_X1], blobs[nb, B_Y1] = runs[i, R_XB], runs[i, R_Y]
-            blobs[nb, B_ROOT] = i
             runs[i, R_BLOB] = nb
             nb += 1
         else:
