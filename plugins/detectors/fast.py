@@ -10,8 +10,8 @@ numpy views of the frame into scratch buffers kept per shape in the detector obj
 
 Window mode (per view, in the kernel):
 
-1. the ground: the means of four half-strips (upper and lower halves of a strip
-   ``ground_strip_px`` wide, ``ground_gap_px`` left and right of the window, reaching
+1. the ground: the means of four half-strips (the top and bottom ``ground_rows_px`` rows of a
+   strip ``ground_strip_px`` wide, ``ground_gap_px`` left and right of the window, reaching
    ``ground_extend_px`` above and below it) give its level and gradient (a plane) at the
    window. They lie inside the rig's view of the window's name when the detector knows the views
    (the ``RigContext`` its factory gets), else they are the window's own two outer columns on
@@ -148,7 +148,7 @@ class FastDetectorSettings(Settings):
                     "black_level_grey8, grey levels on the 8-bit scale (an unlit front-lit "
                     "ground says nothing about the light).")
     ground_strip_px: int = Field(
-        8, ge=1,
+        16, ge=1,
         description="Width of the ground strips left and right of a window, pixels (inside a "
                     "window that is its own view: 2).")
     ground_gap_px: int = Field(
@@ -159,9 +159,14 @@ class FastDetectorSettings(Settings):
     ground_extend_px: int = Field(
         24, ge=0,
         description="The ground strips reach this far above and below the window, pixels "
-                    "(within the view): a longer lever for the vertical gradient (on the "
-                    "simulated front-lit rig 24 px gives a mean centroid error of 0.009 px, "
-                    "0 px 0.014 px), at the cost of reading more of the frame.")
+                    "(within the view): a longer lever for the vertical gradient.")
+    ground_rows_px: int = Field(
+        12, ge=0,
+        description="Rows of each half-strip: the top and the bottom this many rows of the "
+                    "strips' span (0: its upper and lower halves). On the simulated rig 12 rows "
+                    "of 16 px give a mean centroid error of 0.0082 px front-lit and 0.0069 px "
+                    "backlit, against 0.0093 and 0.0070 px for the halves of 8 px strips, from "
+                    "a quarter of the rows read.")
     decimation: Literal[1, 2, 4, 8] = Field(
         4, description="Cold mode: the view is searched at 1/decimation of its resolution.")
     cold_threshold_fraction: float = Field(
@@ -297,7 +302,8 @@ class FastDetector:
     def _geometry_of(self, x0: int, y0: int, x1: int, y1: int, bounds, view=None):
         s = self.settings
         return (fast_window.window_geometry(x0, y0, x1, y1, bounds, s.ground_strip_px,
-                                            s.ground_gap_px, s.ground_extend_px, view),
+                                            s.ground_gap_px, s.ground_extend_px,
+                                            s.ground_rows_px, view),
                 (y1 - y0) * ((x1 - x0) // 2 + 1))  # the most runs the window can hold
 
     def _reserve(self, max_runs: int) -> None:

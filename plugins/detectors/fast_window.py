@@ -68,12 +68,17 @@ def _strip(x0: int, x1: int, bx0: int, bx1: int, k: int, gap: int, left: bool
 
 
 def window_geometry(x0: int, y0: int, x1: int, y1: int, bounds: tuple[int, int, int, int],
-                    strip_px: int, gap_px: int, extend_px: int,
+                    strip_px: int, gap_px: int, extend_px: int, rows_px: int = 0,
                     view: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """The geometry array of the window [x0, x1) × [y0, y1) (full-frame pixels) whose ground may
     be sampled inside ``bounds`` (x0, y0, x1, y1): the window, its four ground half-strips and
     the coefficients that turn their means into the ground's level at the window's centre and
-    its gradient; ``view`` (default: the window) is the view whose border is not the window's."""
+    its gradient; ``view`` (default: the window) is the view whose border is not the window's.
+
+    The strips span the window's rows and ``extend_px`` more above and below; each half-strip
+    is the top (bottom) ``rows_px`` rows of that span, or its upper (lower) half when ``rows_px``
+    is 0 or the span is shorter than twice it. The ends of the span give the vertical gradient
+    its longest lever from the fewest rows (each row is a separate read of the frame)."""
     bx0, by0, bx1, by1 = bounds
     inside = bounds == (x0, y0, x1, y1)
     k = 2 if inside else strip_px
@@ -87,6 +92,8 @@ def window_geometry(x0: int, y0: int, x1: int, y1: int, bounds: tuple[int, int, 
         ym = yb
     xl, xr = 0.5 * (la + lb - 1), 0.5 * (ra + rb - 1)
     upper, lower = (ya, ym), ((ym, yb) if yb > ym else (ya, ym))
+    if rows_px and not inside and yb - ya >= 2 * rows_px:
+        upper, lower = (ya, ya + rows_px), (yb - rows_px, yb)
     yt, ybt = 0.5 * (upper[0] + upper[1] - 1), 0.5 * (lower[0] + lower[1] - 1)
     g = np.zeros(G_SIZE)
     g[G_X0:G_Y1 + 1] = x0, y0, x1, y1
