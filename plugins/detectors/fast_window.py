@@ -185,35 +185,33 @@ def _runs(image, x0, y0, w, h, dark, level, high, row_extremes, runs):
         if sq * row_extremes[y] >= thr:
             continue  # not even the row's extreme has weight
         row = image[y0 + y, x0:x0 + w]
-        # the ends of the row's weighted pixels (selects and min/max)
-        first, last = np.int32(w), np.int32(-1)
+        # one pass over the row: the sums of the weights, how many pixels are weighted
+        # (and at satellite height), their Σ x, and where a run of them starts (edges)
+        s0 = s1 = s2 = n = sx = hi = edges = 0.0
+        prev = 0.0
         for x in range(w):
-            pos = sq * np.int32(row[x]) < thr
-            xi = np.int32(x)
-            first = min(first, xi if pos else np.int32(w))
-            last = max(last, xi if pos else np.int32(-1))
-        if last < 0:
-            continue
-        # the sums of the weights between them, and how many are weighted
-        s0 = s1 = s2 = c0 = hi = 0.0
-        for x in range(first, last + 1):
             c = a + b * row[x]
-            wt = c if c > 0.0 else 0.0
+            on = 1.0 if c > 0.0 else 0.0
+            wt = c * on
             fx = float(x)
             s0 += wt
             s1 += wt * fx
             s2 += wt * fx * fx
-            c0 += 1.0 if c > 0.0 else 0.0
-            hi += 1.0 if c >= high else 0.0
-        if c0 == last - first + 1.0:  # one run (the usual row of a droplet)
-            _put(runs, nr, y, first, last, s0, s1, s2, hi)
+            n += on
+            sx += on * fx
+            hi += on if c >= high else 0.0
+            edges += on * (1.0 - prev)
+            prev = on
+        if edges == 1.0:  # one run (the usual row of a droplet): its ends from n and Σ x
+            first = (2.0 * sx / n - n + 1.0) * 0.5
+            _put(runs, nr, y, first, first + n - 1.0, s0, s1, s2, hi)
             nr += 1
             continue
         # gaps: the row's runs one by one
         start = -1
         s0 = s1 = s2 = hi = 0.0
-        for x in range(first, last + 2):
-            c = a + b * row[x] if x <= last else 0.0
+        for x in range(w + 1):
+            c = a + b * row[x] if x < w else 0.0
             if c > 0.0:
                 if start < 0:
                     start = x
