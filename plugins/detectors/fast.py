@@ -58,8 +58,8 @@ are a function of its inputs (and of the rig's views).
 Measured on the simulated rig (default frames: nozzle, satellite, vignetting, defocused mirror):
 centroid errors ~0.004 px (direct) and ~0.01 px (mirror) mean, under 0.03 px at most, in
 windows and cold, both polarities, 8 and 16 bits (as ``paper`` and ``weighted``); on one core
-of the development machine ~15 µs for two 48 px windows of a frame just captured (~23 µs
-for one fresh from memory), ~90 µs for both full views cold (see ``benchmarks/``).
+of the development machine ~11 µs for two 48 px windows of a frame just captured (~18 µs
+for one fresh from memory), ~80 µs for both full views cold (see ``benchmarks/``).
 """
 
 from __future__ import annotations
