@@ -28,3 +28,12 @@ def mm_to_um(d_mm: float):
 
 def um_to_mm(d_um: float):
     return d_um / UM_PER_MM
+
+
+def um_to_m(d_um: float):
+    return d_um / UM_PER_M
+
+
+def m_s2_to_um_per_us2(a_m_s2: float):
+    """m/s² to µm/µs² (gravity, 9.81 m/s², is 9.81e-6 µm/µs²)."""
+    return a_m_s2 * (UM_PER_M / (US_PER_S * US_PER_S))
