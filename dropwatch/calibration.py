@@ -80,13 +80,12 @@ class CalibratedPair:
                  view_sigma_px: tuple[float, float] | None = None) -> None:
         self.lens = dict(lens or {})
         self.stereo = geometry.StereoPair(P, Q, view_sigma_px or (1.0, 1.0))
-        # Per view (k1, k2, centre u, centre v, scale) as floats, for one droplet at a time.
-        self._lens_floats = {view: (float(lens.k[0]), float(lens.k[1]), float(lens.centre_px[0]),
-                                    float(lens.centre_px[1]), float(lens.scale_px))
-                             for view, lens in self.lens.items()}
+        # per view (k1, k2, centre u, centre v, scale) for the compiled solver
+        floats = {view: (float(lens.k[0]), float(lens.k[1]), float(lens.centre_px[0]),
+                         float(lens.centre_px[1]), float(lens.scale_px))
+                  for view, lens in self.lens.items()}
         self._packed = compiled.pack(self.stereo.thirds, self.stereo.rows, P, Q,
-                                     self._lens_floats.get("real"),
-                                     self._lens_floats.get("mirror"))
+                                     floats.get("real"), floats.get("mirror"))
 
     def ideal_px(self, view: str, uv_px) -> np.ndarray:
         lens = self.lens.get(view)
@@ -102,11 +101,6 @@ class CalibratedPair:
     def triangulate(self, uv_real_px, uv_mirror_px) -> tuple[np.ndarray, np.ndarray]:
         """Stage positions (…×3, µm) and the RMS reprojection residual (px, undistorted) as
         :func:`dropwatch.geometry.triangulate` gives them."""
-        if np.shape(uv_real_px) == (2,) and np.shape(uv_mirror_px) == (2,):  # one droplet
-            x, y, z, residual = self.triangulate_one(
-                float(uv_real_px[0]), float(uv_real_px[1]), float(uv_mirror_px[0]),
-                float(uv_mirror_px[1]))
-            return np.array((x, y, z)), np.float64(residual)
         return compiled.triangulate_batch(self._packed, uv_real_px, uv_mirror_px)
 
 

@@ -125,9 +125,15 @@ def triangulate_many(k, uv_real_px, uv_mirror_px, out):
 
 
 def triangulate_batch(k, uv_real_px, uv_mirror_px) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`triangulate_many` on broadcastable …×2 centroid arrays: (…×3 µm, … residual px)."""
+    """Broadcastable …×2 centroid arrays through the packed pair ``k``: (…×3 µm, … residual px);
+    one droplet (two 2-vectors) through :func:`triangulate_one`, more through
+    :func:`triangulate_many`."""
     ua, ub = np.broadcast_arrays(np.asarray(uv_real_px, dtype=float),
                                  np.asarray(uv_mirror_px, dtype=float))
+    if ua.shape == (2,):
+        x, y, z, residual = triangulate_one(k, float(ua[0]), float(ua[1]), float(ub[0]),
+                                            float(ub[1]))
+        return np.array((x, y, z)), np.float64(residual)
     shape = ua.shape[:-1]
     out = np.empty((int(np.prod(shape)), 4))
     triangulate_many(k, np.ascontiguousarray(ua.reshape(-1, 2)),

@@ -149,13 +149,7 @@ class StereoPair:
     def triangulate(self, uv_real_px, uv_mirror_px) -> tuple[np.ndarray, np.ndarray]:
         """See :func:`triangulate`: Eq. 10 in closed form per droplet, compiled
         (:mod:`dropwatch.compiled`)."""
-        ua = np.asarray(uv_real_px, dtype=float)
-        ub = np.asarray(uv_mirror_px, dtype=float)
-        if ua.shape == (2,) and ub.shape == (2,):
-            x, y, z, residual = self.triangulate_one(float(ua[0]), float(ua[1]), float(ub[0]),
-                                                     float(ub[1]))
-            return np.array((x, y, z)), np.float64(residual)
-        return compiled.triangulate_batch(self._packed, ua, ub)
+        return compiled.triangulate_batch(self._packed, uv_real_px, uv_mirror_px)
 
     def triangulate_one(self, u_real_px: float, v_real_px: float, u_mirror_px: float,
                         v_mirror_px: float) -> tuple[float, float, float, float]:

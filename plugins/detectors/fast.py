@@ -238,9 +238,7 @@ class FastDetector:
                     if ga is not None and gb is not None:
                         if len(self._pairs) >= MAX_BUFFERS:
                             self._pairs.clear()
-                        p = self._params.get((dark, scale))
-                        if p is None:
-                            p = self._params_for(dark, scale)
+                        p = self._params_for(dark, scale)
                         self._pairs[id(views)] = (views, shape, image.dtype, polarity, ga[0],
                                                   gb[0], p)
                         self._reserve(max(ga[1], gb[1]))
@@ -263,9 +261,6 @@ class FastDetector:
         except Exception as exc:  # noqa: BLE001 — a detector reports, never raises
             message = f"fast detector failed: {type(exc).__name__}: {exc}"
             return [ViewResult(v.name, _ERROR, message=message) for v in views]
-        if ra[0] == 0 and rb[0] == 0:  # both ok, the usual case: no message to make
-            return [ViewResult(views[0].name, _OK, ra[2], ra[3], ra[4], _NAN, ra[5], int(ra[6])),
-                    ViewResult(views[1].name, _OK, rb[2], rb[3], rb[4], _NAN, rb[5], int(rb[6]))]
         return [self._result(views[0].name, ra, p), self._result(views[1].name, rb, p)]
 
     def _result(self, name: str, r, p) -> ViewResult:
@@ -318,6 +313,7 @@ class FastDetector:
         self._geometry[key] = geo
 
     def _params_for(self, dark: bool, scale: float) -> np.ndarray:
+        """The kernel's parameter array for a polarity and grey scale, made once."""
         key = (dark, scale)
         p = self._params.get(key)
         if p is None:
@@ -346,9 +342,7 @@ class FastDetector:
         g, max_runs = geo
         if max_runs > len(self._runs):
             self._reserve(max_runs)
-        p = self._params.get((dark, scale))
-        if p is None:
-            p = self._params_for(dark, scale)
+        p = self._params_for(dark, scale)
         if seed is not None:
             p = p.copy()
             p[fast_window.P_SEED_U], p[fast_window.P_SEED_V] = seed
@@ -431,6 +425,9 @@ class FastDetector:
             wx0, wy0 = max(int(cx - half), vx0), max(int(cy - half), vy0)
             wx1 = min(int(math.ceil(cx + half)) + 1, vx1)
             wy1 = min(int(math.ceil(cy + half)) + 1, vy1)
+            if wx1 - wx0 < 8 or wy1 - wy0 < 8:  # cut down by the view's edge
+                return ViewResult(view.name, _NONE, message=f"window too small: {wx1 - wx0}×"
+                                                            f"{wy1 - wy0} px in the frame")
             key = (wx0, wy0, wx1, wy1, vx0, vy0, vx1, vy1)
             geo = self._geometry.get(key)
             if geo is None:
