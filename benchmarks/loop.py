@@ -1,7 +1,7 @@
 """The full monitoring loop on the simulated rig with rendering taken out: the real
 :class:`dropwatch.loop.Monitor`, the sim stage and strobe, a :class:`ReplayCamera` in place of
 the sim camera handing out the pre-rendered frames from memory, the ``fast`` detector (``paper``
-until it is installed), every cycle recorded to a temporary SQLite file and its events
+until it is installed), landing prediction and the process charts on, every cycle recorded to a temporary SQLite file and its events
 dispatched to the config's alarms (the ``log`` alarm) or to none.
 
 It runs for a wall-clock duration and reports cycles and droplets per second (wall clock, so
@@ -24,9 +24,10 @@ from typing import Iterator
 
 import numpy as np
 
-from dropwatch.config import MonitorSection
+from dropwatch.config import MonitorSection, ProcessSection
 from dropwatch.delivery import DeliveryPolicy, Dispatcher
 from dropwatch.loop import Monitor
+from dropwatch.process import NozzleProcess
 from dropwatch.recorder import Recorder
 from dropwatch.types import Frame
 
@@ -101,8 +102,13 @@ def replay_monitor(bench: Bench, *, alarms: bool = True, window_px: int | None =
         policy = DeliveryPolicy(**{**core.delivery.model_dump(exclude={"outbox_path"}),
                                    "drain_timeout_s": 1.0})
         dispatcher = Dispatcher(replay_rig.alarms, Path(tmp) / "outbox.sqlite", policy)
-        monitor = Monitor(replay_rig, bench.calibration, section, recorder, dispatcher)
-        info = {"detector": detector_type, "label": f"`fast`{fallback}",
+        # Landing prediction and the process charts on, as a closed-loop rig runs them (the
+        # config's process section, or its defaults); no policy: nothing here would apply it.
+        process = NozzleProcess(core.process or ProcessSection(),
+                                core.monitor.stage_um or core.calibration.centre_um)
+        monitor = Monitor(replay_rig, bench.calibration, section, recorder, dispatcher,
+                          process=process)
+        info = {"detector": detector_type, "label": f"`fast`{fallback}", "process": True,
                 "alarms": [name for name, _ in replay_rig.alarms] or "none",
                 "record": "SQLite (temporary file), every cycle committed", **tracking}
         try:

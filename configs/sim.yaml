@@ -43,5 +43,12 @@ monitor:
     box_um: {x: [-150, 150], y: [-150, 150], z: [-150, 150]}
     speed_m_s: [0.8, 1.2]
 
+# Where each droplet lands on the substrate, and the control charts that watch it; the first 20
+# subgroups of 10 cycles set the target and the charts' limits. Add a `correction:` section to
+# close the loop (configs/sim-closed-loop.yaml does).
+process:
+  standoff_um: 1000        # the substrate 1 mm below the nozzle tip
+  landing_tolerance_um: 10
+
 record:
   path: dropwatch-run.sqlite

@@ -13,11 +13,12 @@ from pathlib import Path
 from rich.console import Console
 
 from . import calibration as cal_mod
-from .config import ROLE_SECTIONS, load_config
+from .config import ROLE_SECTIONS, ConfigError, load_config
 from .host import build_registry, make_plugin_manager
 from .delivery import DeliveryPolicy, Dispatcher
 from .loop import Monitor
 from .procedure import calibrate_rig, visit
+from .process import for_config as process_for_config
 from .recorder import Recorder
 from .rig import build_rig
 from .status import StatusLine, print_summary, progress_bar
@@ -36,6 +37,9 @@ def add_parsers(sub) -> None:
                    help="where to save the calibration made at start (default: beside the record)")
     p.add_argument("--record", metavar="PATH", help="SQLite record (default: the config's "
                                                     "record.path)")
+    p.add_argument("--report", metavar="DIR",
+                   help="when the run ends (Ctrl-C too), write its process report (landing "
+                        "error, corrections, nozzle health) into DIR; needs a process section")
     p.set_defaults(func=run_command)
 
     p = sub.add_parser("plugins", help="list the installed plugin types and their settings")
@@ -50,6 +54,8 @@ def run_command(args: argparse.Namespace) -> int:
     record_path = Path(args.record or config.core.record.path)
     if args.cycles is not None and args.cycles < 0:
         raise SystemExit("dropwatch: error: --cycles must be >= 0")
+    if args.report and config.core.process is None:  # before calibrating, not after the run
+        raise ConfigError(f"--report needs a process section in {config.source}")
     rig = build_rig(config, registry)
     try:
         if args.calibration:
@@ -72,7 +78,8 @@ def run_command(args: argparse.Namespace) -> int:
         d = config.core.delivery
         dispatcher = Dispatcher(rig.alarms, d.outbox_path,
                                 DeliveryPolicy(**d.model_dump(exclude={"outbox_path"})))
-        monitor = Monitor(rig, calibration, config.core.monitor, recorder, dispatcher)
+        monitor = Monitor(rig, calibration, config.core.monitor, recorder, dispatcher,
+                          process=process_for_config(config.core, rig.policy))
         status = StatusLine(console)
         try:
             with status, stop_on_first_interrupt() as stop:
@@ -83,10 +90,32 @@ def run_command(args: argparse.Namespace) -> int:
             dispatcher.close()  # drains the queues for up to drain_timeout_s
             monitor.flush()
             recorder.close()
-        print_summary(console, stats, record_path, dispatcher)
+        print_summary(console, stats, record_path, dispatcher, monitor.process)
+        if args.report:
+            write_process_report(console, config, record_path, recorder.run_id, args.report)
     finally:
         rig.close()
     return 0
+
+
+def write_process_report(console: Console, config, record_path: Path, run_id: int,
+                         out_dir: str) -> Path:
+    """The process report of run ``run_id`` of the record, written into ``out_dir``."""
+    # Imported here: matplotlib is only needed when a report is asked for.
+    from . import process_report
+    from .evaluation.report import write_report
+
+    try:
+        run = process_report.load_run(record_path, run_id)
+    except process_report.ProcessReportError as exc:
+        raise SystemExit(f"dropwatch: error: --report: {exc}") from None
+    process = config.core.process
+    section = process_report.report_section(run, process.landing_tolerance_um)
+    path = write_report([section], out_dir, {"config": config.source,
+                                             "rig": config.core.rig.name,
+                                             "record": str(record_path), "run_id": run_id})
+    console.print(f"process report: {path}")
+    return path
 
 
 @contextlib.contextmanager
@@ -121,7 +150,7 @@ def _plain(value):
 def plugins_command(args: argparse.Namespace) -> int:
     registry = build_registry(make_plugin_manager())
     out = sys.stdout
-    for role in (*ROLE_SECTIONS, "alarm"):
+    for role in (*ROLE_SECTIONS, "alarm", "policy"):
         for entry in registry.entries(role):
             reg = entry.registration
             out.write(f"{role}.type: {reg.name:<10} {reg.summary}  [plugin {entry.plugin_name}]\n")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -126,6 +127,66 @@ class MonitorSection(_Section):
         return delays
 
 
+class ProcessSection(_Section):
+    """The closed loop's process model: where droplets land and the statistics that watch it.
+    Without this section dropwatch measures and checks tolerances only."""
+
+    nozzle: str = Field("0", description="Name of the monitored nozzle, in events and the record.")
+    standoff_um: float = Field(1000.0, gt=0, description="Height of the nozzle tip above the "
+                               "substrate; the tip is the monitoring stage position.")
+    droplet_diameter_um: float | None = Field(
+        None, gt=0, description="Droplet diameter for Stokes air drag in the flight to the "
+                                "substrate (None: no drag, ballistic under gravity).")
+    scan_velocity_mm_s: tuple[float, float] = Field(
+        (0.0, 0.0), description="Velocity (X, Y) of the head over the substrate while it "
+                                "jets: a droplet carries it, so a slower droplet lands further "
+                                "along the scan.")
+    target_um: tuple[float, float] | None = Field(
+        None, description="Where droplets should land (X, Y, stage frame); None: the mean "
+                          "landing point of the baseline.")
+    target_speed_m_s: float | None = Field(
+        None, gt=0, description="Wanted droplet speed; None: the baseline's mean speed.")
+    landing_tolerance_um: float | None = Field(
+        10.0, gt=0, description="Radius around the target a landing point may be from it; "
+                                "further raises out_of_tolerance (None: not checked).")
+    position_sigma_um: float = Field(
+        0.3, gt=0, description="Standard deviation per axis of one measured droplet position "
+                               "about the stream's mean (droplet-to-droplet scatter and "
+                               "measurement), for the landing point's uncertainty; the two "
+                               "delays see two droplets, so it also sets the velocity's.")
+    subgroup_cycles: int = Field(10, ge=2, description="Cycles per subgroup: the control charts "
+                                 "and the correction policy see subgroup means.")
+    baseline_subgroups: int = Field(20, ge=2, description="Subgroups that set the charts' "
+                                    "centre lines and sigmas (and the targets left None) at "
+                                    "the start of the run.")
+    chart: Literal["ewma", "xbar_s"] = Field(
+        "ewma", description="Control chart on the subgroup means: ewma (finds small drifts "
+                            "early) or xbar_s (Shewhart X-bar and S, 3 sigma: a false alarm "
+                            "per ~370 subgroups per chart).")
+    ewma_lambda: float = Field(0.2, gt=0, le=1, description="EWMA weight of the newest "
+                               "subgroup.")
+    ewma_width: float = Field(
+        4.0, gt=0, description="EWMA limits, in sigmas of the statistic. With λ 0.2: 4 gives "
+                               "one false alarm per ~18,000 subgroups per chart (3: per ~560, "
+                               "too often for a rig running for days), and still finds a "
+                               "shift of two sigmas of the mean in under 10 subgroups.")
+    settle_cycles: int = Field(2, ge=0, description="Cycles left out of the statistics after "
+                               "a correction is sent, while the printer applies it.")
+    clog_cycles: int = Field(3, ge=1, description="Consecutive cycles without a droplet at "
+                             "the first delay that raise nozzle_fault.")
+    missing_window_cycles: int = Field(100, ge=1, description="Window for the missing-droplet "
+                                       "fraction.")
+    max_missing_fraction: float = Field(0.2, gt=0, le=1, description="Missing fraction over "
+                                        "the window that raises nozzle_fault.")
+
+    @field_validator("target_um", "scan_velocity_mm_s")
+    @classmethod
+    def _finite(cls, value):
+        if value is not None and not all(math.isfinite(v) for v in value):
+            raise ValueError("must be finite numbers")
+        return value
+
+
 class RecordSection(_Section):
     path: str = Field("dropwatch-run.sqlite", description="SQLite file every measurement is "
                                                           "appended to (relative to the cwd).")
@@ -162,6 +223,8 @@ class CoreConfig(_Section):
     camera: PluginSection
     detector: PluginSection
     alarms: list[PluginSection] = Field(default_factory=lambda: [PluginSection(type="log")])
+    process: ProcessSection | None = None
+    correction: PluginSection | None = None
     calibration: CalibrationSection = Field(default_factory=CalibrationSection)
     monitor: MonitorSection = Field(default_factory=MonitorSection)
     record: RecordSection = Field(default_factory=RecordSection)
@@ -186,6 +249,7 @@ class Config:
     alarms: tuple[PluginChoice, ...]
     source: str  # path, or "<embedded sim.yaml>"
     raw: dict
+    policy: PluginChoice | None = None  # the correction section's plugin; None: open loop
 
     @property
     def config_dir(self) -> Path:
@@ -236,10 +300,11 @@ def parse_config(data: dict, registry: Registry, source: str = "<config>") -> Co
     if not isinstance(alarm_sections, list):
         raise ConfigError(f"{source}: alarms: {alarm_sections!r} is invalid: must be a list of "
                           "alarm sections")
-    sections = [(r, data[r]) for r in ROLE_SECTIONS]
-    sections += [(f"alarms[{i}]", a) for i, a in enumerate(alarm_sections)]
-    for key, section in sections:
-        role = key if key in ROLE_SECTIONS else "alarm"
+    sections = [(r, r, data[r]) for r in ROLE_SECTIONS]
+    sections += [(f"alarms[{i}]", "alarm", a) for i, a in enumerate(alarm_sections)]
+    if data.get("correction") is not None:
+        sections.append(("correction", "policy", data["correction"]))
+    for key, role, section in sections:
         if not isinstance(section, dict) or "type" not in section:
             valid = ", ".join(registry.names(role)) or "(none installed)"
             raise ConfigError(f"{source}: {key}.type: missing (section is {section!r}); valid "
@@ -258,7 +323,13 @@ def parse_config(data: dict, registry: Registry, source: str = "<config>") -> Co
             raise ConfigError(f"{source}: {alarm.key}.name: {alarm.name!r} is already the name of "
                               f"{seen[alarm.name]}; give each alarm target its own `name:`")
         seen[alarm.name] = alarm.key
-    return Config(core, plugins, alarms, source, data)
+    policy = None
+    if core.correction is not None:
+        if core.process is None:
+            raise ConfigError(f"{source}: correction: needs a process section (the statistics "
+                              "a policy corrects from); add `process: {}` for its defaults")
+        policy = _plugin_choice(registry, "policy", core.correction, "correction", source)
+    return Config(core, plugins, alarms, source, data, policy)
 
 
 def load_config(path: str | Path | None, registry: Registry) -> Config:

@@ -127,6 +127,10 @@ class TargetWorker:
                  notices: SimpleQueue) -> None:
         self.name, self.alarm, self.outbox, self.policy = name, alarm, outbox, policy
         self.stats = TargetStats()
+        # Corrections queued and corrections done with (delivered or parked), each counted by one
+        # thread only (the loop, this worker), so their difference needs no lock.
+        self.corrections_queued = 0
+        self.corrections_done = 0
         self._notices = notices  # events this worker raises itself (link lost, back)
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -139,8 +143,15 @@ class TargetWorker:
             self.stats.overflow += 1
             return False
         self.outbox.append(self.name, event)
+        if event.kind is EventKind.CORRECTION:
+            self.corrections_queued += 1
         self._wake.set()
         return True
+
+    @property
+    def corrections_in_flight(self) -> int:
+        """Corrections this run queued for the target and the target has not taken yet."""
+        return self.corrections_queued - self.corrections_done
 
     def _run(self) -> None:
         backoff = self.policy.backoff_initial_s
@@ -180,6 +191,7 @@ class TargetWorker:
                 continue
             self.outbox.remove(seq)
             self.stats.delivered += 1
+            self._done_with(event)
             backoff = self.policy.backoff_initial_s
             refusals = 0
             if not self.stats.link_up:
@@ -191,8 +203,14 @@ class TargetWorker:
     def _park(self, seq: int, event: Event, reason: str) -> None:
         self.outbox.park(seq, reason)
         self.stats.parked += 1
+        self._done_with(event)
         self._notice(EventKind.PLUGIN_FAULT, f"{self.name}: {event.kind.value} of cycle "
                      f"{event.cycle} parked, not delivered: {reason}", event)
+
+    def _done_with(self, event: Event) -> None:
+        # an event left from an earlier run was not counted as queued by this one
+        if event.kind is EventKind.CORRECTION and self.corrections_in_flight > 0:
+            self.corrections_done += 1
 
     def _notice(self, kind: EventKind, message: str, about: Event) -> None:
         log.error(message)
@@ -249,6 +267,11 @@ class Dispatcher:
                                           f" pending); {event.kind.value} not queued",
                                           {"target": worker.name, "dropped": event.kind.value}))
         return overflow
+
+    def corrections_in_flight(self) -> int:
+        """Corrections queued by this run that some target has not taken (delivered or parked)
+        yet: the closed loop waits for none to be left before it proposes the next one."""
+        return sum(w.corrections_in_flight for w in self.workers)
 
     def notices(self) -> list[Event]:
         """Events the delivery threads raised since the last call (link lost)."""

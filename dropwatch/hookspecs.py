@@ -122,9 +122,31 @@ def dropwatch_alarms() -> Iterable[Registration]:
     every wait with its own timeout. Delivery is at least once: a target that must not act twice
     on one event uses ``event.details["event_id"]`` (set by the core) to tell. A target ignores
     the event kinds it is not configured for by returning without error. Corrections are events of
-    kind ``correction`` with ``details`` ``dx_um``, ``dy_um``, ``dz_um``. A target that shows
+    kind ``correction`` with ``details`` ``dx_um``, ``dy_um``, ``dz_um`` (the head-offset step,
+    stage axes), ``d_drive_V`` (the drive-voltage step), ``offset_x_um``, ``offset_y_um`` and
+    ``drive_offset_V`` (the running totals as the core counts them) and ``nozzle``; a target
+    that cannot apply a part says so in its log and applies the rest. The closed loop proposes
+    no further correction until every target has taken (or parked) the last one, so a target
+    must not hold a correction back silently: a step it drops is still counted. A target that shows
     measurements (a Modbus server) also implements ``observe(record)``: called once per recorded
     cycle on the loop's thread, it must return at once.
+    """
+
+
+@hookspec
+def dropwatch_policies() -> Iterable[Registration]:
+    """Register correction policy types (the YAML ``correction:`` section's ``type``). Each
+    factory returns a :class:`dropwatch.roles.Policy`.
+
+    The core calls ``propose(state)`` on the loop's thread at the end of every subgroup of
+    cycles once the process's baseline is known, with a :class:`~dropwatch.types.ProcessState`
+    measured after the previous correction took effect. The policy returns a
+    :class:`~dropwatch.types.CorrectionProposal` (or None: no change): the step to apply now,
+    within its own deadband, rate limit and clamp, and in ``beyond`` every quantity it needed to
+    correct further than its limits allow. The core sends a non-zero step to the alarm targets
+    as a ``correction`` event and raises a ``correction_limit`` event for the operator when
+    ``beyond`` is not empty. ``propose`` must be pure computation (no I/O, no waits): it runs
+    between two droplets.
     """
 
 
@@ -134,4 +156,5 @@ ROLE_HOOKS = {
     "camera": "dropwatch_cameras",
     "detector": "dropwatch_detectors",
     "alarm": "dropwatch_alarms",
+    "policy": "dropwatch_policies",
 }

@@ -19,6 +19,7 @@ Jacobian of the landing point, taken by central differences of the same flight.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -141,6 +142,36 @@ def predict_landing(position_um, velocity_m_s, substrate_z_um: float, *,
         cov = _propagate(state, np.asarray(covariance, dtype=float), float(substrate_z_um), g,
                          drag_tau_us)
     return Landing(out[..., 0], out[..., 1], out[..., 2], um_per_us_to_m_s(out[..., 3:6]), cov)
+
+
+def land_one(position_um, velocity_m_s, substrate_z_um: float, *,
+             drag_tau_us: float | None = None,
+             gravity_m_s2: float = STANDARD_GRAVITY_M_S2) -> tuple[float, float, float] | None:
+    """:func:`predict_landing` of one droplet in scalar arithmetic, for the loop's every cycle
+    (a few µs, where the array version costs ~50): (x µm, y µm, flight µs), or None when the
+    droplet cannot land."""
+    x, y, z = map(float, position_um)
+    vx, vy, vz = (float(m_s_to_um_per_us(float(c))) for c in velocity_m_s)
+    g = float(m_s2_to_um_per_us2(float(gravity_m_s2)))
+    h = z - substrate_z_um
+    disc = vz * vz + 2.0 * g * h
+    if h < 0 or disc < 0 or (g == 0 and vz >= 0):
+        return None
+    t = 2.0 * h / (math.sqrt(disc) - vz) if h > 0 else 0.0
+    if drag_tau_us is None:
+        return x + vx * t, y + vy * t, t
+    v_term = -g * drag_tau_us
+    for _ in range(NEWTON_ITERATIONS):
+        e = math.exp(-t / drag_tau_us)
+        step = ((h + v_term * t + (vz - v_term) * drag_tau_us * (1.0 - e))
+                / (v_term + (vz - v_term) * e))
+        t -= step
+        if abs(step) <= 1e-9 * max(abs(t), 1.0):
+            break
+    if not (math.isfinite(t) and t >= 0):
+        return None
+    reach = drag_tau_us * (1.0 - math.exp(-t / drag_tau_us))
+    return x + vx * reach, y + vy * reach, t
 
 
 def _propagate(state, covariance_si, substrate_z_um, g_um_us2, tau_us):

@@ -22,6 +22,7 @@ from .calibration import Calibration
 from .config import MonitorSection
 from .delivery import Dispatcher
 from .locate import detect_views, locate
+from .process import NozzleProcess
 from .rig import Rig
 from .tolerance import cycle_events
 from .tracking import Search, Tracker
@@ -44,7 +45,17 @@ class RunStats:
     # Cycle times of the most recent cycles (bounded, so a run of days keeps flat memory).
     total_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
 
+    landed: int = 0  # cycles whose landing error is known (process section, target set)
+    landing_error_sq_um2: float = 0.0
+    landing_error_max_um: float = 0.0
+
     def add(self, record: CycleRecord) -> None:
+        p = record.process
+        if p is not None and p.error_x_um == p.error_x_um:  # not NaN
+            e2 = p.error_x_um * p.error_x_um + p.error_y_um * p.error_y_um
+            self.landed += 1
+            self.landing_error_sq_um2 += e2
+            self.landing_error_max_um = max(self.landing_error_max_um, math.sqrt(e2))
         self.cycles += 1
         self.droplets += len(record.droplets)
         self.located += sum(d.status is DropletStatus.OK for d in record.droplets)
@@ -65,8 +76,10 @@ class Monitor:
     """Runs cycles on a built rig with a calibration; records them and delivers their events."""
 
     def __init__(self, rig: Rig, calibration: Calibration, monitor: MonitorSection, recorder,
-                 dispatcher: Dispatcher, clock: Callable[[], float] = time.monotonic) -> None:
+                 dispatcher: Dispatcher, clock: Callable[[], float] = time.monotonic,
+                 process: NozzleProcess | None = None) -> None:
         self.rig = rig
+        self.process = process  # landing, statistics and the closed loop (None: none)
         self.dispatcher = dispatcher
         self._carry: list[Event] = []  # events raised by delivery itself, recorded next cycle
         self.pair = calibration.pair()
@@ -140,9 +153,25 @@ class Monitor:
             timing["locate_s"] += self.clock() - tc
         velocity = self._velocity(droplets)
         events = faults + cycle_events(droplets, velocity, self.monitor.tolerance, cycle, t0)
+        sample = None
+        if self.process is not None:
+            sample, process_events = self._observe(droplets, velocity, cycle, t0)
+            events += process_events
         timing["total_s"] = self.clock() - t0
         return CycleRecord(cycle=cycle, t_s=t0, droplets=tuple(droplets), velocity=velocity,
-                           events=tuple(events), timing_s=timing)
+                           events=tuple(events), timing_s=timing, process=sample)
+
+    def _observe(self, droplets, velocity, cycle: int, t_s: float):
+        try:
+            in_flight = self.dispatcher.corrections_in_flight() if self.dispatcher else 0
+            return self.process.observe(droplets, velocity, cycle, t_s,
+                                        corrections_in_flight=in_flight)
+        except Exception as exc:  # a broken policy must not stop monitoring
+            log.exception("process statistics failed at cycle %d", cycle)
+            return None, [Event(EventKind.PLUGIN_FAULT, cycle=cycle, t_s=t_s,
+                                message=f"process/correction policy failed: "
+                                        f"{type(exc).__name__}: {exc}",
+                                details={"error": str(exc), "role": "policy"})]
 
     def _velocity(self, droplets: list[Droplet]) -> Velocity | None:
         first, second = droplets[0], droplets[1]

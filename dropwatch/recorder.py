@@ -56,7 +56,11 @@ CREATE TABLE IF NOT EXISTS droplets (
 );
 CREATE TABLE IF NOT EXISTS cycles (
     run_id INTEGER, cycle INTEGER, t_s REAL, vx_m_s REAL, vy_m_s REAL, vz_m_s REAL,
-    speed_m_s REAL, capture_s REAL, detect_s REAL, locate_s REAL, total_s REAL, events INTEGER
+    speed_m_s REAL, capture_s REAL, detect_s REAL, locate_s REAL, total_s REAL, events INTEGER,
+    nozzle TEXT, landing_x_um REAL, landing_y_um REAL, landing_sigma_x_um REAL,
+    landing_sigma_y_um REAL, landing_error_x_um REAL, landing_error_y_um REAL, flight_us REAL,
+    angle_x_deg REAL, angle_y_deg REAL, angle_deg REAL, offset_x_um REAL, offset_y_um REAL,
+    drive_offset_V REAL, settling INTEGER
 );
 CREATE TABLE IF NOT EXISTS events (
     run_id INTEGER, cycle INTEGER, t_s REAL, kind TEXT, message TEXT, details TEXT
@@ -65,12 +69,19 @@ CREATE TABLE IF NOT EXISTS events (
 
 INSERT_DROPLETS = "INSERT INTO droplets VALUES (" + ",".join("?" * 20) + ")"
 # Columns added since the first record format, with their type: an older file gets them on open.
-ADDED_COLUMNS = {"droplets": {"search": "TEXT"}}
-INSERT_CYCLES = "INSERT INTO cycles VALUES (" + ",".join("?" * 12) + ")"
+PROCESS_COLUMNS = ("nozzle", "landing_x_um", "landing_y_um", "landing_sigma_x_um",
+                   "landing_sigma_y_um", "landing_error_x_um", "landing_error_y_um", "flight_us",
+                   "angle_x_deg", "angle_y_deg", "angle_deg", "offset_x_um", "offset_y_um",
+                   "drive_offset_V", "settling")
+ADDED_COLUMNS = {"droplets": {"search": "TEXT"},
+                 "cycles": {c: {"nozzle": "TEXT", "settling": "INTEGER"}.get(c, "REAL")
+                            for c in PROCESS_COLUMNS}}
+INSERT_CYCLES = "INSERT INTO cycles VALUES (" + ",".join("?" * (12 + len(PROCESS_COLUMNS))) + ")"
 INSERT_EVENTS = "INSERT INTO events VALUES (?,?,?,?,?,?)"
 
 _NO_VIEW = (None, None, None, None)
 _NO_VELOCITY = (None, None, None, None)
+_NO_PROCESS = (None,) * len(PROCESS_COLUMNS)
 
 
 # Row building runs on the loop's thread for every droplet, so it is kept to plain attribute
@@ -98,8 +109,13 @@ def _cycle_row(run_id: int, record: CycleRecord) -> tuple:
         velocity = (v.vx_m_s, v.vy_m_s, v.vz_m_s,
                     math.sqrt(v.vx_m_s**2 + v.vy_m_s**2 + v.vz_m_s**2))
     t = record.timing_s
+    p = record.process
+    process = _NO_PROCESS if p is None else (
+        p.nozzle, p.landing_x_um, p.landing_y_um, p.landing_sigma_x_um, p.landing_sigma_y_um,
+        p.error_x_um, p.error_y_um, p.flight_us, p.angle_x_deg, p.angle_y_deg, p.angle_deg,
+        p.offset_x_um, p.offset_y_um, p.drive_offset_V, int(p.settling))
     return (run_id, record.cycle, record.t_s, *velocity, t.get("capture_s"), t.get("detect_s"),
-            t.get("locate_s"), t.get("total_s"), len(record.events))
+            t.get("locate_s"), t.get("total_s"), len(record.events), *process)
 
 
 def _event_rows(run_id: int, events) -> list[tuple]:

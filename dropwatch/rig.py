@@ -29,6 +29,7 @@ class Rig:
     polarity: Polarity
     views: tuple[ViewRect, ...]
     context: RigContext = field(repr=False, default=None)
+    policy: Any = None  # the correction policy (None: open loop)
 
     def close(self) -> None:
         """Close every plugin, even if some fail to close."""
@@ -72,8 +73,9 @@ def build_rig(config: Config, registry: Registry, overrides: dict[str, PluginCho
             built[role] = _build(choices[role], registry, context)
         for choice in config.alarms:
             alarms.append((choice.name, _build(choice, registry, context)))
+        policy = _build(config.policy, registry, context) if config.policy else None
         rig = Rig(alarms=alarms, polarity=context.polarity, views=context.views, context=context,
-                  **built)
+                  policy=policy, **built)
         return rig
     finally:
         if rig is None:  # a later plugin failed: close the ones already started

@@ -13,7 +13,7 @@ from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
-from .types import Event, Frame, Polarity, ViewRect, ViewResult
+from .types import CorrectionProposal, Event, Frame, Polarity, ProcessState, ViewRect, ViewResult
 
 
 @runtime_checkable
@@ -94,5 +94,16 @@ class Alarm(Protocol):
     # exception costs that cycle's observation and is counted.
 
 
+@runtime_checkable
+class Policy(Protocol):
+    """Turns a nozzle's process statistics into corrections (see
+    ``hookspecs.dropwatch_policies``)."""
+
+    def propose(self, state: ProcessState) -> CorrectionProposal | None:
+        """The correction to apply now for ``state`` (None or a zero step: none), within the
+        policy's limits, naming in ``beyond`` what it could not correct within them. Pure and
+        quick: called on the loop's thread."""
+
+
 ROLE_PROTOCOLS = {"stage": Stage, "strobe": Strobe, "camera": Camera, "detector": Detector,
-                  "alarm": Alarm}
+                  "alarm": Alarm, "policy": Policy}

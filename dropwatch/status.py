@@ -28,8 +28,14 @@ def status_text(stats: RunStats) -> str:
             v = last.velocity
             vel = f"({v.vx_m_s:+.3f}, {v.vy_m_s:+.3f}, {v.vz_m_s:+.3f}) m/s"
     alarms = ", ".join(f"{k} {n}" for k, n in sorted(stats.events.items())) or "none"
+    lands = ""
+    p = last.process if last is not None else None
+    if p is not None and p.landed:
+        lands = f"  lands ({p.landing_x_um:+.1f}, {p.landing_y_um:+.1f}) µm"
+        if p.error_x_um == p.error_x_um:
+            lands += f" off by {np.hypot(p.error_x_um, p.error_y_um):.1f} µm"
     return (f"cycle {stats.cycles}  {stats.droplets_per_s:.0f} drops/s  located "
-            f"{stats.located}/{stats.droplets}  pos {pos}  vel {vel}  alarms: {alarms}")
+            f"{stats.located}/{stats.droplets}  pos {pos}  vel {vel}{lands}  alarms: {alarms}")
 
 
 class StatusLine:
@@ -57,7 +63,8 @@ class StatusLine:
             self.console.print(status_text(stats), highlight=False, soft_wrap=True)
 
 
-def print_summary(console: Console, stats: RunStats, record_path, dispatcher=None) -> None:
+def print_summary(console: Console, stats: RunStats, record_path, dispatcher=None,
+                  process=None) -> None:
     table = Table(title="dropwatch run summary", show_header=False)
     table.add_row("cycles", str(stats.cycles))
     table.add_row("droplets located", f"{stats.located} of {stats.droplets}")
@@ -66,6 +73,19 @@ def print_summary(console: Console, stats: RunStats, record_path, dispatcher=Non
         t = np.asarray(stats.total_s) * 1e3
         table.add_row("cycle time", f"median {np.median(t):.2f} ms, p99 "
                                     f"{np.percentile(t, 99):.2f} ms")
+    if stats.landed:
+        rms = np.sqrt(stats.landing_error_sq_um2 / stats.landed)
+        table.add_row("landing error", f"RMS {rms:.2f} µm, max {stats.landing_error_max_um:.2f} "
+                                       f"µm over {stats.landed} droplets")
+        p = stats.last.process if stats.last is not None else None
+        if p is not None and (p.offset_x_um or p.offset_y_um or p.drive_offset_V):
+            table.add_row("correction in effect",
+                          f"head ({p.offset_x_um:+.2f}, {p.offset_y_um:+.2f}) µm, drive "
+                          f"{p.drive_offset_V:+.3f} V")
+    for name, st in (process.summary() if process is not None else {}).items():
+        table.add_row(f"nozzle {process.nozzle}: {name}",
+                      f"{st['mean']:+.4g} ± {st['std']:.3g} (trend "
+                      f"{st['trend_per_1000']:+.2g}/1000)")
     for kind, n in sorted(stats.events.items()):
         table.add_row(f"events: {kind}", str(n))
     for worker in dispatcher.workers if dispatcher else ():

@@ -152,7 +152,10 @@ class EventKind(str, enum.Enum):
     LINK_LOST = "link_lost"  # an alarm target could not be reached; its events wait
     PLUGIN_FAULT = "plugin_fault"  # a plugin raised; the loop went on
     QUEUE_OVERFLOW = "queue_overflow"  # an alarm target's queue was full; events were dropped
-    CORRECTION = "correction"  # a proposed process correction: details dx_um, dy_um, dz_um
+    CORRECTION = "correction"  # a process correction: details dx_um, dy_um, dz_um, d_drive_V
+    PROCESS_DRIFT = "process_drift"  # a control chart signals: the process mean has moved
+    CORRECTION_LIMIT = "correction_limit"  # a needed correction is beyond the policy's limits
+    NOZZLE_FAULT = "nozzle_fault"  # the nozzle misses droplets (clogged): no correction helps
 
 
 @dataclass(frozen=True)
@@ -176,6 +179,75 @@ class Event:
 
 
 @dataclass(frozen=True)
+class ProcessSample:
+    """One cycle's droplet as the process sees it: where it lands on the substrate (µm, stage
+    frame, with its standard deviation from the measurement), the landing error from the
+    nozzle's target (NaN until the target is known), the flight time from the first strobe
+    position, the trajectory's angles from the vertical (projected on the XZ and YZ planes and
+    the true 3-D angle, as IEC 62899-302-3 defines them), the correction in effect, and whether
+    one was being applied (``settling``)."""
+
+    nozzle: str
+    landing_x_um: float = _NAN
+    landing_y_um: float = _NAN
+    landing_sigma_x_um: float = _NAN
+    landing_sigma_y_um: float = _NAN
+    error_x_um: float = _NAN
+    error_y_um: float = _NAN
+    flight_us: float = _NAN
+    angle_x_deg: float = _NAN
+    angle_y_deg: float = _NAN
+    angle_deg: float = _NAN
+    offset_x_um: float = 0.0
+    offset_y_um: float = 0.0
+    drive_offset_V: float = 0.0
+    # A correction was being applied: the head may have moved between the cycle's two droplets,
+    # so its velocity, and the landing point, may be bent. No tolerance verdict, no statistics.
+    settling: bool = False
+
+    @property
+    def landed(self) -> bool:
+        return self.landing_x_um == self.landing_x_um  # not NaN
+
+
+@dataclass(frozen=True)
+class ProcessState:
+    """What a correction policy is given at the end of a subgroup of cycles: the subgroup's mean
+    landing error (µm) and speed error (m/s) with their standard deviations, the running trend
+    of the landing error (µm per cycle), the correction in effect, which control charts signal,
+    and the fraction of the subgroup's droplets that were missing."""
+
+    nozzle: str
+    cycle: int
+    cycles: int
+    error_um: tuple[float, float]
+    error_std_um: tuple[float, float]
+    speed_error_m_s: float
+    speed_std_m_s: float
+    trend_um_per_cycle: tuple[float, float]
+    offset_um: tuple[float, float]
+    drive_offset_V: float
+    signals: tuple[str, ...] = ()
+    missing_fraction: float = 0.0
+
+
+@dataclass(frozen=True)
+class CorrectionProposal:
+    """A policy's answer: the step to apply now (print-head offset µm, drive voltage V), and the
+    quantities it could not correct within its limits (for the operator), with why."""
+
+    dx_um: float = 0.0
+    dy_um: float = 0.0
+    d_drive_V: float = 0.0
+    beyond: tuple[str, ...] = ()
+    message: str = ""
+
+    @property
+    def any_step(self) -> bool:
+        return self.dx_um != 0.0 or self.dy_um != 0.0 or self.d_drive_V != 0.0
+
+
+@dataclass(frozen=True)
 class CycleRecord:
     """Everything one monitoring cycle measured: a droplet per strobe delay, the velocity between
     the first two located ones, the events raised and how long each step took."""
@@ -186,3 +258,4 @@ class CycleRecord:
     velocity: Velocity | None
     events: tuple[Event, ...]
     timing_s: Mapping[str, float]
+    process: ProcessSample | None = None  # None: no process section, or nothing to land

@@ -37,3 +37,7 @@ def um_to_m(d_um: float):
 def m_s2_to_um_per_us2(a_m_s2: float):
     """m/s² to µm/µs² (gravity, 9.81 m/s², is 9.81e-6 µm/µs²)."""
     return a_m_s2 * (UM_PER_M / (US_PER_S * US_PER_S))
+
+
+def mm_s_to_m_s(v_mm_s: float):
+    return v_mm_s / UM_PER_MM

@@ -3,7 +3,9 @@
 As a stage it moves the printer's own axes (``G90`` + ``G1``, then ``M400`` to wait) and reads
 the position back from ``/printer/objects/query``. As an alarm target it runs one configured
 G-code script per event kind, e.g. ``PAUSE`` when a droplet is out of tolerance, and turns
-``correction`` events into ``SET_GCODE_OFFSET … _ADJUST=``, each step clamped and rate-limited.
+``correction`` events into ``SET_GCODE_OFFSET … _ADJUST=`` (and, through a macro of the
+printer's, drive-voltage steps), each step clamped and rate-limited. A part of a correction the
+script has no placeholder for is not counted as sent: it is left out, with one warning per run.
 
 Templates are checked when the config is loaded: only the numeric placeholders of
 :data:`FIELDS` exist, so nothing an event carries as text can reach the printer. Klipper answers
@@ -29,7 +31,8 @@ from dropwatch.corrections import Governor
 from dropwatch.types import Event, EventKind
 
 from .moonraker_http import MoonrakerClient, MoonrakerError
-from .moonraker_scripts import DEFAULT_SCRIPTS, FIELDS, check_template, script_commands
+from .moonraker_scripts import (DEFAULT_SCRIPTS, DRIVE_FIELDS, FIELDS, OFFSET_FIELDS,
+                                check_template, placeholders, script_commands)
 
 log = logging.getLogger(__name__)
 
@@ -73,11 +76,22 @@ class MoonrakerStageSettings(MoonrakerSettings):
 class MoonrakerAlarmSettings(MoonrakerSettings):
     scripts: dict[str, str] = Field(
         default_factory=lambda: dict(DEFAULT_SCRIPTS),
-        description="G-code script per event kind; kinds not listed are ignored. Placeholders: "
-        "{cycle}, {t_s}; for correction also {dx_um} {dy_um} {dz_um} {dx_mm} {dy_mm} {dz_mm} "
-        "(after clamping), with a format spec such as {dx_mm:.4f}.")
+        description="G-code script per event kind (default: PAUSE on out_of_tolerance and "
+        "nozzle_fault, SET_GCODE_OFFSET X_ADJUST/Y_ADJUST on correction); kinds not listed, "
+        "e.g. process_drift or correction_limit, are ignored. Placeholders: {cycle}, {t_s}; for "
+        "correction also {dx_um} {dy_um} {dz_um} {dx_mm} {dy_mm} {dz_mm} (the head step) and "
+        "{d_drive_V} (the drive-voltage step, V) {drive_offset_V} (the running drive-voltage "
+        "change since start, V), after clamping, with a format spec such as {dx_mm:.4f}. Klipper "
+        "has no drive-voltage command: use a gcode_macro of the printer, e.g. SET_DRIVE "
+        "DELTA={d_drive_V:.3f}.")
     max_step_um: float = Field(10.0, gt=0, description="Each axis of one correction is "
                                "clamped to ±max_step_um, µm.")
+    max_drive_step_V: float = Field(1.0, gt=0, description="The drive-voltage step of one "
+                                    "correction is clamped to ±max_drive_step_V, V.")
+    max_drive_offset_V: float = Field(5.0, gt=0, description="The running drive-voltage change "
+                                      "stays within ±max_drive_offset_V of the voltage at "
+                                      "start, V; steps beyond it are cut (an overdriven piezo "
+                                      "head can be damaged).")
     min_interval_s: float = Field(5.0, ge=0, description="A correction less than this long "
                                   "after the last one applied is skipped, s.")
     check_commands: bool = Field(True, description="Check every command of the scripts "
@@ -137,10 +151,18 @@ class MoonrakerAlarm:
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.client = settings.client()
         self.settings = settings
-        # Klipper's X_ADJUST is relative, so no running-offset bound: only the step is clamped.
+        # Klipper's X_ADJUST is relative, so no running-offset bound: only the head step is
+        # clamped. The drive voltage's running change is bounded: overdriving can damage a head.
         self.governor = Governor(max_step_um=settings.max_step_um, max_offset_um=math.inf,
                                  min_interval_s=settings.min_interval_s,
-                                 base_offset_um=(0.0, 0.0, 0.0), clock=clock)
+                                 base_offset_um=(0.0, 0.0, 0.0), clock=clock,
+                                 max_drive_step_V=settings.max_drive_step_V,
+                                 max_drive_offset_V=settings.max_drive_offset_V)
+        used = placeholders(settings.scripts.get(EventKind.CORRECTION.value, ""))
+        # The parts of a correction its script can carry; a part it cannot is never counted.
+        self._sends = {"head": bool(used & set(OFFSET_FIELDS)),
+                       "drive": bool(used & set(DRIVE_FIELDS))}
+        self._warned: set[str] = set()
         self._inflight: tuple[str | None, dict] | None = None
         self._done: OrderedDict[str, None] = OrderedDict()
         self._checked = not settings.check_commands
@@ -195,26 +217,44 @@ class MoonrakerAlarm:
         if self._inflight is not None and event_id is not None and self._inflight[0] == event_id:
             self.governor.touch()
             return self._inflight[1]
-        proposed = {}
-        for axis in "xyz":
-            raw = event.details.get(f"d{axis}_um", 0.0)
+        numbers = {}
+        for key in ("dx_um", "dy_um", "dz_um", "d_drive_V"):
+            raw = event.details.get(key, 0.0)
             if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
-                log.error("moonraker alarm: correction of cycle %d dropped: d%s_um is %r",
-                          event.cycle, axis, raw)
+                log.error("moonraker alarm: correction of cycle %d dropped: %s is %r",
+                          event.cycle, key, raw)
                 return None
-            proposed[axis.upper()] = float(raw)
-        step, why = self.governor.admit(proposed)
+            numbers[key] = float(raw)
+        proposed = {axis.upper(): numbers[f"d{axis}_um"] for axis in "xyz"}
+        d_drive = numbers["d_drive_V"]
+        if any(proposed.values()) and not self._sends["head"]:
+            self._warn_once("head", event, "the head step (no {dx_mm}/{dy_mm}/… placeholder)")
+            proposed = {}
+        if d_drive and not self._sends["drive"]:
+            self._warn_once("drive", event, f"the drive-voltage step of {d_drive:+.3f} V (no "
+                            "{d_drive_V}/{drive_offset_V} placeholder)")
+            d_drive = 0.0
+        step, why = self.governor.admit(proposed, d_drive_V=d_drive)
         if step is None:
             log.info("moonraker alarm: correction of cycle %d skipped: %s", event.cycle, why)
             return None
         if step.clamped:
-            log.warning("moonraker alarm: correction of cycle %d clamped to %s µm (max_step_um)",
-                        event.cycle, step.d_um)
+            log.warning("moonraker alarm: correction of cycle %d clamped to %s µm, %+.3f V "
+                        "(max_step_um, max_drive_step_V, max_drive_offset_V)", event.cycle,
+                        step.d_um, step.d_drive_V)
         for axis in "xyz":
             d_um = step.d_um[axis.upper()]
             values[f"d{axis}_um"], values[f"d{axis}_mm"] = d_um, units.um_to_mm(d_um)
+        values["d_drive_V"], values["drive_offset_V"] = step.d_drive_V, step.drive_offset_V
         self._inflight = (event_id, values)
         return values
+
+    def _warn_once(self, part: str, event: Event, what: str) -> None:
+        if part not in self._warned:  # every correction may carry it: say it once per run
+            self._warned.add(part)
+            log.warning("moonraker alarm: correction of cycle %d: %s is not sent, the "
+                        "scripts.correction template has no place for it (logged once)",
+                        event.cycle, what)
 
     def close(self) -> None:
         pass

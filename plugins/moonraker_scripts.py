@@ -14,10 +14,17 @@ import string
 from dropwatch.types import EventKind
 
 COMMON_FIELDS = {"cycle": 1, "t_s": 1.0}  # name → a sample value of its type, for checking specs
-CORRECTION_FIELDS = {f"d{a}_{u}": 1.0 for a in "xyz" for u in ("um", "mm")}
+OFFSET_FIELDS = {f"d{a}_{u}": 1.0 for a in "xyz" for u in ("um", "mm")}  # the head step
+DRIVE_FIELDS = {"d_drive_V": 1.0, "drive_offset_V": 1.0}  # the drive-voltage step, running change
+CORRECTION_FIELDS = {**OFFSET_FIELDS, **DRIVE_FIELDS}
+# Every kind, the new ones included, may have a script; only correction has more than the common
+# fields (the others' details are text or lists, which never reach the printer).
 FIELDS = {kind: {**COMMON_FIELDS, **(CORRECTION_FIELDS if kind is EventKind.CORRECTION else {})}
           for kind in EventKind}
-DEFAULT_SCRIPTS = {"out_of_tolerance": "PAUSE",
+# A clogged nozzle ruins the print like a droplet out of tolerance does, and no correction helps:
+# pause. process_drift (the corrections handle it) and correction_limit (reported; if the error
+# grows, out_of_tolerance pauses) run nothing unless configured.
+DEFAULT_SCRIPTS = {"out_of_tolerance": "PAUSE", "nozzle_fault": "PAUSE",
                    "correction": "SET_GCODE_OFFSET X_ADJUST={dx_mm:.4f} Y_ADJUST={dy_mm:.4f}"}
 
 
@@ -42,6 +49,11 @@ def check_template(kind: EventKind, template: str) -> None:
             format(allowed[name], spec)
         except ValueError as exc:
             raise ValueError(f"{kind.value}: {{{name}:{spec}}}: {exc}") from None
+
+
+def placeholders(template: str) -> set[str]:
+    """The field names ``template`` uses (it has passed :func:`check_template`)."""
+    return {name for _, name, _, _ in string.Formatter().parse(template) if name is not None}
 
 
 def script_commands(script: str) -> list[str]:

@@ -34,9 +34,12 @@ alarms:
     scripts:
       out_of_tolerance: PAUSE
       missing_droplet: PAUSE
+      nozzle_fault: PAUSE      # clogged: no correction can fix it
+      correction_limit: PAUSE  # the loop ran out of range: the operator decides
       correction: SET_GCODE_OFFSET X_ADJUST={dx_mm:.4f} Y_ADJUST={dy_mm:.4f}
     max_step_um: 10
-    min_interval_s: 5
+    min_interval_s: 0        # the correction policy below paces corrections; a step this
+                             # target dropped would still be counted by the policy
 
 calibration:
   cube_um: 400
@@ -47,6 +50,21 @@ monitor:
   tolerance:
     box_um: {x: [149950, 150050], y: [149950, 150050], z: [29950, 30050]}
     speed_m_s: [2.0, 4.0]
+
+# Closed loop: where each droplet lands 1.5 mm below the nozzle, the charts that watch it, and
+# the default policy moving the head's offset against the drift (the target above sends it).
+process:
+  standoff_um: 1500
+  droplet_diameter_um: 50    # Stokes drag on the way down
+  scan_velocity_mm_s: [150, 0]
+  landing_tolerance_um: 10
+  subgroup_cycles: 50        # one correction at most every 50 cycles ...
+  settle_cycles: 20          # ... and 20 cycles for the printer to apply it
+correction:
+  type: integral
+  max_step_um: 3
+  max_offset_um: 40          # beyond this the operator is alarmed (correction_limit)
+  correct_speed: false       # no drive-voltage control on this printer
 
 record:
   path: /var/lib/dropwatch/record.sqlite

@@ -13,6 +13,7 @@ import numpy as np
 from ..delivery import DeliveryPolicy, Dispatcher
 from ..loop import Monitor
 from ..procedure import visit
+from ..process import for_config as process_for_config
 from ..recorder import Recorder
 
 
@@ -30,7 +31,8 @@ def monitoring(rig, calibration, config) -> Iterator[Monitor]:
         policy = DeliveryPolicy(**{**d.model_dump(exclude={"outbox_path"}),
                                    "drain_timeout_s": min(d.drain_timeout_s, 2.0)})
         dispatcher = Dispatcher(rig.alarms, Path(tmp) / "outbox.sqlite", policy)
-        monitor = Monitor(rig, calibration, core.monitor, recorder, dispatcher)
+        monitor = Monitor(rig, calibration, core.monitor, recorder, dispatcher,
+                          process=process_for_config(core, rig.policy))
         try:
             yield monitor
         finally:

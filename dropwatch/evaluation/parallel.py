@@ -33,12 +33,12 @@ from .sections import run_section
 ALONE = frozenset({"timing"})  # Table 1: ms per step, measured with nothing else running
 # Plugin types that hold no device or port, so rigs of them may be built in two processes at once.
 PROCESS_SAFE = {"stage": {"sim", "replay"}, "strobe": {"sim", "replay"},
-                "camera": {"sim", "replay"}, "alarm": {"log"}}
+                "camera": {"sim", "replay"}, "alarm": {"log", "sim"}}
 # Wall time of each section in the full report on the embedded sim rig (s, measured on 2 cores):
 # the longest are handed out first so the workers finish together. Unknown sections count 10 s.
-COST_S = {"targets": 54, "detectors": 24, "accuracy": 20, "gauge_rr": 20, "budget": 10,
-          "mirror": 8, "timing": 8, "illumination": 7, "models": 4, "resolution": 2,
-          "velocity": 1, "calibration": 0.1}
+COST_S = {"targets": 54, "closed_loop": 64, "detectors": 24, "accuracy": 20, "gauge_rr": 20,
+          "budget": 10, "mirror": 8, "timing": 8, "illumination": 7, "models": 4,
+          "resolution": 2, "velocity": 1, "calibration": 0.1}
 
 NOTHING_TO_SHARE = "one job, or fewer than two sections to share out"
 Done = Callable[[Section, float], None]  # (section, its seconds), as each one ends

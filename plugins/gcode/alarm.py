@@ -1,10 +1,13 @@
 """The gcode alarm target: the configured template per event kind, and corrections as clamped,
-rate-limited offsets. Nothing from an event's text is ever sent: templates are fixed at config
-time and filled with numbers only.
+rate-limited offsets (``offset_template``) and drive-voltage steps (``drive_template``). Nothing
+from an event's text is ever sent: templates are fixed at config time and filled with numbers
+only. A correction sends the offset lines only when its head step is not zero and the drive
+lines only when its voltage step is not zero, both after clamping.
 
 Delivery is at least once (the core retries what raised). A redelivered event that was already
 acknowledged is skipped by its ``event_id``; a retried one that was not is sent again exactly as
-rendered the first time, so a retried correction is not counted twice in the running offset.
+rendered the first time (every line: a template may set modal state a later line relies on), so
+a retried correction is not counted twice in the running offset or drive-voltage change.
 """
 
 from __future__ import annotations
@@ -16,16 +19,17 @@ from collections import OrderedDict
 from typing import Callable
 
 from dropwatch import RigContext, units
+from dropwatch.corrections import Governor
 from dropwatch.types import Event, EventKind
 
 from .axes import AxisMap
-from dropwatch.corrections import Governor
 from .link import acquire, release
 from .settings import GcodeAlarmSettings
 from .templates import render
 
 log = logging.getLogger(__name__)
 REMEMBERED_EVENTS = 1000
+CORRECTION_NUMBERS = ("dx_um", "dy_um", "dz_um", "d_drive_V")
 
 
 class GcodeAlarm:
@@ -34,13 +38,17 @@ class GcodeAlarm:
         self.settings = settings
         self._axes = AxisMap(settings.axes_map)
         self._offset_template = settings.offset_lines_template() if settings.corrections else None
+        self._drive_template = settings.drive_template if settings.corrections else None
         self.governor = Governor(max_step_um=settings.max_step_um,
                                  max_offset_um=settings.max_offset_um,
                                  min_interval_s=settings.min_interval_s,
-                                 base_offset_um=settings.base_offset_um, clock=clock)
+                                 base_offset_um=settings.base_offset_um, clock=clock,
+                                 max_drive_step_V=settings.max_drive_step_V,
+                                 max_drive_offset_V=settings.max_drive_offset_V)
         self._link = acquire(context, settings)
         self._done: OrderedDict[str, None] = OrderedDict()
         self._inflight: tuple[str | None, list[str]] | None = None
+        self._warned_no_drive = False
 
     def deliver(self, event: Event) -> None:
         event_id = event.details.get("event_id")
@@ -73,29 +81,44 @@ class GcodeAlarm:
         return render(template, {"cycle": int(event.cycle), "tool": s.tool}) if template else None
 
     def _plan_correction(self, event: Event) -> list[str] | None:
-        d_stage = []
-        for axis in "xyz":
-            raw = event.details.get(f"d{axis}_um", 0.0)
+        s = self.settings
+        numbers = []
+        for key in CORRECTION_NUMBERS:
+            raw = event.details.get(key, 0.0)
             if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
-                log.error("%s: correction of cycle %d dropped: d%s_um is %r", self.settings.port,
-                          event.cycle, axis, raw)
+                log.error("%s: correction of cycle %d dropped: %s is %r", s.port, event.cycle,
+                          key, raw)
                 return None
-            d_stage.append(float(raw))
-        step, why = self.governor.admit(self._axes.to_printer(d_stage))
+            numbers.append(float(raw))
+        *d_stage, d_drive = numbers
+        if d_drive != 0.0 and self._drive_template is None:
+            if not self._warned_no_drive:  # every correction may carry one: say it once
+                log.warning("%s: correction of cycle %d has a drive-voltage step of %+.3f V that "
+                            "is not sent: set drive_template to send drive-voltage steps (only "
+                            "the head offset is sent; this is logged once)", s.port, event.cycle,
+                            d_drive)
+                self._warned_no_drive = True
+            d_drive = 0.0  # not sent, so not counted in the running drive change either
+        step, why = self.governor.admit(self._axes.to_printer(d_stage), d_drive_V=d_drive)
         if step is None:
-            log.info("%s: correction of cycle %d not sent: %s", self.settings.port, event.cycle,
-                     why)
+            log.info("%s: correction of cycle %d not sent: %s", s.port, event.cycle, why)
             return None
         if step.clamped:
-            log.warning("%s: correction of cycle %d cut to %s µm (max_step_um %g, max_offset_um "
-                        "%g)", self.settings.port, event.cycle,
-                        {a: round(v, 3) for a, v in step.d_um.items()},
-                        self.settings.max_step_um, self.settings.max_offset_um)
-        values: dict[str, object] = {"cycle": int(event.cycle), "tool": self.settings.tool}
+            log.warning("%s: correction of cycle %d cut to %s µm, %+.3f V (max_step_um %g, "
+                        "max_offset_um %g, max_drive_step_V %g, max_drive_offset_V %g)",
+                        s.port, event.cycle, {a: round(v, 3) for a, v in step.d_um.items()},
+                        step.d_drive_V, s.max_step_um, s.max_offset_um, s.max_drive_step_V,
+                        s.max_drive_offset_V)
+        values: dict[str, object] = {"cycle": int(event.cycle), "tool": s.tool,
+                                     "d_drive_V": step.d_drive_V,
+                                     "drive_offset_V": step.drive_offset_V}
         for axis in "XYZ":
             values[f"d{axis.lower()}_mm"] = units.um_to_mm(step.d_um[axis])
             values[f"offset_{axis.lower()}_mm"] = units.um_to_mm(step.offset_um[axis])
-        return render(self._offset_template, values)
+        lines = render(self._offset_template, values) if step.moves_head else []
+        if step.changes_drive:
+            lines += render(self._drive_template, values)
+        return lines
 
     def _send(self, event: Event, lines: list[str]) -> None:
         s = self.settings

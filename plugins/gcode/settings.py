@@ -11,7 +11,7 @@ from dropwatch import Settings
 from dropwatch.types import EventKind
 
 from .axes import IDENTITY, check_axes_map
-from .templates import EVENT_FIELDS, OFFSET_FIELDS, PRESETS, check
+from .templates import DRIVE_FIELDS, EVENT_FIELDS, OFFSET_FIELDS, PRESETS, check
 
 Vec3 = tuple[float, float, float]
 
@@ -52,7 +52,8 @@ class GcodeStageSettings(GcodeLinkSettings):
 
 
 class GcodeAlarmSettings(GcodeLinkSettings):
-    """Fixed G-code per event kind, and clamped, rate-limited offsets for corrections."""
+    """Fixed G-code per event kind, and clamped, rate-limited offsets (and drive-voltage
+    steps) for corrections."""
 
     flavor: Literal["marlin", "rrf", "klipper", "custom"] = Field(
         "marlin", description="Firmware; picks the offset_template preset: marlin `M206 X… Y…` "
@@ -62,7 +63,8 @@ class GcodeAlarmSettings(GcodeLinkSettings):
                                      "{out_of_tolerance: M25}; placeholders: {cycle}, {tool}. "
                                      "Kinds left out are ignored.")
     corrections: bool = Field(False, description="Send correction events to the printer as "
-                              "offsets (off: corrections are ignored).")
+                              "offsets (offset_template) and drive-voltage steps "
+                              "(drive_template); off: corrections are ignored.")
     offset_template: str | None = Field(None, validate_default=True, description="G-code "
                                         "template for a correction (default: the flavor's "
                                         "preset); placeholders: {dx_mm} {dy_mm} {dz_mm} (the "
@@ -77,6 +79,20 @@ class GcodeAlarmSettings(GcodeLinkSettings):
                                   "sent, s; a correction arriving sooner is dropped (logged).")
     base_offset_um: Vec3 = Field((0.0, 0.0, 0.0), description="The printer's offset (X, Y, Z) "
                                  "when dropwatch starts, µm; the running offset starts here.")
+    drive_template: str | None = Field(None, description="G-code template for the drive-"
+                                       "voltage part of a correction, sent when its d_drive_V is "
+                                       "not 0 (default None: that part is not sent, with one "
+                                       "warning per run). No firmware has a standard command, "
+                                       "so there is no preset: e.g. a Klipper macro `SET_DRIVE "
+                                       "DELTA={d_drive_V:.3f}`, or an RRF macro behind a free "
+                                       "M-code `M1001 D{d_drive_V:.3f}`. Placeholders: "
+                                       "{d_drive_V} (the step, V), {drive_offset_V} (the running "
+                                       "change since start, V), {tool}, {cycle}.")
+    max_drive_step_V: float = Field(1.0, gt=0, description="Largest drive-voltage step sent in "
+                                    "one correction, V; larger ones are cut to it.")
+    max_drive_offset_V: float = Field(5.0, gt=0, description="Largest running drive-voltage "
+                                      "change away from the voltage at start, V; steps beyond "
+                                      "it are cut.")
 
     @field_validator("on_event")
     @classmethod
@@ -103,6 +119,11 @@ class GcodeAlarmSettings(GcodeLinkSettings):
                                  "corrections: false")
             return None
         return check(value, OFFSET_FIELDS)
+
+    @field_validator("drive_template")
+    @classmethod
+    def _drive(cls, value: str | None) -> str | None:
+        return None if value is None else check(value, DRIVE_FIELDS)
 
     def offset_lines_template(self) -> str | None:
         return self.offset_template or PRESETS.get(self.flavor)

@@ -18,6 +18,11 @@ OFFSET_FIELDS: dict[str, object] = {
     **{f"d{axis}_mm": -123.456789 for axis in "xyz"},  # this correction's step
     **{f"offset_{axis}_mm": -123.456789 for axis in "xyz"},  # running offset after the step
 }
+DRIVE_FIELDS: dict[str, object] = {
+    **EVENT_FIELDS,
+    "d_drive_V": -123.456789,  # this correction's drive-voltage step
+    "drive_offset_V": -123.456789,  # running drive-voltage change since start, after the step
+}
 PRESETS = {
     # M206 (home offset) and G10 (tool offset) set an absolute offset: they get the running sum.
     "marlin": "M206 X{offset_x_mm:.4f} Y{offset_y_mm:.4f}",
@@ -25,6 +30,9 @@ PRESETS = {
     # SET_GCODE_OFFSET X_ADJUST adds to the offset in effect: it gets the step.
     "klipper": "SET_GCODE_OFFSET X_ADJUST={dx_mm:.4f} Y_ADJUST={dy_mm:.4f}",
 }
+# No firmware has a standard drive-voltage command, so drive_template has no preset: it names the
+# printer's own command, e.g. a Klipper macro `SET_DRIVE DELTA={d_drive_V:.3f}` or an RRF macro
+# behind a free M-code (`M1001 D{d_drive_V:.3f}` runs sys/M1001.g with param.D).
 MAX_LINE = 80  # Marlin's MAX_CMD_SIZE is 96 with "N<n> " and "*<cs>"; it drops what overflows
 
 

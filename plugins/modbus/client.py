@@ -1,11 +1,11 @@
 """The ``modbus_client`` alarm: dropwatch as a Modbus TCP client (master) writing into a PLC.
 
 For each event of a configured kind it sets the kind's coil, writes the event's registers
-(correction offsets, cycle, kind) and, last, increments the ``sequence`` register: the PLC acts
-when ``sequence`` changes, and by then everything else of that event is in place. The core
-retries ``deliver`` until it succeeds, so a retry of one event reuses its sequence number, and
-after a reconnect the count resumes from what the PLC holds: a PLC never sees one event twice
-as two, nor a restart of dropwatch as no change.
+(correction steps of the head and the drive voltage, cycle, kind) and, last, increments the
+``sequence`` register: the PLC acts when ``sequence`` changes, and by then everything else of
+that event is in place. The core retries ``deliver`` until it succeeds, so a retry of one event
+reuses its sequence number, and after a reconnect the count resumes from what the PLC holds: a
+PLC never sees one event twice as two, nor a restart of dropwatch as no change.
 """
 
 from __future__ import annotations
@@ -27,12 +27,12 @@ log = logging.getLogger(__name__)
 
 Address = Annotated[int, Field(ge=0, le=65535)]
 RegisterName = Literal["sequence", "kind", "cycle", "correction_dx_um", "correction_dy_um",
-                       "correction_dz_um"]
+                       "correction_dz_um", "correction_d_drive_V"]
 KINDS: dict[str, str] = {"sequence": "u16", "kind": "u16", "cycle": "u32",
                          "correction_dx_um": "f32", "correction_dy_um": "f32",
-                         "correction_dz_um": "f32"}
+                         "correction_dz_um": "f32", "correction_d_drive_V": "f32"}
 CORRECTIONS = {"correction_dx_um": "dx_um", "correction_dy_um": "dy_um",
-               "correction_dz_um": "dz_um"}
+               "correction_dz_um": "dz_um", "correction_d_drive_V": "d_drive_V"}
 
 
 class PlcError(ConnectionError):
@@ -55,7 +55,9 @@ class ModbusClientSettings(Settings):
                                             "0}; kinds may share a coil.")
     registers: dict[RegisterName, Address] = Field({}, description="Holding register (first of "
                                                    "two for 32-bit values) of each value: "
-                                                   "sequence, kind, cycle, correction_d?_um.")
+                                                   "sequence, kind, cycle, correction_d?_um (µm), "
+                                                   "correction_d_drive_V (V); values not listed "
+                                                   "are not written.")
 
     @model_validator(mode="after")
     def _no_overlap(self):

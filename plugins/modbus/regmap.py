@@ -1,10 +1,12 @@
 """The register map the ``modbus_server`` alarm serves, and the state behind it.
 
 Addresses are 0-based protocol (PDU) addresses; a PLC manual or mbpoll's ``-r`` numbers them from
-1 (holding register 0 is reference 1, or 40001). The same 49 registers are served as holding
+1 (holding register 0 is reference 1, or 40001). The same 73 registers are served as holding
 registers (function 3) and mirrored as input registers (function 4); only ``ACK`` is writable
 (holding register, functions 6/16). docs/plugins/modbus.md is the user's copy of this table:
-change both together, and bump ``LAYOUT_VERSION`` when an address moves.
+change both together, and bump ``LAYOUT_VERSION`` when an address moves. Registers added after
+the end move nothing, so they keep the version: a PLC program written for the 49 registers of
+version 1 reads the same values at the same addresses.
 """
 
 from __future__ import annotations
@@ -19,15 +21,20 @@ from dropwatch.types import CycleRecord, DropletStatus, Event, EventKind
 
 from .words import U16, U32, WordOrder, f32, u32
 
+_NAN = float("nan")
+
 # One alarm bit per event kind, in a fixed order a PLC program relies on: a new kind gets the
 # next free bit, never an existing one (tests check every EventKind has a bit).
 ALARM_BITS: tuple[EventKind, ...] = (
     EventKind.OUT_OF_TOLERANCE, EventKind.MISSING_DROPLET, EventKind.DETECTOR_FAILURE,
     EventKind.CAMERA_FAULT, EventKind.LINK_LOST, EventKind.PLUGIN_FAULT,
-    EventKind.QUEUE_OVERFLOW, EventKind.CORRECTION,
+    EventKind.QUEUE_OVERFLOW, EventKind.CORRECTION, EventKind.PROCESS_DRIFT,
+    EventKind.CORRECTION_LIMIT, EventKind.NOZZLE_FAULT,
 )
 BIT = {kind: 1 << i for i, kind in enumerate(ALARM_BITS)}
-ALARM_MASK = U16 & ~BIT[EventKind.CORRECTION]  # a proposed correction is news, not an alarm
+# A correction is news, not an alarm. process_drift is one: a warning (the process mean moved,
+# the loop is correcting it) a PLC wants to show or log; one that stops only on faults masks it.
+ALARM_MASK = U16 & ~BIT[EventKind.CORRECTION]
 
 
 class Status(enum.IntFlag):
@@ -37,16 +44,35 @@ class Status(enum.IntFlag):
     ALARM = 1 << 3  # an alarm bit other than correction is set
     POSITION_CURRENT = 1 << 4  # X/Y/Z are from the last observed cycle, not an older one
     VELOCITY_CURRENT = 1 << 5  # the velocity is from the last observed cycle
+    PROCESS_CURRENT = 1 << 6  # landing error and flight time are from the last observed cycle
 
 
 STATUS, ALARMS, ACK, HEARTBEAT = 0, 1, 2, 3  # uint16 each
 DROPLETS, LOCATED, CYCLE, UPDATED = 4, 6, 8, 10  # uint32 each
 X, Y, Z, VX, VY, VZ, SPEED, DX, DY, DZ = range(12, 32, 2)  # float32 each
-COUNTERS = 32  # uint32 per alarm bit, in ALARM_BITS order: 32–47
+COUNTERS = 32  # uint32 per alarm bit 0–7, in ALARM_BITS order: 32–47
 LAYOUT = 48  # uint16 LAYOUT_VERSION
-SIZE = 49
+# Appended after LAYOUT so that nothing of the first 49 registers moves:
+COUNTERS_HIGH = 49  # uint32 per alarm bit 8–15: 49–64 (bits no kind has yet read 0)
+DRIVE = 65  # float32: the last correction's drive-voltage step, V
+ERROR_X, ERROR_Y = 67, 69  # float32: landing error from the nozzle's target, µm (NaN: not known)
+FLIGHT = 71  # float32: flight time to the substrate, µs (NaN: not known)
+SIZE = 73
 LAYOUT_VERSION = 1
 SEEN_IDS = 4096  # event ids remembered to ignore the redeliveries of at-least-once delivery
+
+
+def counter_address(bit: int) -> int:
+    """First register of the event counter of alarm bit ``bit`` (0–15)."""
+    return COUNTERS + 2 * bit if bit < 8 else COUNTERS_HIGH + 2 * (bit - 8)
+
+
+def _number(value) -> float:
+    """A detail as a float32 value: NaN for anything not a number (it must not stop delivery)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return _NAN
 
 
 class RegisterImage:
@@ -68,7 +94,9 @@ class RegisterImage:
         self.flags = Status(0)  # the bits not derived at read time
         self.position = (0.0, 0.0, 0.0)
         self.velocity = (0.0, 0.0, 0.0, 0.0)
-        self.correction = (0.0, 0.0, 0.0)
+        self.correction = (0.0, 0.0, 0.0, 0.0)  # dx_um, dy_um, dz_um, d_drive_V
+        # landing error x, y (µm) and flight time (µs): NaN until a cycle has a process sample
+        self.process = (_NAN, _NAN, _NAN)
 
     def _duplicate(self, event: Event) -> bool:
         event_id = event.details.get("event_id")
@@ -94,14 +122,16 @@ class RegisterImage:
             self.counters[i] = (self.counters[i] + 1) & U32
             if event.kind is EventKind.CORRECTION:
                 d = event.details
-                self.correction = tuple(float(d.get(k, 0.0)) for k in ("dx_um", "dy_um", "dz_um"))
+                self.correction = tuple(_number(d.get(k, 0.0))
+                                        for k in ("dx_um", "dy_um", "dz_um", "d_drive_V"))
             self.updated_s = self.clock()
             return True
 
     def apply_record(self, record: CycleRecord) -> None:
         """Take one cycle's measurements: counts, the first-delay droplet's position (the one the
-        tolerance box checks) and the velocity. Values of a cycle that did not measure them are
-        kept from the last one that did, with their *_CURRENT bit cleared."""
+        tolerance box checks), the velocity, and the process sample's landing error and flight
+        time. Values of a cycle that did not measure them are kept from the last one that did,
+        with their *_CURRENT bit cleared."""
         droplets = record.droplets
         ok = [d.status is DropletStatus.OK for d in droplets]
         with self._lock:
@@ -119,6 +149,10 @@ class RegisterImage:
                 v = record.velocity
                 self.velocity = (v.vx_m_s, v.vy_m_s, v.vz_m_s, v.speed_m_s)
                 flags |= Status.VELOCITY_CURRENT
+            if record.process is not None:  # its error stays NaN until the target is known
+                p = record.process
+                self.process = (p.error_x_um, p.error_y_um, p.flight_us)
+                flags |= Status.PROCESS_CURRENT
             self.flags = flags
             self.updated_s = self.clock()
 
@@ -147,14 +181,23 @@ class RegisterImage:
     def registers(self) -> list[int]:
         """All SIZE registers, from one consistent state."""
         o = self.word_order
+        regs = [0] * SIZE
+
+        def put(address: int, words: list[int]) -> None:
+            regs[address:address + len(words)] = words
+
         with self._lock:
-            regs = [self._status(self.clock()), self.alarms, 0, self.heartbeat]
-            for value in (self.droplets, self.located, self.cycle, int(self.updated_s or 0)):
-                regs += u32(value, o)
-            for value in (*self.position, *self.velocity, *self.correction):
-                regs += f32(value, o)
-            for count in self.counters:
-                regs += u32(count, o)
-        regs.append(LAYOUT_VERSION)
-        assert len(regs) == SIZE
+            put(STATUS, [self._status(self.clock()), self.alarms, 0, self.heartbeat])
+            for address, value in zip((DROPLETS, LOCATED, CYCLE, UPDATED),
+                                      (self.droplets, self.located, self.cycle,
+                                       int(self.updated_s or 0))):
+                put(address, u32(value, o))
+            floats = zip((X, Y, Z, VX, VY, VZ, SPEED, DX, DY, DZ, DRIVE, ERROR_X, ERROR_Y,
+                          FLIGHT), (*self.position, *self.velocity, *self.correction,
+                                    *self.process), strict=True)
+            for address, value in floats:
+                put(address, f32(value, o))
+            for bit, count in enumerate(self.counters):
+                put(counter_address(bit), u32(count, o))
+        regs[LAYOUT] = LAYOUT_VERSION
         return regs

@@ -5,19 +5,21 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import OrderedDict
 
 import numpy as np
 
 from dropwatch import RigContext, units
-from dropwatch.types import Frame
+from dropwatch.types import EventKind, Frame
 
 from . import crlb
 from .flight import DropletSample, FlightModel, position_at, sample_droplet
 from .optics import VIEWS, CatadioptricRig, design_rig, view_centre_px
 from .render import Capillary, Disk, Look, Renderer, ViewContent
-from .settings import SimCameraSettings, SimStageSettings, SimStrobeSettings
+from .settings import SimCameraSettings, SimPrinterSettings, SimStageSettings, SimStrobeSettings
 from .world import world_for
 
+REMEMBERED_EVENTS = 1000
 NOZZLE_AXIS_PROBE_UM = 1000.0  # a point this far up the capillary gives its image direction
 
 
@@ -87,6 +89,44 @@ class SimStrobe:
 
     def fire(self) -> None:
         self.world.jet()
+
+    def close(self) -> None:
+        pass
+
+
+class SimPrinter:
+    """The simulated printer's controller as an alarm/correction target: a ``correction`` event
+    moves the head (the world's head offset) and changes the drive voltage, as a real printer
+    applies a work offset and a driver setting; every other event is accepted and ignored.
+    Delivery is at least once, so an event already applied (same ``event_id``) is skipped."""
+
+    def __init__(self, settings: SimPrinterSettings, context: RigContext) -> None:
+        self.settings = settings
+        self.world = world_for(context)
+        self._applied: OrderedDict[str, None] = OrderedDict()  # the latest, bounded
+        self.corrections = 0
+
+    def deliver(self, event) -> None:
+        if event.kind is not EventKind.CORRECTION or not self.settings.apply_corrections:
+            return
+        event_id = event.details.get("event_id")
+        if event_id is not None:
+            if event_id in self._applied:
+                return
+            self._applied[event_id] = None
+            while len(self._applied) > REMEMBERED_EVENTS:
+                self._applied.popitem(last=False)
+        d = event.details
+        step = np.array([float(d.get(f"d{a}_um", 0.0)) for a in "xyz"])
+        d_drive = float(d.get("d_drive_V", 0.0))
+        if not (np.all(np.isfinite(step)) and math.isfinite(d_drive)):
+            raise ValueError(f"sim printer: correction of cycle {event.cycle} is not finite: "
+                             f"{dict(d)}")
+        self.world.head_offset_um = self.world.head_offset_um + step
+        if d_drive:
+            self.world.flight = dataclasses.replace(
+                self.world.flight, drive_voltage_V=self.world.flight.drive_voltage_V + d_drive)
+        self.corrections += 1
 
     def close(self) -> None:
         pass
@@ -186,7 +226,7 @@ class SimCamera:
             # The sim knows no flash is coming, so it does not sit out the timeout.
             raise TimeoutError("sim camera: no strobe flash to expose (call strobe.arm() or "
                                "fire() before grab)")
-        nozzle = self.world.stage.actual_um.copy()
+        nozzle = self.world.stage.actual_um + self.world.head_offset_um
         droplet = sample_droplet(self.world.flight, nozzle, flash.delay_us,
                                  flash.pulse_width_us, flash.droplet_number,
                                  self.world.rng_flight)

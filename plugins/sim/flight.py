@@ -37,11 +37,25 @@ class FlightModel:
     satellite_gap_um: float = 80.0  # centre to centre along the trajectory, trailing (upstream)
     missing_probability: float = 0.0
     drift_um_per_1000: tuple[float, float, float] = (0.0, 0.0, 0.0)  # per 1000 droplets jetted
+    # A step of the drive voltage the controller did not command (a failing driver, a supply
+    # sag) from droplet number drive_step_at_droplet on; and a nozzle that clogs for good.
+    drive_step_V: float = 0.0
+    drive_step_at_droplet: int | None = None
+    clog_at_droplet: int | None = None
 
-    def fall_speed_m_s(self) -> float:
+    def voltage_V(self, droplet_number: int | None = None) -> float:
+        """The drive voltage a droplet is jetted at, the step included once it has happened."""
+        stepped = (droplet_number is not None and self.drive_step_at_droplet is not None
+                   and droplet_number >= self.drive_step_at_droplet)
+        return self.drive_voltage_V + (self.drive_step_V if stepped else 0.0)
+
+    def fall_speed_m_s(self, droplet_number: int | None = None) -> float:
         """Nominal downward speed at the drive voltage (linear model about the reference)."""
         return self.speed_at_ref_m_s + self.speed_per_volt_m_s * (
-            self.drive_voltage_V - self.ref_voltage_V)
+            self.voltage_V(droplet_number) - self.ref_voltage_V)
+
+    def clogged(self, droplet_number: int) -> bool:
+        return self.clog_at_droplet is not None and droplet_number >= self.clog_at_droplet
 
     def velocity_m_s(self, fall_speed_m_s: float | None = None) -> np.ndarray:
         """(vx, vy, vz) in m/s; vz = −fall speed."""
@@ -84,7 +98,8 @@ def sample_droplet(model: FlightModel, nozzle_um, delay_us: float, pulse_width_u
     so switching one fault on does not reshuffle the others' draws."""
     u_missing, u_satellite = rng.random(2)
     jitter = rng.standard_normal(3) * model.position_jitter_um
-    fall = model.fall_speed_m_s() + rng.standard_normal() * model.speed_jitter_m_s
+    fall = (model.fall_speed_m_s(droplet_number)
+            + rng.standard_normal() * model.speed_jitter_m_s)
     t0 = max(0.0, delay_us + rng.standard_normal() * model.delay_jitter_us)
 
     velocity = model.velocity_m_s(fall)
@@ -98,7 +113,7 @@ def sample_droplet(model: FlightModel, nozzle_um, delay_us: float, pulse_width_u
         upstream = -velocity / np.linalg.norm(velocity)
         satellites = tuple(mid + upstream * model.satellite_gap_um * (k + 1)
                            for k in range(model.satellite_count))
-    present = not (u_missing < model.missing_probability)
+    present = not (u_missing < model.missing_probability or model.clogged(droplet_number))
     return DropletSample(
         number=droplet_number, present=present, delay_us=t0, velocity_m_s=velocity,
         position_um=mid, start_um=start, end_um=end, diameter_um=model.droplet_diameter_um,

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from dropwatch import Registration, hookimpl
 
-from .devices import SimCamera, SimStage, SimStrobe
-from .settings import SimCameraSettings, SimStageSettings, SimStrobeSettings
+from .devices import SimCamera, SimPrinter, SimStage, SimStrobe
+from .settings import SimCameraSettings, SimPrinterSettings, SimStageSettings, SimStrobeSettings
 
 
 @hookimpl
@@ -25,3 +25,10 @@ def dropwatch_strobes():
 def dropwatch_cameras():
     yield Registration("sim", SimCamera, SimCameraSettings,
                        "Simulated camera with mirror: two defocused views, noise, nozzle tip.")
+
+
+@hookimpl
+def dropwatch_alarms():
+    yield Registration("sim", SimPrinter, SimPrinterSettings,
+                       "Simulated printer controller: applies corrections to the simulated head "
+                       "offset and drive voltage.")

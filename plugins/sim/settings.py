@@ -64,9 +64,24 @@ class SimStrobeSettings(Settings):
                                        "jet produces no droplet.")
     drift_um_per_1000: Vec3 = Field((0.0, 0.0, 0.0), description="Slow drift of the droplet "
                                     "position per 1000 droplets jetted, per axis, µm.")
+    drive_step_V: float = Field(0.0, description="A step of the drive voltage nobody commanded "
+                                "(a failing driver), V, from drive_step_at_droplet on.")
+    drive_step_at_droplet: int | None = Field(None, ge=1, description="Droplet number (counted "
+                                              "from 1 at start-up) of the drive step; None: no "
+                                              "step.")
+    clog_at_droplet: int | None = Field(None, ge=1, description="Droplet number from which the "
+                                        "nozzle is clogged and jets nothing; None: never.")
     max_delay_us: float = Field(20000.0, gt=0.0, description="Longest delay the timing "
                                 "controller can produce, µs; longer ones are rejected.")
     max_pulse_width_us: float = Field(100.0, gt=0.0, description="Longest flash, µs.")
+
+
+class SimPrinterSettings(Settings):
+    """The simulated printer's controller as a correction target."""
+
+    apply_corrections: bool = Field(True, description="Apply correction events: move the head "
+                                    "by dx/dy/dz and change the drive voltage by d_drive_V "
+                                    "(false: receive and ignore them, an open loop).")
 
 
 class SimCameraSettings(Settings):

@@ -96,6 +96,9 @@ class SimWorld:
         self.rig: CatadioptricRig | None = None  # set by the sim camera
         self.timing: tuple[float, float] | None = None  # (delay_us, pulse_width_us) for next jet
         self.droplets_jetted = 0
+        # The print head's offset the printer applied for corrections (its work offset): the
+        # nozzle sits here relative to where the stage puts it.
+        self.head_offset_um = np.zeros(3)
         self._flashes: deque[Flash] = deque(maxlen=MAX_QUEUED_FLASHES)
 
     def jet(self) -> Flash:

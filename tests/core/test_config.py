@@ -4,9 +4,10 @@ import copy
 
 import pytest
 
+from dropwatch import Registration, hookimpl
 from dropwatch.config import ConfigError, load_config, parse_config
 from dropwatch.host import build_registry, make_plugin_manager
-from helpers import ToyPlugin, toy_config
+from helpers import ToyPlugin, ToySettings, toy_config
 
 
 @pytest.fixture
@@ -104,3 +105,77 @@ def test_yaml_file_errors(tmp_path, registry):
     listy.write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError, match="top level must be a mapping"):
         load_config(listy, registry)
+
+
+# -- the closed loop's sections: process and correction ----------------------------------------
+
+
+class ToyPolicyPlugin:
+    @hookimpl
+    def dropwatch_policies(self):
+        yield Registration("steady", ToyPolicy, ToySettings, "A toy policy.")
+
+
+class ToyPolicy:
+    def __init__(self, settings, context):
+        self.settings = settings
+
+    def propose(self, state):
+        return None
+
+
+@pytest.fixture
+def policy_registry():
+    return build_registry(make_plugin_manager([ToyPlugin(), ToyPolicyPlugin()],
+                                              entry_points=False))
+
+
+def test_process_and_correction_sections_are_optional(policy_registry):
+    config = parse_config(toy_config(), policy_registry, "rig.yaml")
+    assert config.core.process is None and config.policy is None  # open loop, no statistics
+    config = parse_config(edited(process={}), policy_registry, "rig.yaml")
+    assert config.core.process.subgroup_cycles >= 2 and config.policy is None
+    config = parse_config({**edited(process={"subgroup_cycles": 5}),
+                           "correction": {"type": "steady", "speed_um_s": 3}},
+                          policy_registry, "rig.yaml")
+    assert config.core.process.subgroup_cycles == 5
+    assert config.policy.type == "steady" and config.policy.key == "correction"
+    assert config.policy.settings.speed_um_s == 3.0
+
+
+def test_correction_without_process_is_one_line_naming_correction(policy_registry):
+    msg = error_of({**toy_config(), "correction": {"type": "steady"}}, policy_registry)
+    assert msg.startswith("rig.yaml: correction: ")
+    assert "process" in msg
+    # the hint is valid YAML (it once read `process: {{}}`)
+    assert "`process: {}`" in msg
+
+
+def test_unknown_policy_type_lists_the_valid_ones(policy_registry):
+    msg = error_of({**edited(process={}), "correction": {"type": "integrl"}}, policy_registry)
+    assert msg == ("rig.yaml: correction.type: 'integrl' is not a known policy plugin; "
+                   "valid choices: steady")
+    msg = error_of({**edited(process={}), "correction": {"gain": 0.5}}, policy_registry)
+    assert msg.startswith("rig.yaml: correction.type: missing") and msg.endswith(
+        "valid choices: steady")
+
+
+def test_policy_setting_errors_name_the_correction_key(policy_registry):
+    msg = error_of({**edited(process={}), "correction": {"type": "steady", "mode": "c"}},
+                   policy_registry)
+    assert "correction.mode: 'c' is invalid" in msg
+
+
+def test_bad_process_options_name_their_key(policy_registry):
+    msg = error_of(edited(process={"subgroup_cycles": 1}), policy_registry)
+    assert msg.startswith("rig.yaml: process.subgroup_cycles: 1 is invalid")
+    msg = error_of(edited(process={"chart": "cusum"}), policy_registry)
+    assert msg.startswith("rig.yaml: process.chart: 'cusum' is invalid")
+    assert "'ewma' or 'xbar_s'" in msg
+    msg = error_of(edited(process={"subgroup": 5}), policy_registry)
+    assert msg.startswith("rig.yaml: process.subgroup: unknown setting")
+    assert "subgroup_cycles" in msg  # among the valid ones
+    msg = error_of(edited(process={"target_um": [1.0, float("nan")]}), policy_registry)
+    assert msg.startswith("rig.yaml: process.target_um:") and "finite" in msg
+    msg = error_of(edited(process={"max_missing_fraction": 0}), policy_registry)
+    assert msg.startswith("rig.yaml: process.max_missing_fraction: 0 is invalid")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from dropwatch.landing import LandingError, predict_landing, stokes_tau_us
+from dropwatch.landing import LandingError, land_one, predict_landing, stokes_tau_us
 
 
 def test_without_gravity_or_drag_a_droplet_flies_straight_to_the_plane():
@@ -82,3 +82,21 @@ def test_a_droplet_that_cannot_land_is_named():
         predict_landing([0, 0, 100.0], [0, 0, 1.0], 0.0, gravity_m_s2=0.0)
     with pytest.raises(LandingError, match="drag_tau_us must be positive"):
         predict_landing([0, 0, 100.0], [0, 0, -1.0], 0.0, drag_tau_us=0.0)
+
+
+@pytest.mark.parametrize("drag", [False, True])
+def test_the_loops_scalar_landing_is_the_array_landing(drag):
+    rng = np.random.default_rng(7)
+    tau = stokes_tau_us(60.0) if drag else None
+    p = rng.normal([0, 0, -400], [50, 50, 100], size=(200, 3))
+    v = rng.normal([0.01, 0, -1.0], [0.01, 0.01, 0.3], size=(200, 3))
+    batch = predict_landing(p, v, -1000.0, drag_tau_us=tau)
+    one = np.array([land_one(pi, vi, -1000.0, drag_tau_us=tau) for pi, vi in zip(p, v)])
+    assert np.allclose(one, np.stack([batch.x_um, batch.y_um, batch.flight_us], axis=-1),
+                       rtol=0, atol=1e-9)
+
+
+def test_the_scalar_landing_says_none_where_the_array_one_raises():
+    assert land_one([0, 0, -5.0], [0, 0, -1.0], 0.0) is None  # below the substrate already
+    assert land_one([0, 0, 100.0], [0, 0, 1.0], 0.0, gravity_m_s2=0.0) is None  # rising away
+    assert land_one([0, 0, 0.0], [0, 0, -1.0], 0.0) == (0.0, 0.0, 0.0)  # on it: lands here

@@ -175,3 +175,73 @@ def test_batch_tolerance_checks_agree_with_the_per_droplet_events():
     assert 0 < mask.sum() < 1000
     assert speed_outside([0.7, 1.0, 1.3, np.nan], tol).tolist() == [True, False, True, False]
     assert not speed_outside([5.0], ToleranceSection()).any()
+
+
+# -- the process and its correction policy in the loop -----------------------------------------
+
+
+class BrokenPolicy:
+    """A correction policy that fails every time it is asked."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def propose(self, state):
+        self.calls += 1
+        raise ZeroDivisionError(f"policy bug #{self.calls}")
+
+
+def with_process(tmp_path, policy, **options):
+    """make_monitor's rig with a nozzle process: the scripted droplets fall straight at 1 m/s
+    from a nozzle 400 µm above the first delay's droplet."""
+    from dropwatch.config import ProcessSection
+    from dropwatch.process import NozzleProcess
+
+    monitor, recorder, alarm = make_monitor(tmp_path)
+    section = ProcessSection(**{"subgroup_cycles": 2, "baseline_subgroups": 2,
+                                "landing_tolerance_um": None, **options})
+    monitor.process = NozzleProcess(section, policy)
+    return monitor, recorder, alarm
+
+
+def test_a_failing_policy_is_a_plugin_fault_and_every_cycle_is_recorded(tmp_path):
+    policy = BrokenPolicy()
+    monitor, recorder, alarm = with_process(tmp_path, policy)
+    records = []
+    stats = monitor.run(12, on_cycle=lambda record, _: records.append(record))
+    monitor.dispatcher.close()
+    monitor.flush()
+    recorder.close()
+    assert stats.cycles == 12 and stats.located == 24
+    # baseline: subgroups of 2 cycles, 2 of them (cycles 0–3); the policy is asked at the end of
+    # every later subgroup, and fails every time
+    faults = [e for r in records for e in r.events if e.kind is EventKind.PLUGIN_FAULT]
+    assert [e.cycle for e in faults] == [5, 7, 9, 11] and policy.calls == 4
+    assert all(e.details["role"] == "policy" for e in faults)
+    assert "ZeroDivisionError" in faults[0].message and "policy bug #1" in faults[0].message
+    delivered = [e for e in alarm.events if e.kind is EventKind.PLUGIN_FAULT]
+    assert [(e.cycle, e.message) for e in delivered] == [(e.cycle, e.message) for e in faults]
+    # the loop went on: every cycle recorded, each landed where it fell (straight down), the
+    # cycles whose policy failed too
+    db = sqlite3.connect(tmp_path / "run.sqlite")
+    assert db.execute("SELECT count(*) FROM cycles").fetchone()[0] == 12
+    assert db.execute("SELECT count(*) FROM droplets").fetchone()[0] == 24
+    assert db.execute("SELECT count(*) FROM events WHERE kind = 'plugin_fault'").fetchone()[0] == 4
+    landed = db.execute("SELECT cycle, landing_x_um, landing_y_um FROM cycles "
+                        "WHERE landing_x_um IS NOT NULL ORDER BY cycle").fetchall()
+    assert [c for c, *_ in landed] == list(range(12))
+    assert np.allclose([xy for _, *xy in landed], [[1.0, -2.0]] * len(landed), atol=1e-6)
+
+
+def test_a_failing_policy_costs_no_other_process_event(tmp_path):
+    # (it used to cost the whole cycle: its sample and every process event raised in it)
+    # every droplet lands 2.2 µm from a target 1 µm wide: out of tolerance every cycle
+    monitor, recorder, alarm = with_process(tmp_path, BrokenPolicy(), target_um=(0.0, 0.0),
+                                            landing_tolerance_um=1.0)
+    records = []
+    monitor.run(8, on_cycle=lambda record, _: records.append(record))
+    monitor.dispatcher.close()
+    recorder.close()
+    assert any(e.kind is EventKind.PLUGIN_FAULT for r in records for e in r.events)
+    assert all(r.process is not None for r in records)
+    assert all(any(e.kind is EventKind.OUT_OF_TOLERANCE for e in r.events) for r in records)

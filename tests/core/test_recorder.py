@@ -8,7 +8,7 @@ import time
 
 import pytest
 from dropwatch import recorder as recorder_module
-from dropwatch.recorder import Recorder, RecorderError
+from dropwatch.recorder import PROCESS_COLUMNS, Recorder, RecorderError
 from dropwatch.types import (CycleRecord, DetectStatus, Droplet, DropletStatus, Event, EventKind,
                              Velocity, ViewResult)
 
@@ -137,9 +137,11 @@ def test_rows_hold_what_the_cycle_measured_and_null_for_what_it_did_not(tmp_path
     assert rows[2] == (recorder.run_id, 4, 8, 14.0, 400.0, "undetected", None, None, None, None,
                        "none", None, None, None, "ok", 1.0, 2.0, 3.0, 0, "full")
     cycles = read(path, "SELECT * FROM cycles ORDER BY rowid")
-    assert cycles == [(recorder.run_id, 3, 13.0, 0.0, 0.0, -1.0, 1.0, 1e-4, 2e-4, 1e-5, 4e-4, 1),
+    no_process = (None,) * len(PROCESS_COLUMNS)  # no process section: nothing landed
+    assert cycles == [(recorder.run_id, 3, 13.0, 0.0, 0.0, -1.0, 1.0, 1e-4, 2e-4, 1e-5, 4e-4, 1,
+                       *no_process),
                       (recorder.run_id, 4, 14.0, None, None, None, None, 1e-4, 2e-4, 1e-5,
-                       4e-4, 0)]
+                       4e-4, 0, *no_process)]
     assert read(path, "SELECT cycle, t_s, kind, message, details FROM events") == \
         [(3, 13.0, "out_of_tolerance", "x out of the box", '{"axis": "x", "value": 3}')]
     assert math.isclose(Velocity(0.3, -0.4, 1.2).speed_m_s, 1.3)

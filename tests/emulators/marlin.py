@@ -8,9 +8,11 @@ before the last ``*``. A bad line gets ``Error:<why>, Last Line: n`` / ``Resend:
 Commands: G0/G1 (X Y Z E F, absolute or G91 relative; a move takes distance / feed rate times
 ``time_scale``), G4 (dwell), G28, G90, G91, G92, M0/M1 (wait for :meth:`resume`), M25, M24, M105,
 M110, M114 (Marlin's format, 2 decimals, then ``Count`` in steps), M206 (home offset: M114
-reports native + offset), M117 (LCD message), M400 (ok once moves are done). Long waits send ``echo:busy: processing``
-(``paused for user`` in M0) every ``busy_interval_s``, as HOST_KEEPALIVE_FEATURE does; None
-turns keepalives off. Anything else: ``echo:Unknown command: "…"`` and ok.
+reports native + offset), M117 (LCD message), M400 (ok once moves are done), and the codes in
+``custom`` (a custom build's own M-codes, e.g. a drive-voltage command: run, answered ok). Long
+waits send ``echo:busy: processing`` (``paused for user`` in M0) every ``busy_interval_s``, as
+HOST_KEEPALIVE_FEATURE does; None turns keepalives off. Anything else:
+``echo:Unknown command: "…"`` and ok.
 
 Faults: :meth:`corrupt_next` (flip a bit of the next line on the way in), :meth:`stall_next`
 (swallow the next line: no reply ever), :meth:`chatter` (spontaneous lines before the next reply).
@@ -57,6 +59,7 @@ class Marlin:
         self.line_errors: list[str] = []
         self.busy_sent = 0
         self.paused = False
+        self.custom: set[str] = set()  # extra codes this build knows, e.g. {"M1001"}
         self._send: Callable[[bytes], None] | None = None
         self._rx = bytearray()
         self._out: list[str] = []
@@ -177,7 +180,7 @@ class Marlin:
                     self.home_offset[axis] = v
         elif code == "M105":
             return ["ok T:25.00 /0.00 B:24.00 /0.00 @:0 B@:0"]
-        elif code not in ("M110", "M25", "M24", "M82", "M83", "M117"):  # M117: LCD message
+        elif code not in ("M110", "M25", "M24", "M82", "M83", "M117") and code not in self.custom:
             return [f'echo:Unknown command: "{text}"', "ok"]
         if code == "M110" and "N" in words:
             self.last_n = int(words["N"])

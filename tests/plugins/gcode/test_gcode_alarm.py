@@ -192,3 +192,11 @@ def test_line_numbers_off_sends_bare_commands(tmp_path, registry, context, ev):
         alarm.deliver(ev("out_of_tolerance"))
         alarm.close()
     assert marlin.received == [b"M110 N0", b"M25"]
+
+
+def test_the_process_event_kinds_send_their_templates(build, marlin, ev):
+    alarm = build("alarm", on_event={"nozzle_fault": "M25", "process_drift": "M117 drift {cycle}"})
+    alarm.deliver(ev("process_drift", cycle=12))
+    alarm.deliver(ev("correction_limit"))  # not configured: ignored
+    alarm.deliver(ev("nozzle_fault"))
+    assert marlin.executed == ["M110 N0", "M117 drift 12", "M25"]

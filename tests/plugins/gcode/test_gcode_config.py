@@ -80,3 +80,33 @@ def test_every_setting_is_documented_with_a_default_except_the_port():
         for name, field in model.model_fields.items():
             assert field.description, f"{model.__name__}.{name}"
             assert field.is_required() == (name == "port"), name
+
+
+def test_the_drive_settings_default_to_no_template_and_documented_limits(registry):
+    alarm = parse_config(config_with(), registry, "rig.yaml").alarms[1].settings
+    assert (alarm.drive_template, alarm.max_drive_step_V, alarm.max_drive_offset_V) == (
+        None, 1.0, 5.0)
+    ok = config_with(corrections=True, drive_template="SET_DRIVE DELTA={d_drive_V:.3f}\n"
+                     "M117 drive {drive_offset_V:+.2f} V T{tool} {cycle}")
+    assert parse_config(ok, registry, "rig.yaml").alarms[1].settings.drive_template
+
+
+@pytest.mark.parametrize("template, why", [
+    ("SET_DRIVE DELTA={d_drive_mV:.3f}", "unknown placeholder {d_drive_mV}; allowed "
+     "placeholders: cycle, d_drive_V, drive_offset_V, tool"),
+    ("M206 X{dx_mm:.4f}", "unknown placeholder {dx_mm}"),  # the drive line has no head values
+    ("SET_DRIVE DELTA={d_drive_V:.3f} ; volts", "';' a comment"),
+    ("SET_DRIVE DELTA={d_drive_V:*>9.3f}", "'*' starts the checksum"),
+    ("SET_DRIVE DELTA={d_drive_V:.3f} " + "X" * 80, "longer than 80 characters"),
+])
+def test_drive_templates_are_checked_at_load(registry, template, why):
+    msg = error_of(registry, config_with(corrections=True, drive_template=template))
+    assert msg.startswith("rig.yaml: alarms[1].drive_template: ") and why in msg
+    assert "\n" not in msg
+
+
+def test_the_process_event_kinds_may_have_templates(registry):
+    kinds = {"process_drift": "M117 drift {cycle}", "correction_limit": "M117 limit",
+             "nozzle_fault": "M25"}
+    config = parse_config(config_with(on_event=kinds), registry, "rig.yaml")
+    assert config.alarms[1].settings.on_event == kinds

@@ -102,3 +102,30 @@ def test_governor_never_exceeds_the_clamp_nor_the_rate_on_a_random_stream():
         assert abs(step.offset_um["X"] - 1.0) <= 12.0 + 1e-9
         assert abs(step.offset_um["Y"] + 2.0) <= 12.0 + 1e-9
         assert abs(step.offset_um["Z"]) <= 12.0 + 1e-9
+
+
+def test_governor_bounds_the_drive_part_like_the_head_and_rate_limits_both_as_one():
+    import random
+
+    rng = random.Random(11)
+    now = [0.0]
+    gov = Governor(max_step_um=5.0, max_offset_um=12.0, min_interval_s=10.0,
+                   base_offset_um=(0.0, 0.0, 0.0), clock=lambda: now[0],
+                   max_drive_step_V=0.5, max_drive_offset_V=2.0)
+    total, times = 0.0, []
+    for _ in range(2000):
+        now[0] += rng.uniform(0.0, 4.0)
+        step, why = gov.admit({"X": rng.uniform(-1, 1)}, d_drive_V=rng.uniform(-3, 3))
+        if step is None:
+            assert why
+            continue
+        times.append(now[0])
+        total += step.d_drive_V
+        assert abs(step.d_drive_V) <= 0.5 + 1e-12
+        assert abs(step.drive_offset_V) <= 2.0 + 1e-12
+        assert step.drive_offset_V == pytest.approx(total)
+        assert gov.drive_offset_V == step.drive_offset_V
+    assert len(times) > 100 and min(b - a for a, b in zip(times, times[1:])) >= 10.0
+    now[0] += 10.0  # a voltage-only step moves nothing else
+    step, _ = gov.admit({}, d_drive_V=-0.25 if gov.drive_offset_V > 0 else 0.25)
+    assert step is not None and not step.moves_head and step.changes_drive

@@ -5,7 +5,8 @@ import time
 
 import pytest
 
-from dropwatch.types import CycleRecord, Droplet, DropletStatus, Event, EventKind, Velocity
+from dropwatch.types import (CycleRecord, Droplet, DropletStatus, Event, EventKind,
+                             ProcessSample, Velocity)
 
 
 @pytest.fixture
@@ -24,12 +25,13 @@ def _event(kind, cycle=1, event_id=None, **details):
 
 
 def _record(cycle=5, first=(12.5, -3.25, -550.0), second=(12.75, -3.5, -850.0),
-            velocity=(0.0125, -0.0625, -1.0), missing_second=False):
+            velocity=(0.0125, -0.0625, -1.0), missing_second=False, process=None):
     d1 = Droplet(cycle, 2 * cycle, 0.0, 400.0, DropletStatus.OK, *first)
     d2 = (Droplet(cycle, 2 * cycle + 1, 0.0, 700.0, DropletStatus.MISSING) if missing_second
           else Droplet(cycle, 2 * cycle + 1, 0.0, 700.0, DropletStatus.OK, *second))
     v = None if missing_second else Velocity(*velocity)
-    return CycleRecord(cycle, 0.0, (d1, d2), v, (), {"total_s": 0.01})
+    sample = None if process is None else ProcessSample("n0", **process)
+    return CycleRecord(cycle, 0.0, (d1, d2), v, (), {"total_s": 0.01}, sample)
 
 
 def _wait_until(predicate, timeout_s=5.0, what="condition"):
@@ -47,8 +49,9 @@ def make_event():
 
 @pytest.fixture
 def make_record():
-    """make_record(cycle=5, first=(x, y, z), second=..., velocity=..., missing_second=False):
-    a cycle of two droplets at 400 and 700 µs."""
+    """make_record(cycle=5, first=(x, y, z), second=..., velocity=..., missing_second=False,
+    process=None): a cycle of two droplets at 400 and 700 µs; ``process`` (a dict of
+    ProcessSample fields) gives it a process sample of nozzle n0."""
     return _record
 
 

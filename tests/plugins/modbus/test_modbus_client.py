@@ -197,3 +197,20 @@ def test_settings_reject_unknown_names_and_kinds():
         ModbusClientSettings(host="plc", registers={"speed": 3})
     with pytest.raises(ValidationError):
         ModbusClientSettings(host="plc", coils={"on_fire": 3})
+
+
+def test_a_correction_writes_its_drive_step_and_the_new_kinds_their_numbers(plc, alarm,
+                                                                           make_event):
+    a = alarm(plc.port, registers={**MAP, "correction_d_drive_V": 110})
+    a.deliver(make_event("correction", 3, event_id="c1", dx_um=1.0, d_drive_V=-0.25))
+    regs = plc.regs(100, 12)
+    assert regs[:2] == [1, 8] and f32(regs[10:12], "big") == -0.25
+    assert [f32(regs[i:i + 2], "big") for i in (4, 6, 8)] == [1.0, 0.0, 0.0]
+    assert plc.bank.changes[-1] == ("hr", 100, 1)  # sequence last, after the drive step
+    a.deliver(make_event("correction", 4, event_id="c2", dx_um=1.0))  # no drive part: 0 V
+    assert plc.regs(110, 2) == [0, 0]
+    plc.bank.set_holding_registers(110, [0x1234, 0x5678])
+    for i, kind in enumerate(("process_drift", "correction_limit", "nozzle_fault")):
+        a.deliver(make_event(kind, 5 + i, event_id=kind))
+        assert plc.regs(100, 2) == [3 + i, 9 + i]  # kind = alarm bit + 1: 9, 10, 11
+    assert plc.regs(110, 2) == [0x1234, 0x5678]  # other kinds leave the correction alone

@@ -95,9 +95,8 @@ def test_register_map_after_events_and_cycles(start, plc, make_event, make_recor
     assert floats == pytest.approx({"X": 12.5, "Y": -3.25, "Z": -550.0, "VX": 0.0125,
                                     "VY": -0.0625, "VZ": -1.0, "SPEED": math.sqrt(1.0040625),
                                     "DX": 1.5, "DY": -2.25, "DZ": 0.5}, rel=1e-6)
-    counters = [decode(regs, regmap.COUNTERS + 2 * i, U32, word_order)
-                for i in range(len(regmap.ALARM_BITS))]
-    assert counters == [2, 0, 0, 0, 0, 0, 0, 1]
+    counters = [decode(regs, regmap.counter_address(bit), U32, word_order) for bit in range(16)]
+    assert counters == [2, 0, 0, 0, 0, 0, 0, 1] + [0] * 8  # bits no kind has yet read 0
     # the input registers mirror the holding registers; discrete inputs carry the two words
     mirror = client.read_input_registers(0, count=regmap.SIZE, device_id=1)
     assert mirror.registers == regs

@@ -264,3 +264,93 @@ def test_through_the_core_outbox_a_printer_that_was_down_gets_each_event_once(re
     dispatcher.close()  # drains: both delivered once the printer is back
     assert peer.scripts == ["PAUSE", "SET_GCODE_OFFSET X_ADJUST=0.0030 Y_ADJUST=-0.0010"]
     assert [e.kind for e in dispatcher.notices()] == [EventKind.LINK_LOST]
+
+
+# --- alarm: the drive-voltage part and the process event kinds --------------------------------
+
+DRIVE_SCRIPT = ("SET_GCODE_OFFSET X_ADJUST={dx_mm:.4f} Y_ADJUST={dy_mm:.4f}\n"
+                "SET_DRIVE DELTA={d_drive_V:.3f} TOTAL={drive_offset_V:.3f}")
+
+
+@pytest.fixture
+def drive_macro(peer):
+    """A gcode_macro SET_DRIVE on the printer; the DELTA values it was run with."""
+    deltas = []
+    peer.klipper.commands["SET_DRIVE"] = lambda p: deltas.append(float(p["DELTA"]))
+    return deltas
+
+
+def drive_alarm(registry, peer, clock=None, **settings):
+    reg = registry.get("alarm", "moonraker")
+    return MoonrakerAlarm(reg.settings(url=peer.url, scripts={"correction": DRIVE_SCRIPT},
+                                       **settings), CONTEXT, clock=clock or Clock())
+
+
+def test_the_drive_placeholders_are_rendered_clamped_and_counted_by_this_target(
+        registry, peer, drive_macro):
+    alarm = drive_alarm(registry, peer, min_interval_s=0, max_drive_step_V=0.5,
+                        max_drive_offset_V=0.8)
+    alarm.deliver(event(EventKind.CORRECTION, 1, dx_um=2.0, d_drive_V=0.25, drive_offset_V=7.0))
+    alarm.deliver(event(EventKind.CORRECTION, 2, d_drive_V=3.0))  # cut to 0.5, then to 0.8 total
+    assert peer.scripts == [
+        "SET_GCODE_OFFSET X_ADJUST=0.0020 Y_ADJUST=0.0000\nSET_DRIVE DELTA=0.250 TOTAL=0.250",
+        "SET_GCODE_OFFSET X_ADJUST=0.0000 Y_ADJUST=0.0000\nSET_DRIVE DELTA=0.500 TOTAL=0.750"]
+    alarm.deliver(event(EventKind.CORRECTION, 3, d_drive_V=1.0))
+    assert drive_macro == [0.25, 0.5, 0.05]
+
+
+def test_a_retried_drive_correction_runs_as_first_rendered_and_is_counted_once(registry, peer,
+                                                                               drive_macro):
+    alarm = drive_alarm(registry, peer, min_interval_s=0)
+    e = event(EventKind.CORRECTION, 1, dx_um=1.0, d_drive_V=0.2)
+    peer.stop()
+    with pytest.raises(ConnectionError):
+        alarm.deliver(e)
+    peer.start()
+    alarm.deliver(e)
+    alarm.deliver(e)  # a redelivery after it was accepted: not run again
+    alarm.deliver(event(EventKind.CORRECTION, 2, d_drive_V=0.1))
+    assert drive_macro == [0.2, 0.1]
+    assert peer.scripts[-1].endswith("SET_DRIVE DELTA=0.100 TOTAL=0.300")
+
+
+def test_a_script_without_drive_placeholders_leaves_the_drive_part_out_and_warns_once(
+        registry, peer, caplog):
+    clock = Clock()
+    reg = registry.get("alarm", "moonraker")
+    alarm = MoonrakerAlarm(reg.settings(url=peer.url, min_interval_s=5.0), CONTEXT, clock=clock)
+    alarm.deliver(event(EventKind.CORRECTION, 1, d_drive_V=0.3))  # nothing it can carry
+    clock.t += 1.0  # not too soon: the left-out step was not counted as sent
+    alarm.deliver(event(EventKind.CORRECTION, 2, dx_um=1.0, d_drive_V=0.3))
+    assert peer.scripts == ["SET_GCODE_OFFSET X_ADJUST=0.0010 Y_ADJUST=0.0000"]
+    assert alarm.governor.drive_offset_V == 0.0
+    assert caplog.text.count("drive-voltage step of +0.300 V") == 1
+
+
+@pytest.mark.parametrize("scripts, problem", [
+    ({"correction": "SET_DRIVE DELTA={d_drive_mV}"}, "unknown placeholder {d_drive_mV}"),
+    ({"nozzle_fault": "SET_DRIVE DELTA={d_drive_V}"}, "nozzle_fault: unknown placeholder"),
+    ({"correction": "SET_DRIVE DELTA={d_drive_V:d}"}, "{d_drive_V:d}"),
+])
+def test_drive_placeholders_are_checked_at_load(registry, scripts, problem):
+    with pytest.raises(ValidationError) as exc:
+        registry.get("alarm", "moonraker").settings(scripts=scripts)
+    assert problem in str(exc.value)
+
+
+def test_by_default_a_nozzle_fault_pauses_and_drift_and_limit_run_nothing(registry, peer):
+    alarm = build(registry, "alarm", url=peer.url)
+    alarm.deliver(event(EventKind.PROCESS_DRIFT, 1))
+    alarm.deliver(event(EventKind.CORRECTION_LIMIT, 2))
+    assert peer.scripts == []
+    alarm.deliver(event(EventKind.NOZZLE_FAULT, 3))
+    assert peer.scripts == ["PAUSE"] and peer.klipper.paused
+
+
+def test_the_process_event_kinds_run_their_configured_scripts(registry, peer):
+    alarm = build(registry, "alarm", url=peer.url,
+                  scripts={"process_drift": "M117 drift {cycle:d}",
+                           "correction_limit": "M117 limit {cycle:d}"})
+    alarm.deliver(event(EventKind.PROCESS_DRIFT, 4))
+    alarm.deliver(event(EventKind.CORRECTION_LIMIT, 5))
+    assert peer.scripts == ["M117 drift 4", "M117 limit 5"]

@@ -1,0 +1,238 @@
+"""Beyond the paper (issue 6): the closed loop on the simulated rig. A nozzle that drifts
+slowly (thermally) and whose drive voltage steps down, monitored open loop and with the loop
+closed (same seed, same cycles), through the real Monitor with the simulated printer applying
+the corrections; and a nozzle that clogs, which no correction fixes: how soon the alarm comes."""
+
+from __future__ import annotations
+
+import math
+
+from .. import process_report
+from ..config import Config, parse_config
+from ..process_report import ProcessRun
+from ..types import DropletStatus, EventKind
+from ._monitoring import monitoring
+from .context import EvalContext, Section, Table, deep_merge
+
+TITLE = "Closed loop: landing error with and without correction, and a clogged nozzle"
+
+# The demo's process (configs/sim-closed-loop.yaml), for a config without a process section.
+DEMO_TOLERANCE_UM = 5.0
+DEMO_PROCESS = {"standoff_um": 1000, "droplet_diameter_um": 60, "scan_velocity_mm_s": [200, 0],
+                "landing_tolerance_um": DEMO_TOLERANCE_UM, "subgroup_cycles": 5,
+                "baseline_subgroups": 20}
+DEMO_CORRECTION = {"type": "integral", "max_step_um": 2, "speed_gain": 0.8}
+# The demo's faults: over FULL_CYCLES cycles this drift takes the open loop out of the demo's
+# tolerance; for another tolerance it is scaled with it, so the story is the same.
+DRIFT_UM_PER_1000 = (3.0, 1.0, 0.0)  # per 1000 droplets
+DRIVE_STEP_V = -1.0
+FULL_CYCLES, QUICK_CYCLES = 1500, 400
+STEP_AT = 2 / 3  # of the run: the drift has built up, and there are cycles left to recover
+CLOG_AFTER_BASELINE_CYCLES = 20
+DEFAULT_SEED = 1  # open and closed loop must see the same droplets
+
+
+def why_unavailable(config: Config) -> str:
+    """Why the section cannot run on this rig ("" when it can): the faults are injected."""
+    strobe = config.plugins["strobe"].type
+    if strobe != "sim":
+        return (f"needs the simulated rig (strobe type sim) to inject a nozzle drift, a "
+                f"drive-voltage step and a clog; this rig's strobe is {strobe!r}")
+    return ""
+
+
+def scenario(ctx: EvalContext, cycles: int, closed: bool, clog_at_droplet: int | None = None
+             ) -> Config:
+    """ctx's config with a process section (its own, else the demo's), the faults of a
+    ``cycles``-cycle run (the drift scaled so that it builds up as much, relative to the
+    tolerance, as the demo's over FULL_CYCLES), the simulated printer as the only alarm target,
+    and a correction section (its own, else the demo's) when ``closed``."""
+    raw, per_cycle = ctx.config.raw, len(ctx.config.core.monitor.delays_us)
+    own = ctx.config.core.process
+    process = dict(DEMO_PROCESS) if own is None else dict(raw["process"] or {})
+    # A process that checks no tolerance is scored against the demo's.
+    tolerance_um = (own.landing_tolerance_um if own is not None and own.landing_tolerance_um
+                    else DEMO_TOLERANCE_UM)
+    process["landing_tolerance_um"] = tolerance_um
+    scale = FULL_CYCLES / cycles * tolerance_um / DEMO_TOLERANCE_UM
+    step_cycle = round(STEP_AT * cycles)
+    seed = raw["rig"].get("seed")
+    changes = {
+        "rig": {"seed": DEFAULT_SEED if seed is None else seed},
+        "strobe": {"drift_um_per_1000": [d * scale for d in DRIFT_UM_PER_1000],
+                   "drive_step_V": DRIVE_STEP_V,
+                   # the first droplet of step_cycle: one droplet per strobe delay per cycle
+                   "drive_step_at_droplet": per_cycle * step_cycle + 1,
+                   "clog_at_droplet": clog_at_droplet},
+        # Only the simulated printer: it applies the corrections; a log target would print
+        # every simulated out-of-tolerance droplet, a real one must not hear of them at all.
+        "alarms": [{"type": "sim"}],
+    }
+    data = deep_merge(raw, changes)
+    data["process"] = process
+    if closed:
+        data.setdefault("correction", dict(DEMO_CORRECTION))
+    else:
+        data.pop("correction", None)
+    label = "closed loop" if closed else "open loop"
+    return parse_config(data, ctx.registry, f"{ctx.config.source} ({label} scenario)")
+
+
+def _monitor(ctx: EvalContext, config: Config, cycles: int, calibration, label: str,
+             until_fault: bool = False) -> tuple[ProcessRun, int | None]:
+    """Run ``cycles`` cycles of ``config`` on a fresh rig: the run as its record holds it, and
+    the first cycle whose first droplet was missing. ``until_fault``: stop a few cycles after
+    the first nozzle_fault."""
+    first_missing: list[int] = []
+    fault_at: list[int] = []
+
+    def on_cycle(record, stats) -> None:
+        if not first_missing and record.droplets[0].status is DropletStatus.MISSING:
+            first_missing.append(record.cycle)
+        if not fault_at and any(e.kind is EventKind.NOZZLE_FAULT for e in record.events):
+            fault_at.append(record.cycle)
+        ctx.progress(label, record.cycle + 1, cycles)
+
+    rig = ctx.rig(config)
+    try:
+        with monitoring(rig, calibration, config) as monitor:
+            monitor.run(cycles, on_cycle=on_cycle,
+                        should_stop=lambda: until_fault and bool(fault_at)
+                        and monitor.stats.cycles > fault_at[0] + 5)
+            run = process_report.load_run(monitor.recorder.path, monitor.recorder.run_id)
+    finally:
+        rig.close()
+    return run, (first_missing[0] if first_missing else None)
+
+
+def run(ctx: EvalContext) -> Section:
+    why = why_unavailable(ctx.config)
+    if why:
+        return Section("closed_loop", TITLE, unavailable=why)
+    section = Section("closed_loop", TITLE)
+    cycles = ctx.n(FULL_CYCLES, QUICK_CYCLES)
+    calibration = ctx.calibration()
+    open_cfg, closed_cfg = scenario(ctx, cycles, False), scenario(ctx, cycles, True)
+    process = closed_cfg.core.process
+    open_run, _ = _monitor(ctx, open_cfg, cycles, calibration, "open loop")
+    closed_run, _ = _monitor(ctx, closed_cfg, cycles, calibration, "closed loop")
+    per_cycle = len(closed_cfg.core.monitor.delays_us)
+    clog_cycle = process.subgroup_cycles * process.baseline_subgroups + CLOG_AFTER_BASELINE_CYCLES
+    clog_cfg = scenario(ctx, cycles, True, clog_at_droplet=per_cycle * clog_cycle + 1)
+    clog_run, first_missing = _monitor(ctx, clog_cfg, clog_cycle + 10 * process.clog_cycles,
+                                       calibration, "clogged nozzle", until_fault=True)
+
+    f = section.figures
+    strobe = closed_cfg.plugins["strobe"].settings
+    step_cycle = (strobe.drive_step_at_droplet - 1) // per_cycle
+    tol = process.landing_tolerance_um
+    f["scenario"] = {"cycles": cycles, "seed": closed_cfg.core.rig.seed,
+                     "drift_um_per_1000": list(strobe.drift_um_per_1000),
+                     "drive_step_V": strobe.drive_step_V, "drive_step_cycle": step_cycle,
+                     "landing_tolerance_um": tol, "subgroup_cycles": process.subgroup_cycles,
+                     "baseline_cycles": process.subgroup_cycles * process.baseline_subgroups,
+                     "correction": closed_cfg.policy.type}
+    f.update(_comparison(process_report.figures(open_run, tol),
+                         process_report.figures(closed_run, tol)))
+    f["clog"] = _clog_latency(clog_run, first_missing, process.clog_cycles)
+    transient = _out_cycles(closed_run, tol, step_cycle, step_cycle + 10 * process.subgroup_cycles)
+    f["closed_loop_out_after_step_cycles"] = len(transient)
+
+    rows = [[label, r["error_rms_um"], r["error_p95_um"], r["error_max_um"],
+             r["within_tolerance_fraction"], r["out_of_tolerance_cycles"],
+             r["longest_out_run_cycles"], r["corrections"]]
+            for label, r in (("open loop", f["open_loop"]), ("closed loop", f["closed_loop"]))]
+    section.tables.append(Table(f"Landing error over {cycles} cycles (tolerance {tol:g} µm)",
+                                ["run", "RMS µm", "p95 µm", "max µm", "within", "cycles out",
+                                 "longest run out", "corrections"], rows))
+    section.notes += _notes(f, transient, process)
+    section.plots = {"landing_error": process_report.plot_landing_error(
+        [("open loop", open_run), ("closed loop", closed_run)], tol),
+        "offsets": process_report.plot_offsets([("closed loop", closed_run)])}
+    for fig in section.plots.values():
+        for ax in fig.axes:
+            ax.axvline(step_cycle, color="grey", ls="-.", lw=1)
+    return section
+
+
+def _comparison(fo: dict, fc: dict) -> dict:
+    """Open against closed loop: the reduction, and whether the drift alarmed in time."""
+    first_out, first_alarm = fo["first_out_of_tolerance_cycle"], fo["first_landing_drift_cycle"]
+    return {"open_loop": fo, "closed_loop": fc,
+            "rms_reduction": _ratio(fo["error_rms_um"], fc["error_rms_um"]),
+            "out_of_tolerance_cycles_open": fo["out_of_tolerance_cycles"],
+            "out_of_tolerance_cycles_closed": fc["out_of_tolerance_cycles"],
+            # None when the closed loop had none out: the pair above says it
+            "out_of_tolerance_reduction": _ratio(fo["out_of_tolerance_cycles"],
+                                                 fc["out_of_tolerance_cycles"]),
+            "corrections_sent": fc["corrections"],
+            "open_loop_first_drift_alarm_cycle": first_alarm,
+            "open_loop_first_out_of_tolerance_cycle": first_out,
+            "drift_alarm_before_out_of_tolerance": first_alarm is not None and (
+                first_out is None or first_alarm < first_out)}
+
+
+def _clog_latency(run: ProcessRun, first_missing: int | None, bound_cycles: int) -> dict:
+    """Cycles from the clog to its nozzle_fault, counted inclusively: the alarm comes with the
+    clog_cycles-th droplet missing in a row."""
+    faults = [c for c in run.event_cycles("nozzle_fault", fault="clogged")
+              if first_missing is not None and c >= first_missing]
+    latency = faults[0] - first_missing + 1 if faults else None
+    return {"clog_cycle": first_missing, "nozzle_fault_cycle": faults[0] if faults else None,
+            "latency_cycles": latency, "bound_cycles": bound_cycles,
+            "within_bound": latency is not None and latency <= bound_cycles}
+
+
+def _ratio(a, b) -> float | None:
+    return None if a is None or not b else a / b
+
+
+def _out_cycles(run: ProcessRun, tol: float, start: int, end: int) -> list[int]:
+    """The scored cycles in [start, end) whose landing error is beyond ``tol`` (a settling
+    cycle is not scored: see :func:`process_report.figures`)."""
+    err, settling = run.error_um, run.columns["settling"] == 1
+    return [int(c) for c, e, s in zip(run.cycle, err, settling)
+            if start <= c < end and not s and math.hypot(*e) > tol]
+
+
+def _notes(f: dict, transient: list[int], process) -> list[str]:
+    s, c = f["scenario"], f["clog"]
+    notes = [
+        f"Scenario: the nozzle drifts {s['drift_um_per_1000'][0]:g}, "
+        f"{s['drift_um_per_1000'][1]:g} µm per 1000 droplets (x, y) and its drive voltage "
+        f"steps by {s['drive_step_V']:+g} V at cycle {s['drive_step_cycle']} (grey dash-dot "
+        f"line); seed {s['seed']}, the same droplets open and closed loop. The first "
+        f"{s['baseline_cycles']} cycles are the baseline: they set the charts' limits (and the "
+        "target, where the config leaves it open, so they are not scored then).",
+        f"RMS landing error {f['open_loop']['error_rms_um']:.2f} µm open loop, "
+        f"{f['closed_loop']['error_rms_um']:.2f} µm closed loop (reduction "
+        f"{f['rms_reduction']:.2f}×); cycles out of tolerance {f['out_of_tolerance_cycles_open']} "
+        f"open, {f['out_of_tolerance_cycles_closed']} closed, with {f['corrections_sent']} "
+        f"corrections sent."]
+    if f["drift_alarm_before_out_of_tolerance"]:
+        notes.append(f"Open loop, the landing chart flagged the drift at cycle "
+                     f"{f['open_loop_first_drift_alarm_cycle']}, before the first droplet out "
+                     f"of tolerance (cycle {f['open_loop_first_out_of_tolerance_cycle']}).")
+    else:
+        notes.append(f"Open loop, the drift alarm (cycle {f['open_loop_first_drift_alarm_cycle']}) "
+                     f"did NOT come before the first droplet out of tolerance (cycle "
+                     f"{f['open_loop_first_out_of_tolerance_cycle']}).")
+    notes.append(
+        "What the closed loop cannot prevent: a sudden change lands droplets off target until a "
+        f"subgroup ({process.subgroup_cycles} cycles, plus {process.settle_cycles} settling "
+        f"after each correction) has measured it and the correction has reached the printer; "
+        f"after the drive step, {len(transient)} closed-loop cycles were out of tolerance"
+        f"{f' (cycles {transient[0]}–{transient[-1]})' if transient else ''}. Nor can it fix a "
+        "nozzle that jets nothing: it alarms instead.")
+    if not any(process.scan_velocity_mm_s):
+        notes.append("This process has no scan velocity (process.scan_velocity_mm_s), so the "
+                     "drive step changes the droplet's speed but hardly its landing point; a "
+                     "scanning head (configs/sim-closed-loop.yaml: 200 mm/s) shows the step's "
+                     "landing transient.")
+    if c["latency_cycles"] is None:
+        notes.append("Clogged nozzle: NO nozzle_fault was raised.")
+    else:
+        notes.append(f"Clogged nozzle (from cycle {c['clog_cycle']}): nozzle_fault at cycle "
+                     f"{c['nozzle_fault_cycle']}, {c['latency_cycles']} cycles with no droplet "
+                     f"(bound: clog_cycles = {c['bound_cycles']}).")
+    return notes

@@ -1,0 +1,1 @@
+"""First-party correction policies (the ``correction:`` section's ``type``)."""
