@@ -13,14 +13,15 @@ and no further correction is proposed while a target has not taken the last one.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .charts import Chart
 from .config import ProcessSection
 from .landing import LandingError, land_one, predict_landing, stokes_tau_us
-from .spc import Ewma, RunningStats, XbarSLimits, c4
+from .nozzle_health import NozzleHealth
+from .spc import RunningStats
 from .types import (CorrectionProposal, Droplet, DropletStatus, Event, EventKind, ProcessSample,
                     ProcessState, Velocity)
 from .units import m_s_to_um_per_us, mm_s_to_m_s
@@ -34,7 +35,6 @@ UNITS = {"landing_x": "µm", "landing_y": "µm", "speed": "m/s", "angle": "°"}
 # target is subtracted): what the run summary and a policy's trend are made of.
 STATISTICS = ("landing_error_x_um", "landing_error_y_um", "speed_m_s", "angle_deg",
               "angle_x_deg", "angle_y_deg")
-REARM_SUBGROUPS = 5  # in-control subgroups in a row before a chart may alarm again
 TIP_CYCLES = 20  # landed droplets whose traced tips fix the substrate's height
 SIGMA_EVERY = 1000  # landings between two propagations of the landing point's uncertainty
 
@@ -55,23 +55,6 @@ def measurement_covariance(position_sigma_um: float, dt_us: float) -> np.ndarray
     s2 = position_sigma_um ** 2
     eye = np.eye(3)
     return np.block([[s2 * eye, -s2 / dt_us * eye], [-s2 / dt_us * eye, 2 * s2 / dt_us ** 2 * eye]])
-
-
-@dataclass
-class _Chart:
-    """One quantity's chart on subgroup means (EWMA) or means and sigmas (X-bar/S)."""
-
-    name: str
-    ewma: Ewma | None = None
-    xbar_s: XbarSLimits | None = None
-    signalling: bool = False
-    inside: int = 0  # subgroups in a row inside the limits since the last signal
-
-    def update(self, values: np.ndarray) -> bool:
-        if self.ewma is not None:
-            return self.ewma.update(float(values.mean()))
-        mean_out, s_out = self.xbar_s.out_of_control(values)
-        return mean_out or s_out
 
 
 @dataclass
@@ -105,16 +88,14 @@ class NozzleProcess:
         self.target_speed_m_s = section.target_speed_m_s
         self.offset_um = [0.0, 0.0]
         self.drive_offset_V = 0.0
-        self.charts: dict[str, _Chart] = {}
+        self.charts: dict[str, Chart] = {}
         self.stats = {q: RunningStats() for q in STATISTICS}  # since the baseline, whole run
         self._trend = [RunningStats(), RunningStats()]  # landing error since the last correction
         self._baseline: list[np.ndarray] = []
         self._group = _Subgroup()
         self._settle_until = -1
-        self._missing_run = 0
-        self._window: deque[bool] = deque(maxlen=section.missing_window_cycles)
-        self._missing_in_window = 0
-        self._clogged = self._sparse = self._beyond = self._held = False
+        self.health = NozzleHealth(section)
+        self._beyond = self._held = False
         self._carried_um_per_us = m_s_to_um_per_us(self.scan_m_s)
         self._landed = 0
         self._sigma_um = (math.nan, math.nan)
@@ -147,7 +128,11 @@ class NozzleProcess:
             self._held = False
             self._settle_until = cycle + self.section.settle_cycles
             self._group = _Subgroup()
-        events = self._health(first, cycle, t_s)
+        events: list[Event] = []
+        fault = self.health.observe(first.status)
+        if fault is not None:
+            events.append(self._event(EventKind.NOZZLE_FAULT, cycle, t_s, fault.message,
+                                      fault=fault.fault, **fault.details))
         # A correction the printer applies between a cycle's two droplets bends its velocity
         # (a 2 µm step over 300 µs is 7 mm/s): no verdict on the landing while one settles. (A
         # correction held up in flight is not applied yet: those cycles are steady.)
@@ -225,41 +210,6 @@ class NozzleProcess:
         return Event(kind, cycle=cycle, t_s=t_s, message=f"nozzle {self.nozzle}: {message}",
                      details={"nozzle": self.nozzle, **details})
 
-    def _health(self, first: Droplet, cycle: int, t_s: float) -> list[Event]:
-        """A clogged nozzle (``clog_cycles`` in a row without a droplet) or one that misses more
-        than ``max_missing_fraction`` of its droplets: no correction can fix either."""
-        if first.status not in (DropletStatus.OK, DropletStatus.MISSING):
-            return []  # no frame, or undetected: says nothing of the nozzle
-        s, events = self.section, []
-        missing = first.status is DropletStatus.MISSING
-        self._missing_run = self._missing_run + 1 if missing else 0
-        if len(self._window) == self._window.maxlen:
-            self._missing_in_window -= self._window[0]
-        self._window.append(missing)
-        self._missing_in_window += missing
-        if self._missing_run >= s.clog_cycles and not self._clogged:
-            self._clogged = True
-            events.append(self._event(EventKind.NOZZLE_FAULT, cycle, t_s,
-                                      f"clogged: no droplet in {self._missing_run} cycles in a "
-                                      "row", fault="clogged", cycles=self._missing_run))
-        elif not missing and self._clogged:
-            # cleared: the clog's cycles say nothing of how often the nozzle misses now
-            self._clogged = False
-            self._window.clear()
-            self._missing_in_window = 0
-        if len(self._window) == self._window.maxlen:
-            fraction = self._missing_in_window / len(self._window)
-            if fraction > s.max_missing_fraction and not self._sparse and not self._clogged:
-                self._sparse = True
-                events.append(self._event(
-                    EventKind.NOZZLE_FAULT, cycle, t_s,
-                    f"misses {fraction:.0%} of its droplets over {len(self._window)} cycles "
-                    f"(max_missing_fraction {s.max_missing_fraction:g})",
-                    fault="missing", missing_fraction=fraction))
-            elif fraction <= s.max_missing_fraction:
-                self._sparse = False
-        return events
-
     def _tolerance(self, sample: ProcessSample, cycle: int, t_s: float) -> list[Event]:
         tol = self.section.landing_tolerance_um
         if tol is None or self.target_um is None:
@@ -295,22 +245,15 @@ class NozzleProcess:
         for k, name in enumerate(STATISTICS):
             for x in values[:, k]:
                 self.stats[name].update(x)
-        for name in QUANTITIES:
-            column = charted[:, QUANTITIES.index(name)]
-            chart = self.charts[name]
-            out = chart.update(column)
+        for k, name in enumerate(QUANTITIES):
+            column = charted[:, k]
+            out, new = self.charts[name].update(column)
             if out:
                 signals.append(name)
-                chart.inside = 0
-                if not chart.signalling:
-                    chart.signalling = True
-                    events.append(self._drift_event(name, column, cycle, t_s))
-            else:
-                chart.inside += 1
-                # re-armed only once clearly back: a statistic hovering at its limit (a slow
-                # drift) would otherwise alarm at every crossing
-                if chart.inside >= REARM_SUBGROUPS:
-                    chart.signalling = False
+            if new:
+                text, details = self.charts[name].describe(column)
+                events.append(self._event(EventKind.PROCESS_DRIFT, cycle, t_s, text,
+                                          quantity=name, mean=float(column.mean()), **details))
         for k in range(2):
             for x in values[:, k]:
                 self._trend[k].update(x)
@@ -343,9 +286,7 @@ class NozzleProcess:
 
     def _set_baseline(self) -> None:
         """Targets (where the config leaves them open) and chart limits from the baseline."""
-        s = self.section
         groups = self._baseline
-        n = min(len(g) for g in groups)
         grand = np.mean([g.mean(axis=0) for g in groups], axis=0)
         if self.target_um is None:
             self.target_um = (float(grand[0]), float(grand[1]))
@@ -353,35 +294,10 @@ class NozzleProcess:
             self.target_speed_m_s = float(grand[2])
         centres = {"landing_x": 0.0, "landing_y": 0.0, "speed": self.target_speed_m_s,
                    "angle": float(grand[3])}
-        for name in QUANTITIES:
-            k = QUANTITIES.index(name)
-            s_bar = float(np.mean([g[:n, k].std(ddof=1) for g in groups]))
-            s_bar = max(s_bar, 1e-12)  # a noiseless simulation still needs positive limits
-            if s.chart == "ewma":
-                sigma_mean = s_bar / c4(n) / math.sqrt(n)
-                chart = _Chart(name, ewma=Ewma(centres[name], sigma_mean, s.ewma_lambda,
-                                               s.ewma_width))
-            else:
-                chart = _Chart(name, xbar_s=XbarSLimits(n, centres[name], s_bar))
-            self.charts[name] = chart
+        for k, name in enumerate(QUANTITIES):
+            self.charts[name] = Chart.from_baseline(name, UNITS[name], [g[:, k] for g in groups],
+                                                    centres[name], self.section)
         self._baseline = []
-
-    def _drift_event(self, name: str, column: np.ndarray, cycle: int, t_s: float) -> Event:
-        chart = self.charts[name]
-        unit = UNITS[name]
-        if chart.ewma is not None:
-            e = chart.ewma
-            text = (f"{name} drifts: EWMA {e.z:.4g} {unit} outside {e.target:.4g} ± "
-                    f"{e.half_width():.3g} {unit}")
-            details = {"statistic": e.z, "centre": e.target, "half_width": e.half_width()}
-        else:
-            lo, hi = chart.xbar_s.xbar_limits()
-            text = (f"{name} out of control: subgroup mean {column.mean():.4g} {unit}, "
-                    f"X-bar limits [{lo:.4g}, {hi:.4g}], S {column.std(ddof=1):.3g}")
-            details = {"statistic": float(column.mean()), "limits": [lo, hi],
-                       "s": float(column.std(ddof=1)), "s_limits": list(chart.xbar_s.s_limits())}
-        return self._event(EventKind.PROCESS_DRIFT, cycle, t_s, text, quantity=name,
-                           mean=float(column.mean()), **details)
 
     def _apply(self, proposal: CorrectionProposal | None, state: ProcessState, cycle: int,
                t_s: float) -> list[Event]:
