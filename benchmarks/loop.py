@@ -104,8 +104,7 @@ def replay_monitor(bench: Bench, *, alarms: bool = True, window_px: int | None =
         dispatcher = Dispatcher(replay_rig.alarms, Path(tmp) / "outbox.sqlite", policy)
         # Landing prediction and the process charts on, as a closed-loop rig runs them (the
         # config's process section, or its defaults); no policy: nothing here would apply it.
-        process = NozzleProcess(core.process or ProcessSection(),
-                                core.monitor.stage_um or core.calibration.centre_um)
+        process = NozzleProcess(core.process or ProcessSection())
         monitor = Monitor(replay_rig, bench.calibration, section, recorder, dispatcher,
                           process=process)
         info = {"detector": detector_type, "label": f"`fast`{fallback}", "process": True,

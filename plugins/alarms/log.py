@@ -17,7 +17,8 @@ LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNI
 class LogAlarmSettings(Settings):
     logger: str = Field("dropwatch.alarm", description="Logger name the events go to.")
     level: Literal["debug", "info", "warning", "error"] = Field(
-        "warning", description="Level for alarm events (faults of the rig are logged as error).")
+        "warning", description="Level for alarm events (faults of the rig are logged as error, "
+                               "corrections, which are news and not alarms, as info).")
 
 
 class LogAlarm:
@@ -27,7 +28,12 @@ class LogAlarm:
 
     def deliver(self, event: Event) -> None:
         faults = {EventKind.CAMERA_FAULT, EventKind.LINK_LOST, EventKind.PLUGIN_FAULT}
-        level = logging.ERROR if event.kind in faults else self._level
+        if event.kind in faults:
+            level = logging.ERROR
+        elif event.kind is EventKind.CORRECTION:  # the loop at work, many an hour
+            level = min(logging.INFO, self._level)
+        else:
+            level = self._level
         self._log.log(level, "cycle %d %s: %s", event.cycle, event.kind.value, event.message)
 
     def close(self) -> None:

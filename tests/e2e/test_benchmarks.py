@@ -33,6 +33,9 @@ def test_quick_benchmark_writes_every_figure(repo_root, tmp_path):
         if name != "memory_floor":  # every method's centroids were checked against the truth
             assert "found" in entry and "max_error_px" in entry, name
     assert results["loop"]["every_droplet_recorded"] is True
+    # the loop ran with the process statistics on, and nothing in it failed
+    assert results["loop"]["process"] is True and results["loop"]["cycles"] > 300
+    assert not {"plugin_fault", "camera_fault"} & set(results["loop"]["events"])
     assert finite(results["triangulation"]["pair_batch"]["median_us"])
     memory = results["memory"]
     assert memory["cycles"] > 0 and finite(memory["start_rss_mb"]) and finite(memory["end_rss_mb"])
