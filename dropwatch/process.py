@@ -59,7 +59,8 @@ def measurement_covariance(position_sigma_um: float, dt_us: float) -> np.ndarray
 
 @dataclass
 class _Subgroup:
-    rows: list = field(default_factory=list)  # (landing x, landing y, speed, angle)
+    # per landed cycle: landing x, y (µm), speed (m/s), true, XZ and YZ angles (°)
+    rows: list = field(default_factory=list)
     missing: int = 0
 
 

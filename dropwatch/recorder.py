@@ -67,7 +67,6 @@ CREATE TABLE IF NOT EXISTS events (
 );
 """
 
-INSERT_DROPLETS = "INSERT INTO droplets VALUES (" + ",".join("?" * 20) + ")"
 # Columns added since the first record format, with their type: an older file gets them on open.
 PROCESS_COLUMNS = ("nozzle", "landing_x_um", "landing_y_um", "landing_sigma_x_um",
                    "landing_sigma_y_um", "landing_error_x_um", "landing_error_y_um", "flight_us",
@@ -76,8 +75,34 @@ PROCESS_COLUMNS = ("nozzle", "landing_x_um", "landing_y_um", "landing_sigma_x_um
 ADDED_COLUMNS = {"droplets": {"search": "TEXT"},
                  "cycles": {c: {"nozzle": "TEXT", "settling": "INTEGER"}.get(c, "REAL")
                             for c in PROCESS_COLUMNS}}
-INSERT_CYCLES = "INSERT INTO cycles VALUES (" + ",".join("?" * (12 + len(PROCESS_COLUMNS))) + ")"
-INSERT_EVENTS = "INSERT INTO events VALUES (?,?,?,?,?,?)"
+WIDTH = {"droplets": 20, "cycles": 12 + len(PROCESS_COLUMNS), "events": 6}
+# Rows per INSERT statement: 256, and the rest in halving chunks (128, 64, … 1), so a batch of
+# any size takes few statements, each of them one of nine SQLite has prepared already. 256 rows
+# stay far within SQLite's bound-variable limit (32,766; 999 before 3.32) at any table width.
+CHUNKS = tuple(256 >> k for k in range(9))
+
+
+class _Inserter:
+    """Inserts rows into one table, many to a statement.
+
+    Not ``executemany``: that steps SQLite once per row and releases the GIL around each step,
+    and a thread that gives the GIL up that often waits up to the switch interval (5 ms) each
+    time to get it back while the loop's thread computes. Measured here: 2,200 rows/s against a
+    busy thread one row per statement, 67,000 rows/s 256 to a statement."""
+
+    def __init__(self, table: str) -> None:
+        row = f"({','.join('?' * WIDTH[table])})"
+        self.sql = {n: f"INSERT INTO {table} VALUES {','.join([row] * n)}" for n in CHUNKS}
+
+    def __call__(self, db: sqlite3.Connection, rows: list) -> None:
+        k = 0
+        for n in CHUNKS:
+            while len(rows) - k >= n:
+                db.execute(self.sql[n], [v for row in rows[k:k + n] for v in row])
+                k += n
+
+
+INSERT = {table: _Inserter(table) for table in WIDTH}
 
 _NO_VIEW = (None, None, None, None)
 _NO_VELOCITY = (None, None, None, None)
@@ -351,10 +376,10 @@ class Recorder:
         db = self._db
         try:
             db.execute("BEGIN")
-            db.executemany(INSERT_DROPLETS, droplets)
-            db.executemany(INSERT_CYCLES, cycles)
+            INSERT["droplets"](db, droplets)
+            INSERT["cycles"](db, cycles)
             if events:
-                db.executemany(INSERT_EVENTS, events)
+                INSERT["events"](db, events)
             db.execute("COMMIT")
         except BaseException:
             if db.in_transaction:

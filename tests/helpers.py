@@ -60,3 +60,37 @@ def toy_config() -> dict:
         "detector": {"type": "toy"},
         "alarms": [{"type": "toy"}],
     }
+
+
+def monitor_rig(data: dict, tmp_path, cycles: int, on_cycle=None, delivery=None):
+    """Calibrate the rig of config ``data`` (a parsed YAML mapping) and monitor it for
+    ``cycles`` cycles, recording to ``tmp_path/run.sqlite`` and delivering through an outbox
+    there, with the config's process section and policy; returns the dispatcher, closed."""
+    from dropwatch.config import parse_config
+    from dropwatch.delivery import DeliveryPolicy, Dispatcher
+    from dropwatch.host import build_registry, make_plugin_manager
+    from dropwatch.loop import Monitor
+    from dropwatch.procedure import calibrate_rig, visit
+    from dropwatch.process import for_config
+    from dropwatch.recorder import Recorder
+    from dropwatch.rig import build_rig
+
+    registry = build_registry(make_plugin_manager())
+    config = parse_config(data, registry, "rig.yaml")
+    rig = build_rig(config, registry)
+    try:
+        cal = calibrate_rig(rig, config)
+        visit(rig, config.core.calibration.centre_um, 20.0, 1.0)
+        recorder = Recorder(tmp_path / "run.sqlite")
+        dispatcher = Dispatcher(rig.alarms, tmp_path / "outbox.sqlite",
+                                delivery or DeliveryPolicy(backoff_initial_s=0.02,
+                                                           backoff_max_s=0.1, drain_timeout_s=15))
+        monitor = Monitor(rig, cal, config.core.monitor, recorder, dispatcher,
+                          process=for_config(config.core, rig.policy))
+        monitor.run(cycles, on_cycle=on_cycle)
+        dispatcher.close()
+        monitor.flush()
+        recorder.close()
+    finally:
+        rig.close()
+    return dispatcher

@@ -57,36 +57,52 @@ def wait_until(condition, what, timeout_s=30.0):
 
 
 class FlakyDb:
-    """The recorder's connection, with the droplet insert failing as a full disk would, after it
-    has inserted its rows: the rollback must take them back out."""
+    """The recorder's connection, with a batch's first droplet insert failing as a full disk
+    would, after it has inserted its rows: the rollback must take them back out. ``attempts``
+    counts the batches that reached their droplet insert."""
 
     def __init__(self, db, failures):
         self.db, self.failures, self.attempts = db, failures, 0
+        self._first = False
 
-    def executemany(self, sql, rows):
-        cur = self.db.executemany(sql, rows)
-        if sql.startswith("INSERT INTO droplets"):
-            self.attempts += 1
-            if self.attempts <= self.failures:
-                raise sqlite3.OperationalError("database or disk is full")
+    def _fail(self) -> bool:
+        self.attempts += 1
+        return self.attempts <= self.failures
+
+    def execute(self, sql, *args):
+        if sql == "BEGIN":
+            self._first = True
+        first = self._first and sql.startswith("INSERT INTO droplets")
+        if first:
+            self._first = False
+            if self._fails_before():
+                raise sqlite3.OperationalError("database is locked")
+        cur = self.db.execute(sql, *args)
+        if first and self._fail():
+            raise sqlite3.OperationalError("database or disk is full")
         return cur
+
+    def _fails_before(self) -> bool:
+        return False
 
     def __getattr__(self, name):
         return getattr(self.db, name)
 
 
 class BrokenDb(FlakyDb):
-    """Fails every droplet insert while ``broken`` is set."""
+    """Fails every batch's droplet insert, before it writes, while ``broken`` is set."""
 
     def __init__(self, db):
         super().__init__(db, failures=0)
         self.broken = True
 
-    def executemany(self, sql, rows):
-        if self.broken and sql.startswith("INSERT INTO droplets"):
+    def _fails_before(self) -> bool:
+        if self.broken:
             self.attempts += 1
-            raise sqlite3.OperationalError("database is locked")
-        return self.db.executemany(sql, rows)
+        return self.broken
+
+    def _fail(self) -> bool:
+        return False
 
 
 class GatedDb:
@@ -347,3 +363,16 @@ def test_where_each_droplet_was_searched_is_recorded_and_old_records_gain_the_co
     rec.close()
     rows = sqlite3.connect(path).execute("SELECT search FROM droplets ORDER BY rowid").fetchall()
     assert rows == [("full",), ("window",)]
+
+
+def test_a_large_batch_is_written_whole_in_order_many_rows_to_a_statement(tmp_path):
+    # 777 cycles in one batch: 1554 droplet rows, in statements of 256, 16 and 2 rows
+    path = tmp_path / "run.sqlite"
+    recorder = Recorder(path, max_delay_s=NEVER)
+    for c in range(777):
+        recorder.record(cycle_record(c, events=[event(c)] if c % 100 == 7 else ()))
+    recorder.close()
+    assert counts(path) == (777, 1554, 8)
+    assert read(path, "SELECT cycle, frame_index FROM droplets ORDER BY rowid") == \
+        [(c, 2 * c + i) for c in range(777) for i in range(2)]
+    assert read(path, "SELECT cycle FROM events ORDER BY rowid") == [(c,) for c in range(7, 777, 100)]

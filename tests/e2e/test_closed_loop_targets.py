@@ -11,19 +11,12 @@ from pathlib import Path
 import pytest
 from pyModbusTCP.server import ModbusServer
 
-from dropwatch.config import load_yaml, parse_config
-from dropwatch.delivery import DeliveryPolicy, Dispatcher
-from dropwatch.host import build_registry, make_plugin_manager
-from dropwatch.loop import Monitor
-from dropwatch.procedure import calibrate_rig, visit
-from dropwatch.process import for_config
-from dropwatch.recorder import Recorder
-from dropwatch.rig import build_rig
+from dropwatch.config import load_yaml
 from emulators.marlin import Marlin
 from emulators.pty_peer import PtyPeer
+from helpers import monitor_rig
 
 DEMO = Path(__file__).resolve().parents[2] / "configs" / "sim-closed-loop.yaml"
-POLICY = DeliveryPolicy(backoff_initial_s=0.02, backoff_max_s=0.1, drain_timeout_s=15)
 CYCLES = 160
 
 
@@ -34,22 +27,7 @@ def closed_loop_run(tmp_path, extra_alarms, on_cycle=None):
     data["strobe"].update(drift_um_per_1000=[40.0, -20.0, 0.0], drive_step_at_droplet=None)
     data["process"].update(subgroup_cycles=5, baseline_subgroups=5)
     data["alarms"] = [{"type": "sim"}, *extra_alarms]
-    registry = build_registry(make_plugin_manager())
-    config = parse_config(data, registry, "closed-loop.yaml")
-    rig = build_rig(config, registry)
-    try:
-        cal = calibrate_rig(rig, config)
-        visit(rig, config.core.calibration.centre_um, 20.0, 1.0)
-        recorder = Recorder(tmp_path / "run.sqlite")
-        dispatcher = Dispatcher(rig.alarms, tmp_path / "outbox.sqlite", POLICY)
-        monitor = Monitor(rig, cal, config.core.monitor, recorder, dispatcher,
-                          process=for_config(config.core, rig.policy))
-        monitor.run(CYCLES, on_cycle=on_cycle)
-        dispatcher.close()
-        monitor.flush()
-        recorder.close()
-    finally:
-        rig.close()
+    dispatcher = monitor_rig(data, tmp_path, CYCLES, on_cycle)
     db = sqlite3.connect(tmp_path / "run.sqlite")
     corrections = [{**json.loads(d), "cycle": c} for c, d in db.execute(
         "SELECT cycle, details FROM events WHERE kind = 'correction' ORDER BY rowid")]

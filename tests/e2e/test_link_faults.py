@@ -6,15 +6,11 @@ import sqlite3
 
 from pyModbusTCP.server import DataBank, DataHandler, ModbusServer
 
-from dropwatch.config import load_yaml, parse_config
-from dropwatch.delivery import DeliveryPolicy, Dispatcher
-from dropwatch.host import build_registry, make_plugin_manager
-from dropwatch.loop import Monitor
-from dropwatch.procedure import calibrate_rig, visit
-from dropwatch.recorder import Recorder
-from dropwatch.rig import build_rig
+from dropwatch.config import load_yaml
+from dropwatch.delivery import DeliveryPolicy
 from emulators.marlin import Marlin
 from emulators.pty_peer import PtyPeer
+from helpers import monitor_rig
 
 POLICY = DeliveryPolicy(backoff_initial_s=0.02, backoff_max_s=0.1, drain_timeout_s=15)
 
@@ -31,21 +27,8 @@ def monitored_run(tmp_path, alarms, cycles, on_cycle):
     data, _ = load_yaml(None)
     data["alarms"] = alarms
     data["monitor"]["tolerance"] = {"box_um": {"x": [500.0, 501.0]}}  # far from every droplet
-    registry = build_registry(make_plugin_manager())
-    config = parse_config(data, registry, "line.yaml")
-    rig = build_rig(config, registry)
-    try:
-        cal = calibrate_rig(rig, config)
-        visit(rig, config.core.calibration.centre_um, 20.0, 1.0)
-        recorder = Recorder(tmp_path / "run.sqlite")
-        dispatcher = Dispatcher(rig.alarms, tmp_path / "outbox.sqlite", POLICY)
-        monitor = Monitor(rig, cal, config.core.monitor, recorder, dispatcher)
-        monitor.run(cycles, on_cycle=on_cycle)
-        dispatcher.close()
-        monitor.flush()
-        recorder.close()
-    finally:
-        rig.close()
+    data.pop("process", None)  # the box alone: one alarm per cycle
+    dispatcher = monitor_rig(data, tmp_path, cycles, on_cycle, POLICY)
     db = sqlite3.connect(tmp_path / "run.sqlite")
     raised = [c for (c,) in db.execute(
         "SELECT cycle FROM events WHERE kind = 'out_of_tolerance' ORDER BY rowid")]
