@@ -45,13 +45,15 @@ class RunStats:
     # Cycle times of the most recent cycles (bounded, so a run of days keeps flat memory).
     total_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
 
-    landed: int = 0  # cycles whose landing error is known (process section, target set)
+    # Cycles whose landing error is known (process section, target set) and steady (no
+    # correction settling), as the process report scores them.
+    landed: int = 0
     landing_error_sq_um2: float = 0.0
     landing_error_max_um: float = 0.0
 
     def add(self, record: CycleRecord) -> None:
         p = record.process
-        if p is not None and p.error_x_um == p.error_x_um:  # not NaN
+        if p is not None and not p.settling and p.error_x_um == p.error_x_um:  # not NaN
             e2 = p.error_x_um * p.error_x_um + p.error_y_um * p.error_y_um
             self.landed += 1
             self.landing_error_sq_um2 += e2

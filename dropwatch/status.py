@@ -77,11 +77,10 @@ def print_summary(console: Console, stats: RunStats, record_path, dispatcher=Non
         rms = np.sqrt(stats.landing_error_sq_um2 / stats.landed)
         table.add_row("landing error", f"RMS {rms:.2f} µm, max {stats.landing_error_max_um:.2f} "
                                        f"µm over {stats.landed} droplets")
-        p = stats.last.process if stats.last is not None else None
-        if p is not None and (p.offset_x_um or p.offset_y_um or p.drive_offset_V):
-            table.add_row("correction in effect",
-                          f"head ({p.offset_x_um:+.2f}, {p.offset_y_um:+.2f}) µm, drive "
-                          f"{p.drive_offset_V:+.3f} V")
+    if process is not None and (any(process.offset_um) or process.drive_offset_V):
+        (x, y), volts = process.offset_um, process.drive_offset_V
+        table.add_row("correction in effect", f"head ({x:+.2f}, {y:+.2f}) µm, drive "
+                                              f"{volts:+.3f} V")
     for name, st in (process.summary() if process is not None else {}).items():
         table.add_row(f"nozzle {process.nozzle}: {name}",
                       f"{st['mean']:+.4g} ± {st['std']:.3g} (trend "

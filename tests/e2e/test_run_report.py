@@ -134,3 +134,15 @@ def test_report_without_a_process_section_fails_before_calibrating(tmp_path, cap
                                         f"in {config}"]
     assert not (tmp_path / "dropwatch-run.calibration.yaml").exists()
     assert not (tmp_path / "dropwatch-run.sqlite").exists() and not (tmp_path / "r").exists()
+
+
+def test_the_run_summary_agrees_with_the_report(reported):
+    cwd, stderr = reported
+    f = json.loads((cwd / "report" / "report.json").read_text())["sections"]["process"]["figures"]
+    text = " ".join(stderr.split())  # the table may wrap a row
+    assert (f"RMS {f['error_rms_um']:.2f} µm, max {f['error_max_um']:.2f} µm over "
+            f"{f['scored_cycles']} droplets") in text
+    assert (f"head ({f['final_offset_x_um']:+.2f}, {f['final_offset_y_um']:+.2f}) µm, drive "
+            f"{f['final_drive_offset_V']:+.3f} V") in text
+    for name in ("landing_error_x_um", "speed_m_s", "angle_deg", "angle_x_deg", "angle_y_deg"):
+        assert f"nozzle 0: {name}" in text
