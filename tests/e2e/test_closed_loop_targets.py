@@ -8,6 +8,7 @@ import sqlite3
 import struct
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pyModbusTCP.server import ModbusServer
 
@@ -20,11 +21,12 @@ DEMO = Path(__file__).resolve().parents[2] / "configs" / "sim-closed-loop.yaml"
 CYCLES = 160
 
 
-def closed_loop_run(tmp_path, extra_alarms, on_cycle=None):
+def closed_loop_run(tmp_path, extra_alarms, on_cycle=None, drive_step_at_droplet=None):
     """The demo rig with a fast drift and a short baseline, its corrections applied by the sim
     printer and sent to ``extra_alarms``; returns the record's correction events' details."""
     data, _ = load_yaml(DEMO)
-    data["strobe"].update(drift_um_per_1000=[40.0, -20.0, 0.0], drive_step_at_droplet=None)
+    data["strobe"].update(drift_um_per_1000=[40.0, -20.0, 0.0],
+                          drive_step_at_droplet=drive_step_at_droplet)
     data["process"].update(subgroup_cycles=5, baseline_subgroups=5)
     data["alarms"] = [{"type": "sim"}, *extra_alarms]
     dispatcher = monitor_rig(data, tmp_path, CYCLES, on_cycle)
@@ -87,6 +89,33 @@ def test_the_loop_holds_while_the_printer_cannot_take_a_correction(tmp_path):
     assert any(c["cycle"] > out[1] for c in corrections)  # and correcting again afterwards
     assert len([c for c in marlin.executed if c.startswith("M206")]) == len(corrections)
     assert dispatcher.workers[-1].stats.failures >= 1  # the cable really was out
+
+
+def test_the_drive_voltage_step_reaches_the_printer_as_its_drive_command(tmp_path):
+    """The drive sags by 1 V mid-run: the loop raises the voltage back through the printer's own
+    drive command (a custom M-code of this build), and the speed returns to its target."""
+    marlin = Marlin(busy_interval_s=None)
+    marlin.custom.add("M1001")
+    peer = PtyPeer(marlin, link=tmp_path / "ttyPRINTER")
+    marlin.attach(peer.send)
+    printer = {"type": "gcode", "name": "printer", "port": peer.port, "connect_delay_s": 0,
+               "timeout_s": 2.0, "corrections": True, "min_interval_s": 0,
+               "drive_template": "M1001 D{d_drive_V:.3f} O{drive_offset_V:.3f}"}
+    try:
+        # ~200 droplets go to calibration: the step comes about cycle 60
+        corrections, _, _ = closed_loop_run(tmp_path, [printer], drive_step_at_droplet=320)
+    finally:
+        peer.close()
+    drive = [c for c in marlin.executed if c.startswith("M1001")]
+    sent_V = [float(line.split()[1][1:]) for line in drive]
+    wanted_V = [c["d_drive_V"] for c in corrections if c["d_drive_V"]]
+    assert sent_V == pytest.approx(wanted_V, abs=1e-3) and sent_V  # each step, once, in order
+    assert float(drive[-1].split()[2][1:]) == pytest.approx(sum(sent_V), abs=2e-3)
+    assert 0.6 < sum(sent_V) < 1.3  # the 1 V sag taken back (within the speed deadband)
+    db = sqlite3.connect(tmp_path / "run.sqlite")
+    speeds = [s for (s,) in db.execute("SELECT speed_m_s FROM cycles WHERE cycle >= ? AND "
+                                       "speed_m_s IS NOT NULL", (CYCLES - 20,))]
+    assert abs(np.mean(speeds) - 1.0) < 0.01  # back at speed (it sagged by 0.05 m/s)
 
 
 def _free_port():
