@@ -133,7 +133,8 @@ class ProcessSection(_Section):
 
     nozzle: str = Field("0", description="Name of the monitored nozzle, in events and the record.")
     standoff_um: float = Field(1000.0, gt=0, description="Height of the nozzle tip above the "
-                               "substrate; the tip is the monitoring stage position.")
+                               "substrate. The tip is where the droplets come from: the first "
+                               "20 droplets locate it, each traced back along its velocity.")
     droplet_diameter_um: float | None = Field(
         None, gt=0, description="Droplet diameter for Stokes air drag in the flight to the "
                                 "substrate (None: no drag, ballistic under gravity).")
