@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 AXES = ("X", "Y", "Z")
+CORRECTION_NUMBERS = ("dx_um", "dy_um", "dz_um", "d_drive_V")  # a correction event's steps
 ZERO = 1e-9  # a step smaller than this (µm or V) is no step: float dust from the clamps
 
 
@@ -91,3 +92,16 @@ class Governor:
     def touch(self) -> None:
         """A retry of the correction in flight is being sent: it counts for the rate limit."""
         self.last_sent_s = self._clock()
+
+
+def correction_numbers(details: Mapping[str, Any]) -> dict[str, float]:
+    """A ``correction`` event's steps (:data:`CORRECTION_NUMBERS`, a missing one 0) as floats;
+    ValueError naming the first that is not a finite number, for the target to refuse it."""
+    numbers = {}
+    for key in CORRECTION_NUMBERS:
+        raw = details.get(key, 0.0)
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
+            raise ValueError(f"{key} is {raw!r}, not finite")
+        numbers[key] = float(raw)
+    return numbers
+

@@ -21,7 +21,7 @@ import sqlite3
 import threading
 import time
 import uuid
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from queue import SimpleQueue
@@ -99,6 +99,26 @@ class Outbox:
         if db is not None:
             db.close()
             self._local.db = None
+
+
+class RecentEvents:
+    """The ids of the events a target acted on lately. Delivery is at least once, so a target
+    that must not act twice (offset twice, pause twice) skips an event whose id it holds; the
+    oldest are forgotten past ``size`` (a redelivery comes soon after the first try)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._ids: OrderedDict[str, None] = OrderedDict()
+
+    def __contains__(self, event_id) -> bool:
+        return event_id is not None and event_id in self._ids
+
+    def add(self, event_id) -> None:
+        if event_id is None:
+            return
+        self._ids[event_id] = None
+        while len(self._ids) > self.size:
+            self._ids.popitem(last=False)
 
 
 @dataclass

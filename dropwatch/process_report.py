@@ -111,17 +111,21 @@ def _num(value) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def scored(run: ProcessRun) -> np.ndarray:
+    """Which cycles are scored: a droplet landed, the target is known (from the end of the
+    baseline when the config leaves it open), and no correction was settling (the head may
+    then have moved between the cycle's two droplets, which bends its velocity: the record
+    flags those cycles, and the loop gave them no verdict either)."""
+    return np.isfinite(run.error_um).all(axis=1) & (run.columns["settling"] != 1)
+
+
 def figures(run: ProcessRun, tolerance_um: float | None) -> dict[str, Any]:
-    """The run's figures. Landing-error statistics are over the scored cycles: a droplet
-    landed, the target is known (from the end of the baseline when the config leaves it
-    open), and no correction was settling (the head may then have moved between the cycle's
-    two droplets, which bends its velocity: the record flags those cycles, and the loop gave
-    them no verdict either); runs out of tolerance count scored cycles in a row."""
+    """The run's figures. Landing-error statistics are over the :func:`scored` cycles; runs
+    out of tolerance count scored cycles in a row."""
     err = run.error_um
-    settling = run.columns["settling"] == 1
     known = np.isfinite(err).all(axis=1)
-    scored = known & ~settling
-    miss = np.hypot(err[scored, 0], err[scored, 1])
+    mask = scored(run)
+    miss = np.hypot(err[mask, 0], err[mask, 1])
     n = len(miss)
     f: dict[str, Any] = {"cycles": len(run.cycle),
                          "landed_cycles": int(np.isfinite(run.columns["landing_x_um"]).sum()),
@@ -134,9 +138,9 @@ def figures(run: ProcessRun, tolerance_um: float | None) -> dict[str, Any]:
         f["within_tolerance_cycles"] = int(n - out.sum())
         f["within_tolerance_fraction"] = _num((n - out.sum()) / n) if n else None
         f["out_of_tolerance_cycles"] = int(out.sum())
-        f["first_out_of_tolerance_cycle"] = int(run.cycle[scored][out][0]) if out.any() else None
+        f["first_out_of_tolerance_cycle"] = int(run.cycle[mask][out][0]) if out.any() else None
         f["longest_out_run_cycles"] = longest_run(out)
-    f["settling_cycles"] = int((known & settling).sum())
+    f["settling_cycles"] = int((known & ~mask).sum())
     corrections = run.events.get("correction", [])
     f["corrections"] = len(corrections)
     landed = np.isfinite(run.columns["offset_x_um"])

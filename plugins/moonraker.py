@@ -21,13 +21,13 @@ import logging
 import math
 import os
 import time
-from collections import OrderedDict
 from typing import Callable, Literal
 
 from pydantic import Field, field_validator
 
 from dropwatch import Registration, RigContext, Settings, hookimpl, units
-from dropwatch.corrections import Governor
+from dropwatch.corrections import Governor, correction_numbers
+from dropwatch.delivery import RecentEvents
 from dropwatch.types import Event, EventKind
 
 from .moonraker_http import MoonrakerClient, MoonrakerError
@@ -164,7 +164,7 @@ class MoonrakerAlarm:
                        "drive": bool(used & set(DRIVE_FIELDS))}
         self._warned: set[str] = set()
         self._inflight: tuple[str | None, dict] | None = None
-        self._done: OrderedDict[str, None] = OrderedDict()
+        self._done = RecentEvents(REMEMBERED_EVENTS)
         self._checked = not settings.check_commands
         if not self._checked:
             try:
@@ -195,7 +195,7 @@ class MoonrakerAlarm:
         if template is None:
             return
         event_id = event.details.get("event_id")
-        if event_id is not None and event_id in self._done:
+        if event_id in self._done:
             return  # redelivered after it was accepted: a second run would act twice
         if not self._checked:
             self._check_commands()
@@ -205,10 +205,7 @@ class MoonrakerAlarm:
         if values is not None:
             self.client.script(template.format(**values))
             self._inflight = None
-        if event_id is not None:
-            self._done[event_id] = None
-            while len(self._done) > REMEMBERED_EVENTS:
-                self._done.popitem(last=False)
+        self._done.add(event_id)
 
     def _correction(self, event: Event, values: dict) -> dict | None:
         """The clamped correction fields, or None when it is skipped (too soon, or invalid). A
@@ -217,14 +214,11 @@ class MoonrakerAlarm:
         if self._inflight is not None and event_id is not None and self._inflight[0] == event_id:
             self.governor.touch()
             return self._inflight[1]
-        numbers = {}
-        for key in ("dx_um", "dy_um", "dz_um", "d_drive_V"):
-            raw = event.details.get(key, 0.0)
-            if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
-                log.error("moonraker alarm: correction of cycle %d dropped: %s is %r",
-                          event.cycle, key, raw)
-                return None
-            numbers[key] = float(raw)
+        try:
+            numbers = correction_numbers(event.details)
+        except ValueError as exc:
+            log.error("moonraker alarm: correction of cycle %d dropped: %s", event.cycle, exc)
+            return None
         proposed = {axis.upper(): numbers[f"d{axis}_um"] for axis in "xyz"}
         d_drive = numbers["d_drive_V"]
         if any(proposed.values()) and not self._sends["head"]:

@@ -6,6 +6,9 @@ the corrections; and a nozzle that clogs, which no correction fixes: how soon th
 from __future__ import annotations
 
 import math
+from importlib import resources
+
+import yaml
 
 from .. import process_report
 from ..config import Config, parse_config
@@ -14,18 +17,19 @@ from ..types import DropletStatus, EventKind
 from ._monitoring import monitoring
 from .context import EvalContext, Section, Table, deep_merge
 
+DEMO_CONFIG = "sim-closed-loop.yaml"
 TITLE = "Closed loop: landing error with and without correction, and a clogged nozzle"
 
-# The demo's process (configs/sim-closed-loop.yaml), for a config without a process section.
-DEMO_TOLERANCE_UM = 5.0
-DEMO_PROCESS = {"standoff_um": 1000, "droplet_diameter_um": 60, "scan_velocity_mm_s": [200, 0],
-                "landing_tolerance_um": DEMO_TOLERANCE_UM, "subgroup_cycles": 5,
-                "baseline_subgroups": 20}
-DEMO_CORRECTION = {"type": "integral", "max_step_um": 2, "speed_gain": 0.8}
-# The demo's faults: over FULL_CYCLES cycles this drift takes the open loop out of the demo's
-# tolerance; for another tolerance it is scaled with it, so the story is the same.
-DRIFT_UM_PER_1000 = (3.0, 1.0, 0.0)  # per 1000 droplets
-DRIVE_STEP_V = -1.0
+# The demo (configs/sim-closed-loop.yaml, shipped as dropwatch.configs) gives the process and
+# correction sections of a config without its own, and the faults: over FULL_CYCLES cycles its
+# drift takes the open loop out of its tolerance; for another tolerance the drift is scaled
+# with it, so the story is the same.
+_DEMO = yaml.safe_load((resources.files("dropwatch.configs") / DEMO_CONFIG).read_text())
+DEMO_PROCESS = _DEMO["process"]
+DEMO_CORRECTION = _DEMO["correction"]
+DEMO_TOLERANCE_UM = float(DEMO_PROCESS["landing_tolerance_um"])
+DRIFT_UM_PER_1000 = tuple(_DEMO["strobe"]["drift_um_per_1000"])  # per 1000 droplets
+DRIVE_STEP_V = float(_DEMO["strobe"]["drive_step_V"])
 FULL_CYCLES, QUICK_CYCLES = 1500, 400
 STEP_AT = 2 / 3  # of the run: the drift has built up, and there are cycles left to recover
 CLOG_AFTER_BASELINE_CYCLES = 20
@@ -188,11 +192,10 @@ def _ratio(a, b) -> float | None:
 
 
 def _out_cycles(run: ProcessRun, tol: float, start: int, end: int) -> list[int]:
-    """The scored cycles in [start, end) whose landing error is beyond ``tol`` (a settling
-    cycle is not scored: see :func:`process_report.figures`)."""
-    err, settling = run.error_um, run.columns["settling"] == 1
-    return [int(c) for c, e, s in zip(run.cycle, err, settling)
-            if start <= c < end and not s and math.hypot(*e) > tol]
+    """The :func:`process_report.scored` cycles in [start, end) whose landing error is beyond
+    ``tol``."""
+    mask = process_report.scored(run) & (run.cycle >= start) & (run.cycle < end)
+    return [int(c) for c, e in zip(run.cycle[mask], run.error_um[mask]) if math.hypot(*e) > tol]
 
 
 def _notes(f: dict, transient: list[int], process) -> list[str]:

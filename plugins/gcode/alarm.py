@@ -13,13 +13,12 @@ a retried correction is not counted twice in the running offset or drive-voltage
 from __future__ import annotations
 
 import logging
-import math
 import time
-from collections import OrderedDict
 from typing import Callable
 
 from dropwatch import RigContext, units
-from dropwatch.corrections import Governor
+from dropwatch.corrections import Governor, correction_numbers
+from dropwatch.delivery import RecentEvents
 from dropwatch.types import Event, EventKind
 
 from .axes import AxisMap
@@ -29,7 +28,6 @@ from .templates import render
 
 log = logging.getLogger(__name__)
 REMEMBERED_EVENTS = 1000
-CORRECTION_NUMBERS = ("dx_um", "dy_um", "dz_um", "d_drive_V")
 
 
 class GcodeAlarm:
@@ -46,13 +44,13 @@ class GcodeAlarm:
                                  max_drive_step_V=settings.max_drive_step_V,
                                  max_drive_offset_V=settings.max_drive_offset_V)
         self._link = acquire(context, settings)
-        self._done: OrderedDict[str, None] = OrderedDict()
+        self._done = RecentEvents(REMEMBERED_EVENTS)
         self._inflight: tuple[str | None, list[str]] | None = None
         self._warned_no_drive = False
 
     def deliver(self, event: Event) -> None:
         event_id = event.details.get("event_id")
-        if event_id is not None and event_id in self._done:
+        if event_id in self._done:
             return  # acknowledged before: acting again would pause or offset twice
         if self._inflight is not None and event_id is not None and self._inflight[0] == event_id:
             lines = self._inflight[1]
@@ -65,10 +63,7 @@ class GcodeAlarm:
             self._inflight = (event_id, lines)
         self._send(event, lines)
         self._inflight = None
-        if event_id is not None:
-            self._done[event_id] = None
-            while len(self._done) > REMEMBERED_EVENTS:
-                self._done.popitem(last=False)
+        self._done.add(event_id)
 
     def close(self) -> None:
         release(self._link)
@@ -82,15 +77,11 @@ class GcodeAlarm:
 
     def _plan_correction(self, event: Event) -> list[str] | None:
         s = self.settings
-        numbers = []
-        for key in CORRECTION_NUMBERS:
-            raw = event.details.get(key, 0.0)
-            if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
-                log.error("%s: correction of cycle %d dropped: %s is %r", s.port, event.cycle,
-                          key, raw)
-                return None
-            numbers.append(float(raw))
-        *d_stage, d_drive = numbers
+        try:
+            *d_stage, d_drive = correction_numbers(event.details).values()
+        except ValueError as exc:
+            log.error("%s: correction of cycle %d dropped: %s", s.port, event.cycle, exc)
+            return None
         if d_drive != 0.0 and self._drive_template is None:
             if not self._warned_no_drive:  # every correction may carry one: say it once
                 log.warning("%s: correction of cycle %d has a drive-voltage step of %+.3f V that "

@@ -14,9 +14,9 @@ from __future__ import annotations
 import enum
 import threading
 import time
-from collections import OrderedDict
 from typing import Callable, Iterable
 
+from dropwatch.delivery import RecentEvents
 from dropwatch.types import CycleRecord, DropletStatus, Event, EventKind
 
 from .words import U16, U32, WordOrder, f32, u32
@@ -87,7 +87,7 @@ class RegisterImage:
         self.stale_after_s = stale_after_s
         self.clock = clock  # wall clock: the PLC compares UPDATED with its own time
         self._lock = threading.Lock()
-        self._seen: OrderedDict[str, None] = OrderedDict()
+        self._seen = RecentEvents(SEEN_IDS)
         self.alarms = self.heartbeat = self.droplets = self.located = self.cycle = 0
         self.counters = [0] * len(ALARM_BITS)
         self.updated_s: float | None = None
@@ -100,13 +100,9 @@ class RegisterImage:
 
     def _duplicate(self, event: Event) -> bool:
         event_id = event.details.get("event_id")
-        if event_id is None:
-            return False
         if event_id in self._seen:
             return True
-        self._seen[event_id] = None
-        if len(self._seen) > SEEN_IDS:
-            self._seen.popitem(last=False)
+        self._seen.add(event_id)
         return False
 
     def apply_event(self, event: Event) -> bool:

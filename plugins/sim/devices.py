@@ -5,11 +5,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections import OrderedDict
 
 import numpy as np
 
 from dropwatch import RigContext, units
+from dropwatch.corrections import correction_numbers
+from dropwatch.delivery import RecentEvents
 from dropwatch.types import EventKind, Frame
 
 from . import crlb
@@ -103,25 +104,22 @@ class SimPrinter:
     def __init__(self, settings: SimPrinterSettings, context: RigContext) -> None:
         self.settings = settings
         self.world = world_for(context)
-        self._applied: OrderedDict[str, None] = OrderedDict()  # the latest, bounded
+        self._applied = RecentEvents(REMEMBERED_EVENTS)
         self.corrections = 0
 
     def deliver(self, event) -> None:
         if event.kind is not EventKind.CORRECTION or not self.settings.apply_corrections:
             return
         event_id = event.details.get("event_id")
-        if event_id is not None:
-            if event_id in self._applied:
-                return
-            self._applied[event_id] = None
-            while len(self._applied) > REMEMBERED_EVENTS:
-                self._applied.popitem(last=False)
-        d = event.details
-        step = np.array([float(d.get(f"d{a}_um", 0.0)) for a in "xyz"])
-        d_drive = float(d.get("d_drive_V", 0.0))
-        if not (np.all(np.isfinite(step)) and math.isfinite(d_drive)):
-            raise ValueError(f"sim printer: correction of cycle {event.cycle} is not finite: "
-                             f"{dict(d)}")
+        if event_id in self._applied:
+            return
+        try:
+            d = correction_numbers(event.details)
+        except ValueError as exc:  # refused; a retry is refused again, never taken as applied
+            raise ValueError(f"sim printer: correction of cycle {event.cycle}: {exc}") from None
+        self._applied.add(event_id)
+        step = np.array([d["dx_um"], d["dy_um"], d["dz_um"]])
+        d_drive = d["d_drive_V"]
         self.world.head_offset_um = self.world.head_offset_um + step
         if d_drive:
             self.world.flight = dataclasses.replace(

@@ -99,6 +99,8 @@ def test_a_non_finite_correction_is_refused(printer_rig, shoot):
     p0, _, _ = truth(strobe, camera, shoot)
     with pytest.raises(ValueError, match="not finite"):
         printer.deliver(correction(dx_um=float("nan"), event_id="bad"))
+    with pytest.raises(ValueError, match="not finite"):  # the retry too: never taken as applied
+        printer.deliver(correction(dx_um=float("nan"), event_id="bad"))
     p1, _, _ = truth(strobe, camera, shoot)
     assert p1 == pytest.approx(p0)
 
