@@ -17,7 +17,7 @@ import time
 from dropwatch.config import load_config
 from dropwatch.evaluation import EvalContext
 from dropwatch.evaluation.accuracy import describe, grid_um, measure_grid
-from dropwatch.host import build_registry, make_plugin_manager
+from dropwatch.plugin_host import build_registry, make_plugin_manager
 
 
 def main() -> None:

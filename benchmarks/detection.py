@@ -33,12 +33,11 @@ from typing import Any, Callable, Sequence
 import cv2
 import numpy as np
 
+from dropwatch.monitor.tracking import Tracker as CoreTracker
 from dropwatch.types import Polarity, ViewRect, ViewResult
 
 from . import timing
 from .frames import FAST, WINDOW_PX, Bench, fast_or_paper, make_detector
-
-from dropwatch.tracking import Tracker as CoreTracker
 
 NAN2 = (math.nan, math.nan)
 
@@ -107,7 +106,7 @@ def hough(image: np.ndarray, views: Sequence[ViewRect]) -> list[tuple[float, flo
 # --- tracking windows ----------------------------------------------------------------------------
 
 class Tracker:
-    """Tracking mode as the loop runs it (:class:`dropwatch.tracking.Tracker`): detect in
+    """Tracking mode as the loop runs it (:class:`dropwatch.monitor.tracking.Tracker`): detect in
     windows around the previous centroids of the same strobe delay; re-acquire on the full
     views when a window loses the droplet."""
 

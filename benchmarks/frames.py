@@ -2,7 +2,7 @@
 kept in memory, and the detector plugins under test.
 
 The rig is the embedded simulated one (``configs/sim.yaml``; another sim config may be given),
-calibrated the way ``dropwatch run`` does it (:func:`dropwatch.procedure.calibrate_rig`), then
+calibrated the way ``dropwatch run`` does it (:func:`dropwatch.monitor.calibration_procedure.calibrate_rig`), then
 parked at the monitoring position; the frames are cycles of the monitor's two strobe delays,
 each with the exact image centres the simulator drew (``frame.truth["centres_px"]``).
 """
@@ -13,11 +13,11 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from dropwatch.calibration import Calibration
 from dropwatch.config import Config, load_config
-from dropwatch.host import Registry, build_registry, make_plugin_manager
-from dropwatch.procedure import calibrate_rig, visit
-from dropwatch.rig import Rig, build_rig
+from dropwatch.geometry.calibration import Calibration
+from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
+from dropwatch.monitor.rig import Rig, build_rig
+from dropwatch.plugin_host import Registry, build_registry, make_plugin_manager
 from dropwatch.types import Frame
 
 FAST = "fast"  # the detector type under test; ``paper`` stands in until it is installed

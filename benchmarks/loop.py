@@ -1,5 +1,5 @@
 """The full monitoring loop on the simulated rig with rendering taken out: the real
-:class:`dropwatch.loop.Monitor`, the sim stage and strobe, a :class:`ReplayCamera` in place of
+:class:`dropwatch.monitor.loop.Monitor`, the sim stage and strobe, a :class:`ReplayCamera` in place of
 the sim camera handing out the pre-rendered frames from memory, the ``fast`` detector (``paper``
 until it is installed), landing prediction and the process charts on, every cycle recorded to a temporary SQLite file and its events
 dispatched to the config's alarms (the ``log`` alarm) or to none.
@@ -25,10 +25,10 @@ from typing import Iterator
 import numpy as np
 
 from dropwatch.config import MonitorSection, ProcessSection
-from dropwatch.delivery import DeliveryPolicy, Dispatcher
-from dropwatch.loop import Monitor
-from dropwatch.process import NozzleProcess
-from dropwatch.recorder import Recorder
+from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
+from dropwatch.monitor.loop import Monitor
+from dropwatch.process.nozzle_process import NozzleProcess
+from dropwatch.storage.recorder import Recorder
 from dropwatch.types import Frame
 
 from .frames import WINDOW_PX, Bench, fast_or_paper

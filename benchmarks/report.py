@@ -64,7 +64,7 @@ def detection_table(c: Console, r: dict) -> None:
                   _n(x.get("max_error_px"), 3), _n(faster, 2))
     c.print(t)
     tr = e["tracking"]
-    c.print(f"tracking windows: dropwatch.tracking.Tracker; re-acquired on the full views in "
+    c.print(f"tracking windows: dropwatch.monitor.tracking.Tracker; re-acquired on the full views in "
             f"{tr['reacquired']} of {d['frames'] * (d['rounds'] + d['warmup_rounds'])} frames")
 
 

@@ -10,14 +10,14 @@ time. Entries, interleaved over rounds:
   on the ideal, undistorted image points;
 - ``pair_single``: ``cal.pair().triangulate`` called once per droplet (``single_n`` of them);
 - ``pair_one``: ``cal.pair().triangulate_one`` once per droplet on plain floats, the loop's
-  compiled path (:mod:`dropwatch.compiled`).
+  compiled path (:mod:`dropwatch.geometry.compiled_triangulation`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from dropwatch import geometry
+from dropwatch.geometry import stereo as geometry
 
 from . import timing
 from .frames import Bench

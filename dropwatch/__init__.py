@@ -1,6 +1,23 @@
-"""dropwatch: a plugin-based catadioptric stereo droplet monitor for inkjet 3D printers."""
+"""dropwatch: a plugin-based catadioptric stereo droplet monitor for inkjet 3D printers.
 
-from .hookspecs import Registration, RigContext, Settings, hookimpl
+The core. At the top level stand the contracts every room shares: the hook specs
+(:mod:`.hookspecs`), the role protocols (:mod:`.roles`), the data types (:mod:`.types`), units,
+the config and its validation, the plugin host (:mod:`.plugin_host`) and where compiled kernels
+are cached; :mod:`.api` is what a plugin imports. Below them the rooms, each importing only
+those before it: ``geometry`` and ``storage``, ``process``, ``monitor``, ``offline``,
+``evaluation``, ``cli``. Nothing in the core imports a plugin.
+
+``Registration``, ``RigContext``, ``Settings`` and ``hookimpl`` are re-exported here for plugins
+written before :mod:`dropwatch.api`; new plugins import them from there.
+"""
+
+from dropwatch import compiled_cache
+
+# First, before any numba kernel (the core's or a plugin's) is decorated: it is cached outside
+# the installed package.
+compiled_cache.configure()
+
+from dropwatch.hookspecs import Registration, RigContext, Settings, hookimpl  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["Registration", "RigContext", "Settings", "hookimpl", "__version__"]

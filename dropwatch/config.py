@@ -14,9 +14,9 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
-from .host import Registry
-from .types import Polarity, ViewRect
-from .validation import check_views, describe_validation_error, load_yaml_mapping
+from dropwatch.plugin_host import BLOCK_ENV, Registry
+from dropwatch.types import Polarity, ViewRect
+from dropwatch.validation import check_views, describe_validation_error, load_yaml_mapping
 
 ROLE_SECTIONS = ("stage", "strobe", "camera", "detector")  # one plugin each, all required
 DEFAULT_CONFIG_NAME = "sim.yaml"
@@ -278,6 +278,11 @@ def _plugin_choice(registry: Registry, role: str, section: PluginSection, key: s
     registration = registry.get(role, section.type)
     if registration is None:
         valid = ", ".join(registry.names(role)) or "(none installed)"
+        blocker = registry.blocked_provider(role, section.type)
+        if blocker is not None:
+            raise ConfigError(f"{source}: {key}.type: {section.type!r} is provided by plugin "
+                              f"{blocker!r}, which is blocked ({BLOCK_ENV}); unblock it or choose "
+                              f"another: {valid}")
         raise ConfigError(f"{source}: {key}.type: {section.type!r} is not a known {role} plugin; "
                           f"valid choices: {valid}")
     options = dict(section.model_extra or {})

@@ -5,7 +5,8 @@ A plugin is a module or object registered under the ``dropwatch`` entry-point gr
     [project.entry-points.dropwatch]
     my_stage = "my_package.my_module"
 
-and implements any of the hooks below with ``@dropwatch.hookimpl``. Each hook returns an iterable
+and implements any of the hooks below with ``@hookimpl`` (``from dropwatch.api import
+hookimpl``: :mod:`dropwatch.api` is all a plugin imports). Each hook returns an iterable
 of :class:`Registration`; the ``name`` of a registration is the ``type:`` a YAML config uses in
 that role's section. Two plugins registering the same name for one role is an error at start-up.
 A hook implementation whose name matches no spec here is rejected (``check_pending``).
@@ -20,7 +21,8 @@ from typing import Any, Callable, Iterable
 import pluggy
 from pydantic import BaseModel
 
-from .types import Polarity, ViewRect
+from dropwatch.simulation import Simulation
+from dropwatch.types import Polarity, ViewRect
 
 PROJECT = "dropwatch"
 hookspec = pluggy.HookspecMarker(PROJECT)
@@ -61,13 +63,16 @@ class Registration:
 
     ``factory(settings, context)`` builds the role object; ``settings`` is the pydantic model of
     the type's YAML section (without ``type``), each field documented with ``Field(description=…)``
-    and a default where one makes sense; ``summary`` is one line for ``dropwatch plugins``.
+    and a default where one makes sense; ``summary`` is one line for ``dropwatch plugins``;
+    ``simulation`` what the type can simulate for the evaluation (:class:`Simulation`), None for
+    a type that simulates nothing.
     """
 
     name: str
     factory: Callable[[Any, RigContext], Any]
     settings: type[Settings]
     summary: str
+    simulation: Simulation | None = None
 
 
 @hookspec

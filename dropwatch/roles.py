@@ -13,7 +13,8 @@ from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
-from .types import CorrectionProposal, Event, Frame, Polarity, ProcessState, ViewRect, ViewResult
+from dropwatch.types import (CorrectionProposal, Event, Frame, Polarity, ProcessState, ViewRect,
+                             ViewResult)
 
 
 @runtime_checkable

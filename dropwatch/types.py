@@ -14,7 +14,6 @@ from typing import Any, Mapping
 
 import numpy as np
 
-
 _NAN = float("nan")
 
 
@@ -50,15 +49,37 @@ class ViewRect:
         return slice(self.y_px, self.y_px + self.h_px), slice(self.x_px, self.x_px + self.w_px)
 
 
+class TruthKey(enum.StrEnum):
+    """The keys of :attr:`Frame.truth` the core reads (see :class:`Frame`)."""
+
+    DROPLET_UM = "droplet_um"
+    STAGE_UM = "stage_um"
+    PRESENT = "present"
+    CENTRES_PX = "centres_px"
+    DIAMETER_PX = "diameter_px"
+    SATELLITES = "satellites"
+    DROPLET_NUMBER = "droplet_number"
+
+
 @dataclass(frozen=True)
 class Frame:
     """One strobed exposure.
 
     ``image`` is a 2-D uint8 or uint16 array and must not be written to by anyone after the camera
     returned it. ``stage_um`` is the stage position the frame was taken at when the camera knows it
-    (replayed datasets), else None. ``truth`` is what a simulator knows exactly (true droplet
-    position, true image centres per view); it is None for real cameras and is never used by the
-    measurement itself, only by tests and evaluation.
+    (replayed datasets), else None. ``truth`` is what a simulator knows exactly; it is None for
+    real cameras and is never used by the measurement itself, only by tests and evaluation. Its
+    keys (:class:`TruthKey`), each optional, a simulator adding any of its own beside them:
+
+    - ``droplet_um``: the droplet's true centre at mid-flash, (x, y, z) stage µm;
+    - ``stage_um``: where the nozzle truly is, (x, y, z) stage µm (the stage's actual position,
+      after its error and backlash, plus the head offset);
+    - ``present``: False when no droplet was jetted (the frame shows none); absent means True;
+    - ``centres_px``: view name → the droplet's exact image centre (u, v), full-frame px, lens
+      distortion included (what a perfect detector would report);
+    - ``diameter_px``: view name → the droplet's imaged diameter, px;
+    - ``satellites``: how many satellites trail the droplet;
+    - ``droplet_number``: the droplet's number, counted from 1 at start-up.
     """
 
     image: np.ndarray
@@ -124,7 +145,7 @@ class Droplet:
     z_um: float = float("nan")
     residual_px: float = float("nan")  # RMS reprojection residual of the triangulated point
     views: tuple[ViewResult, ...] = ()
-    search: str = "full"  # where it was looked for: dropwatch.tracking.Search's values
+    search: str = "full"  # where it was looked for: dropwatch.monitor.tracking.Search's values
 
     @property
     def position_um(self) -> np.ndarray:

@@ -25,10 +25,8 @@ from typing import Callable, Literal
 
 from pydantic import Field, field_validator
 
-from dropwatch import Registration, RigContext, Settings, hookimpl, units
-from dropwatch.corrections import Governor, correction_numbers
-from dropwatch.delivery import RecentEvents
-from dropwatch.types import Event, EventKind
+from dropwatch.api import (Event, EventKind, Governor, RecentEvents, Registration, RigContext,
+                           Settings, correction_numbers, hookimpl, units)
 
 from .moonraker_http import MoonrakerClient, MoonrakerError
 from .moonraker_scripts import (DEFAULT_SCRIPTS, DRIVE_FIELDS, FIELDS, OFFSET_FIELDS,

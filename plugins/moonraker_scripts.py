@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 import string
 
-from dropwatch.types import EventKind
+from dropwatch.api import EventKind
 
 COMMON_FIELDS = {"cycle": 1, "t_s": 1.0}  # name → a sample value of its type, for checking specs
 OFFSET_FIELDS = {f"d{a}_{u}": 1.0 for a in "xyz" for u in ("um", "mm")}  # the head step

@@ -4,7 +4,7 @@ stream, a video file or an image sequence (``frames/%05d.png``).
 Capture properties are asked for with ``cap.set``; what the backend refuses (``set`` returns
 False, as every property of a file does) is logged and kept in ``camera.refused``, not fatal.
 Files end with :class:`EndOfStream` (or start again with ``loop``); a frame the file lists but
-that cannot be decoded raises :class:`~dropwatch.dataset.FrameError` naming the source and the
+that cannot be decoded raises :class:`~dropwatch.api.FrameError` naming the source and the
 frame number, and the next grab goes on with the frame after it.
 
 The strobe delay: a camera cannot see it. ``Frame.delay_us`` is ``context.shared[DELAY_KEY]``
@@ -23,9 +23,7 @@ from typing import Literal
 import cv2
 from pydantic import Field, field_validator
 
-from dropwatch import Registration, RigContext, Settings, hookimpl
-from dropwatch.dataset import FrameError
-from dropwatch.types import Frame
+from dropwatch.api import Frame, FrameError, Registration, RigContext, Settings, hookimpl
 
 from .opencv_reader import Reader, to_gray
 

@@ -16,7 +16,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from dropwatch.dataset import FrameError
+from dropwatch.api import FrameError
 
 CHANNELS = {"blue": 0, "green": 1, "red": 2}  # OpenCV decodes colour as BGR(A)
 

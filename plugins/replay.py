@@ -21,9 +21,8 @@ from typing import Sequence
 import numpy as np
 from pydantic import Field
 
-from dropwatch import Registration, RigContext, Settings, hookimpl
-from dropwatch.dataset import MANIFEST, Dataset, Row, load_dataset, read_image
-from dropwatch.types import Frame
+from dropwatch.api import (MANIFEST, Dataset, Frame, Registration, RigContext, Row, Settings,
+                           hookimpl, load_dataset, read_image)
 
 DATASET_KEY = "replay.dataset"
 STAGE_KEY = "replay.stage"

@@ -19,7 +19,7 @@ import time
 import serial
 from pydantic import Field
 
-from dropwatch import Registration, RigContext, Settings, hookimpl
+from dropwatch.api import Registration, RigContext, Settings, hookimpl
 
 from .serial_port import close_quietly
 
@@ -75,7 +75,7 @@ def whole_us(name: str, value: float, lo: int, hi: int) -> int:
 
 
 class SerialStrobe:
-    """A :class:`dropwatch.roles.Strobe` on the controller. Opens the port at construction and
+    """A :class:`dropwatch.api.Strobe` on the controller. Opens the port at construction and
     again on the first call after a link error (each such error closes it and raises)."""
 
     def __init__(self, settings: SerialStrobeSettings, context: RigContext) -> None:

@@ -19,7 +19,7 @@ from typing import Literal
 import serial
 from pydantic import Field, model_validator
 
-from dropwatch import Registration, RigContext, Settings, hookimpl
+from dropwatch.api import Registration, RigContext, Settings, hookimpl
 
 from .serial_port import close_quietly
 
@@ -74,7 +74,7 @@ class VelmexSettings(Settings):
 
 
 class VelmexStage:
-    """A :class:`dropwatch.roles.Stage` on a VXM. Opens the port at construction and again on the
+    """A :class:`dropwatch.api.Stage` on a VXM. Opens the port at construction and again on the
     first call after a serial error (each such error closes it and raises ConnectionError)."""
 
     def __init__(self, settings: VelmexSettings, context: RigContext) -> None:

@@ -4,7 +4,7 @@ import csv
 
 import pytest
 
-from dropwatch.cli import main
+from dropwatch.cli.main import main
 from dropwatch.config import ConfigError, parse_config
 
 

@@ -2,6 +2,7 @@
 
 from typing import Literal
 
+import numpy as np
 from pydantic import Field
 
 from dropwatch import Registration, Settings, hookimpl
@@ -67,13 +68,13 @@ def monitor_rig(data: dict, tmp_path, cycles: int, on_cycle=None, delivery=None)
     ``cycles`` cycles, recording to ``tmp_path/run.sqlite`` and delivering through an outbox
     there, with the config's process section and policy; returns the dispatcher, closed."""
     from dropwatch.config import parse_config
-    from dropwatch.delivery import DeliveryPolicy, Dispatcher
-    from dropwatch.host import build_registry, make_plugin_manager
-    from dropwatch.loop import Monitor
-    from dropwatch.procedure import calibrate_rig, visit
-    from dropwatch.process import for_config
-    from dropwatch.recorder import Recorder
-    from dropwatch.rig import build_rig
+    from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
+    from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
+    from dropwatch.monitor.loop import Monitor
+    from dropwatch.monitor.rig import build_rig
+    from dropwatch.plugin_host import build_registry, make_plugin_manager
+    from dropwatch.process.nozzle_process import for_config
+    from dropwatch.storage.recorder import Recorder
 
     registry = build_registry(make_plugin_manager())
     config = parse_config(data, registry, "rig.yaml")
@@ -94,3 +95,16 @@ def monitor_rig(data: dict, tmp_path, cycles: int, on_cycle=None, delivery=None)
     finally:
         rig.close()
     return dispatcher
+
+
+def look_at_camera(centre_um, target_um, f_px=20000.0, pp=(320.0, 240.0), up=(0, 0, 1)):
+    """A pinhole P = K R [I | -C] looking from ``centre_um`` at ``target_um``."""
+    c = np.asarray(centre_um, float)
+    z = np.asarray(target_um, float) - c
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    K = np.array([[f_px, 0, pp[0]], [0, f_px, pp[1]], [0, 0, 1]])
+    return K @ R @ np.hstack([np.eye(3), -c[:, None]])

@@ -16,12 +16,13 @@ import numpy as np
 from matplotlib.figure import Figure
 from scipy import stats
 
-from ..calibration import CalibrationError
-from ..config import Config
-from ..procedure import calibrate_rig, measure_at_points
-from ..types import DropletStatus
-from .context import EvalContext, Section, Table
-from .oracle import oracle_rig
+from dropwatch.config import Config
+from dropwatch.evaluation.context import EvalContext
+from dropwatch.evaluation.oracle import oracle_rig
+from dropwatch.geometry.calibration import CalibrationError
+from dropwatch.monitor.calibration_procedure import calibrate_rig, measure_at_points
+from dropwatch.storage.report_files import Section, Table
+from dropwatch.types import DropletStatus, TruthKey
 
 TITLE = "Accuracy (§4.2, Fig. 10)"
 AXES = "XYZ"
@@ -105,13 +106,13 @@ def _grid_result(points_um, results) -> GridResult:
     measured = np.array([r.droplet.position_um for r in ok]).reshape(-1, 3)
     stage = np.array([r.stage_um for r in ok]).reshape(-1, 3)
     truth = {}
-    for key in ("stage_um", "droplet_um"):
+    for key in (TruthKey.STAGE_UM, TruthKey.DROPLET_UM):
         if ok and all(r.truth and key in r.truth for r in ok):
             truth[key] = np.array([r.truth[key] for r in ok], dtype=float).reshape(-1, 3)
     uv = np.array([[(v.u_px, v.v_px) for v in sorted(r.droplet.views, key=_view_order)]
                    for r in ok], dtype=float).reshape(-1, 2, 2)
-    return GridResult(np.asarray(points_um, float), measured, stage, truth.get("stage_um"),
-                      len(results), truth.get("droplet_um"), uv)
+    return GridResult(np.asarray(points_um, float), measured, stage, truth.get(TruthKey.STAGE_UM),
+                      len(results), truth.get(TruthKey.DROPLET_UM), uv)
 
 
 def _view_order(view_result) -> int:

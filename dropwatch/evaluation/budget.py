@@ -13,25 +13,28 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..config import ConfigError
-from .accuracy import oracle_floor
-from .context import EvalContext, Section, Table, deep_merge
-from .methods import budget_grid, measure_accuracy
+from dropwatch.config import ConfigError
+from dropwatch.evaluation import simulated
+from dropwatch.evaluation.accuracy import oracle_floor
+from dropwatch.evaluation.context import EvalContext, deep_merge
+from dropwatch.evaluation.methods import budget_grid, measure_accuracy
+from dropwatch.simulation import ErrorSource
+from dropwatch.storage.report_files import Section, Table
 
 TITLE = "Error budget: what the 3-D error is made of"
 ORACLE = "oracle"  # a step that replaces the detector by the exact image centres
 
-# (source, what switching it off means, the change) in the order they are switched off.
+# (source, what switching it off means, the error source the rig switches off, or ORACLE) in
+# the order they are switched off.
 STEPS = (
     ("detection noise", "sensor noise off (no read noise, shot noise negligible, 16-bit ADC)",
-     {"camera": {"read_noise_e": 0.0, "full_well_e": 1e9, "bit_depth": 16}}),
+     ErrorSource.SENSOR_NOISE),
     ("detection bias", "the detector replaced by the exact image centres", ORACLE),
     ("lens model", "lens distortion off (what the calibration's lens model leaves)",
-     {"camera": {"distortion_corner_px": 0.0}}),
-    ("stage", "stage positioning error and backlash off",
-     {"stage": {"position_error_um": 0.0, "backlash_um": [0.0, 0.0, 0.0]}}),
+     ErrorSource.LENS_DISTORTION),
+    ("stage", "stage positioning error and backlash off", ErrorSource.STAGE_ERROR),
     ("calibration noise", "droplet jitter off (it scatters the calibration targets)",
-     {"strobe": {"position_jitter_um": 0.0, "speed_jitter_m_s": 0.0, "delay_jitter_us": 0.0}}),
+     ErrorSource.DROPLET_JITTER),
 )
 
 
@@ -45,14 +48,15 @@ def run(ctx: EvalContext) -> Section:
     steps = []  # (source, meaning, config, oracle), checked before anything is measured
     changes: dict = {}
     oracle = False
-    for source, meaning, change in (("as configured", "", {}),) + STEPS:
-        if change == ORACLE:
-            oracle = True
-        else:
-            changes = deep_merge(changes, change)
+    for source, meaning, switched in (("as configured", "", None),) + STEPS:
         try:
+            if switched == ORACLE:
+                oracle = True
+            elif switched is not None:
+                changes = deep_merge(changes, simulated.switch_off(ctx.config, ctx.registry,
+                                                                   switched))
             steps.append((source, meaning, ctx.variant(changes), oracle))
-        except ConfigError as exc:
+        except (simulated.NotSimulated, ConfigError) as exc:
             section.unavailable = ("the error sources can only be switched off on the "
                                    f"simulated rig ({exc})")
             return section

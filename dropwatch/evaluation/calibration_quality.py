@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from .. import geometry
-from ..calibration import Calibration
-from .context import EvalContext, Section, Table
+from dropwatch.evaluation.context import EvalContext
+from dropwatch.geometry import stereo
+from dropwatch.geometry.calibration import Calibration
+from dropwatch.storage.report_files import Section, Table
 
 TITLE = "Calibration quality"
 
@@ -45,12 +46,12 @@ def plot(cal: Calibration, r: dict[str, np.ndarray]) -> Figure:
 
 def build_section(cal: Calibration) -> Section:
     r = residuals(cal)
-    cond = {"real": geometry.condition_number(cal.world_um, cal.uv_real_px),
-            "mirror": geometry.condition_number(cal.world_um, cal.uv_mirror_px)}
+    cond = {"real": stereo.condition_number(cal.world_um, cal.uv_real_px),
+            "mirror": stereo.condition_number(cal.world_um, cal.uv_mirror_px)}
     figures = {
         "points": int(len(cal.world_um)),
-        "rms_real_px": geometry.rms(r["real_px"]),
-        "rms_mirror_px": geometry.rms(r["mirror_px"]),
+        "rms_real_px": stereo.rms(r["real_px"]),
+        "rms_mirror_px": stereo.rms(r["mirror_px"]),
         "max_real_px": float(r["real_px"].max()),
         "max_mirror_px": float(r["mirror_px"].max()),
         "error_3d_mean_um": float(r["error_3d_um"].mean()),

@@ -10,39 +10,57 @@ from importlib import resources
 
 import yaml
 
-from .. import process_report
-from ..config import Config, parse_config
-from ..process_report import ProcessRun
-from ..types import DropletStatus, EventKind
-from ._monitoring import monitoring
-from .context import EvalContext, Section, Table, deep_merge
+from dropwatch.config import Config, parse_config
+from dropwatch.evaluation import simulated
+from dropwatch.evaluation.context import EvalContext, deep_merge
+from dropwatch.evaluation.monitoring_run import monitoring
+from dropwatch.simulation import Condition
+from dropwatch.plugin_host import Registry
+from dropwatch.process import run_report
+from dropwatch.process.run_report import ProcessRun
+from dropwatch.storage.report_files import Section, Table
+from dropwatch.types import DropletStatus, EventKind
 
 DEMO_CONFIG = "sim-closed-loop.yaml"
 TITLE = "Closed loop: landing error with and without correction, and a clogged nozzle"
 
 # The demo (configs/sim-closed-loop.yaml, shipped as dropwatch.configs) gives the process and
-# correction sections of a config without its own, and the faults: over FULL_CYCLES cycles its
-# drift takes the open loop out of its tolerance; for another tolerance the drift is scaled
-# with it, so the story is the same.
+# correction sections of a config without its own, and the faults (:func:`demo_faults`): over
+# FULL_CYCLES cycles its drift takes the open loop out of its tolerance; for another tolerance
+# the drift is scaled with it, so the story is the same.
 _DEMO = yaml.safe_load((resources.files("dropwatch.configs") / DEMO_CONFIG).read_text())
 DEMO_PROCESS = _DEMO["process"]
 DEMO_CORRECTION = _DEMO["correction"]
 DEMO_TOLERANCE_UM = float(DEMO_PROCESS["landing_tolerance_um"])
-DRIFT_UM_PER_1000 = tuple(_DEMO["strobe"]["drift_um_per_1000"])  # per 1000 droplets
-DRIVE_STEP_V = float(_DEMO["strobe"]["drive_step_V"])
+# The faults the section injects, all set on the strobe.
+FAULTS = (Condition.NOZZLE_DRIFT_UM_PER_1000, Condition.DRIVE_STEP_V,
+          Condition.DRIVE_STEP_AT_DROPLET, Condition.CLOG_AT_DROPLET)
 FULL_CYCLES, QUICK_CYCLES = 1500, 400
 STEP_AT = 2 / 3  # of the run: the drift has built up, and there are cycles left to recover
 CLOG_AFTER_BASELINE_CYCLES = 20
 DEFAULT_SEED = 1  # open and closed loop must see the same droplets
 
 
-def why_unavailable(config: Config) -> str:
-    """Why the section cannot run on this rig ("" when it can): the faults are injected."""
+def why_unavailable(config: Config, registry: Registry) -> str:
+    """Why the section cannot run on this rig ("" when it can): the faults are injected into a
+    simulated strobe, and a simulated printer applies the corrections."""
     strobe = config.plugins["strobe"].type
-    if strobe != "sim":
-        return (f"needs the simulated rig (strobe type sim) to inject a nozzle drift, a "
-                f"drive-voltage step and a clog; this rig's strobe is {strobe!r}")
+    if simulated.missing(config, registry, *FAULTS):
+        able = " or ".join(f"strobe type {t}" for t in simulated.types_that(registry, *FAULTS))
+        return (f"needs the simulated rig ({able or 'no installed strobe type can'}) to inject "
+                f"a nozzle drift, a drive-voltage step and a clog; this rig's strobe is "
+                f"{strobe!r}")
+    if simulated.printer_type(registry) is None:
+        return ("needs a simulated printer (an alarm type that applies corrections) to close "
+                "the loop; none is installed")
     return ""
+
+
+def demo_faults(registry: Registry) -> tuple[tuple[float, float, float], float]:
+    """The demo's nozzle drift (x, y, z µm per 1000 droplets) and drive-voltage step (V)."""
+    demo = parse_config(_DEMO, registry, DEMO_CONFIG)
+    return (tuple(simulated.value_of(demo, registry, Condition.NOZZLE_DRIFT_UM_PER_1000)),
+            float(simulated.value_of(demo, registry, Condition.DRIVE_STEP_V)))
 
 
 def scenario(ctx: EvalContext, cycles: int, closed: bool, clog_at_droplet: int | None = None
@@ -61,17 +79,18 @@ def scenario(ctx: EvalContext, cycles: int, closed: bool, clog_at_droplet: int |
     scale = FULL_CYCLES / cycles * tolerance_um / DEMO_TOLERANCE_UM
     step_cycle = round(STEP_AT * cycles)
     seed = raw["rig"].get("seed")
-    changes = {
-        "rig": {"seed": DEFAULT_SEED if seed is None else seed},
-        "strobe": {"drift_um_per_1000": [d * scale for d in DRIFT_UM_PER_1000],
-                   "drive_step_V": DRIVE_STEP_V,
-                   # the first droplet of step_cycle: one droplet per strobe delay per cycle
-                   "drive_step_at_droplet": per_cycle * step_cycle + 1,
-                   "clog_at_droplet": clog_at_droplet},
-        # Only the simulated printer: it applies the corrections; a log target would print
-        # every simulated out-of-tolerance droplet, a real one must not hear of them at all.
-        "alarms": [{"type": "sim"}],
-    }
+    drift_um_per_1000, drive_step_V = demo_faults(ctx.registry)
+    changes = simulated.set_conditions(ctx.config, ctx.registry, {
+        Condition.NOZZLE_DRIFT_UM_PER_1000: [d * scale for d in drift_um_per_1000],
+        Condition.DRIVE_STEP_V: drive_step_V,
+        # the first droplet of step_cycle: one droplet per strobe delay per cycle
+        Condition.DRIVE_STEP_AT_DROPLET: per_cycle * step_cycle + 1,
+        Condition.CLOG_AT_DROPLET: clog_at_droplet})
+    changes["rig"] = {"seed": DEFAULT_SEED if seed is None else seed}
+    # Only the simulated printer: it applies the corrections; a log target would print
+    # every simulated out-of-tolerance droplet, a real one must not hear of them at all.
+    changes["alarms"] = [{"type": simulated.printer_type(
+        ctx.registry, ("strobe", ctx.config.plugins["strobe"].type))}]
     data = deep_merge(raw, changes)
     data["process"] = process
     if closed:
@@ -103,14 +122,14 @@ def _monitor(ctx: EvalContext, config: Config, cycles: int, calibration, label: 
             monitor.run(cycles, on_cycle=on_cycle,
                         should_stop=lambda: until_fault and bool(fault_at)
                         and monitor.stats.cycles > fault_at[0] + 5)
-            run = process_report.load_run(monitor.recorder.path, monitor.recorder.run_id)
+            run = run_report.load_run(monitor.recorder.path, monitor.recorder.run_id)
     finally:
         rig.close()
     return run, (first_missing[0] if first_missing else None)
 
 
 def run(ctx: EvalContext) -> Section:
-    why = why_unavailable(ctx.config)
+    why = why_unavailable(ctx.config, ctx.registry)
     if why:
         return Section("closed_loop", TITLE, unavailable=why)
     section = Section("closed_loop", TITLE)
@@ -127,17 +146,20 @@ def run(ctx: EvalContext) -> Section:
                                        calibration, "clogged nozzle", until_fault=True)
 
     f = section.figures
-    strobe = closed_cfg.plugins["strobe"].settings
-    step_cycle = (strobe.drive_step_at_droplet - 1) // per_cycle
+
+    def fault(condition: Condition):
+        return simulated.value_of(closed_cfg, ctx.registry, condition)
+
+    step_cycle = (fault(Condition.DRIVE_STEP_AT_DROPLET) - 1) // per_cycle
     tol = process.landing_tolerance_um
     f["scenario"] = {"cycles": cycles, "seed": closed_cfg.core.rig.seed,
-                     "drift_um_per_1000": list(strobe.drift_um_per_1000),
-                     "drive_step_V": strobe.drive_step_V, "drive_step_cycle": step_cycle,
+                     "drift_um_per_1000": list(fault(Condition.NOZZLE_DRIFT_UM_PER_1000)),
+                     "drive_step_V": fault(Condition.DRIVE_STEP_V), "drive_step_cycle": step_cycle,
                      "landing_tolerance_um": tol, "subgroup_cycles": process.subgroup_cycles,
                      "baseline_cycles": process.subgroup_cycles * process.baseline_subgroups,
                      "correction": closed_cfg.policy.type}
-    f.update(_comparison(process_report.figures(open_run, tol),
-                         process_report.figures(closed_run, tol)))
+    f.update(_comparison(run_report.figures(open_run, tol),
+                         run_report.figures(closed_run, tol)))
     f["clog"] = _clog_latency(clog_run, first_missing, process.clog_cycles)
     transient = _out_cycles(closed_run, tol, step_cycle, step_cycle + 10 * process.subgroup_cycles)
     f["closed_loop_out_after_step_cycles"] = len(transient)
@@ -150,9 +172,9 @@ def run(ctx: EvalContext) -> Section:
                                 ["run", "RMS µm", "p95 µm", "max µm", "within", "cycles out",
                                  "longest run out", "corrections"], rows))
     section.notes += _notes(f, transient, process)
-    section.plots = {"landing_error": process_report.plot_landing_error(
+    section.plots = {"landing_error": run_report.plot_landing_error(
         [("open loop", open_run), ("closed loop", closed_run)], tol),
-        "offsets": process_report.plot_offsets([("closed loop", closed_run)])}
+        "offsets": run_report.plot_offsets([("closed loop", closed_run)])}
     for fig in section.plots.values():
         for ax in fig.axes:
             ax.axvline(step_cycle, color="grey", ls="-.", lw=1)
@@ -194,7 +216,7 @@ def _ratio(a, b) -> float | None:
 def _out_cycles(run: ProcessRun, tol: float, start: int, end: int) -> list[int]:
     """The :func:`process_report.scored` cycles in [start, end) whose landing error is beyond
     ``tol``."""
-    mask = process_report.scored(run) & (run.cycle >= start) & (run.cycle < end)
+    mask = run_report.scored(run) & (run.cycle >= start) & (run.cycle < end)
     return [int(c) for c, e in zip(run.cycle[mask], run.error_um[mask]) if math.hypot(*e) > tol]
 
 

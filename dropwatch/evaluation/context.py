@@ -3,41 +3,16 @@
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
-from ..calibration import Calibration
-from ..config import Config, ConfigError, parse_config
-from ..host import Registry
-from ..procedure import calibrate_rig, visit
-from ..rig import Rig, build_rig
-
-
-@dataclass
-class Table:
-    title: str
-    columns: list[str]
-    rows: list[list[Any]]
-
-
-@dataclass
-class Section:
-    """One section of the report. ``figures`` holds plain numbers (what report.json keeps);
-    ``plots`` maps a file stem to a matplotlib Figure (or its PNG bytes, rendered where the
-    section ran); ``notes`` are sentences for the reader."""
-
-    key: str
-    title: str
-    figures: dict[str, Any] = field(default_factory=dict)
-    tables: list[Table] = field(default_factory=list)
-    plots: dict[str, Any] = field(default_factory=dict)
-    notes: list[str] = field(default_factory=list)
-    # Non-empty when the section could not be measured (e.g. velocity from a recorded dataset,
-    # which holds no drive voltages): the reason, which the report shows instead of figures.
-    unavailable: str = ""
-
-
-AT_REST = {"strobe": {"position_jitter_um": 0.0, "speed_jitter_m_s": 0.0, "delay_jitter_us": 0.0}}
+from dropwatch.config import Config, parse_config
+from dropwatch.evaluation import simulated
+from dropwatch.geometry.calibration import Calibration
+from dropwatch.simulation import ErrorSource
+from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
+from dropwatch.monitor.rig import Rig, build_rig
+from dropwatch.plugin_host import Registry
 
 
 def deep_merge(base: dict, changes: dict) -> dict:
@@ -75,15 +50,16 @@ class EvalContext:
 
     def at_rest(self, config: Config | None = None) -> Config:
         """``config`` (default ctx's) with the droplet at rest, where the strobe can be told so
-        (the simulator's droplet-to-droplet jitter off): repeatability is of a droplet that
-        does not move, as in the R&R study; a real strobe's droplets are as steady as they
-        are, so its config is returned as it is."""
+        (a simulated strobe's droplet jitter, :data:`ErrorSource.DROPLET_JITTER`, off):
+        repeatability is of a droplet that does not move, as in the R&R study; a real strobe's
+        droplets are as steady as they are, so its config is returned as it is."""
         config = config or self.config
         try:
-            return parse_config(deep_merge(config.raw, AT_REST), self.registry,
-                                f"{config.source} (droplet at rest)")
-        except ConfigError:
+            changes = simulated.switch_off(config, self.registry, ErrorSource.DROPLET_JITTER)
+        except simulated.NotSimulated:
             return config
+        return parse_config(deep_merge(config.raw, changes), self.registry,
+                            f"{config.source} (droplet at rest)")
 
     def park_frames(self, rig: Rig, n: int) -> list:
         """``n`` frames of the droplet with the stage parked where monitoring parks it."""

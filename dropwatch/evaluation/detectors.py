@@ -21,12 +21,14 @@ from typing import Mapping
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..calibration import CalibratedPair, Calibration
-from ..hookspecs import RigContext
-from ..host import Registry
-from ..locate import detect_views
-from .context import EvalContext, Section, Table
-from .methods import Method, budget_grid, measure_accuracy, method_config
+from dropwatch.evaluation.context import EvalContext
+from dropwatch.evaluation.methods import Method, budget_grid, measure_accuracy, method_config
+from dropwatch.geometry.calibration import CalibratedPair, Calibration
+from dropwatch.hookspecs import RigContext
+from dropwatch.monitor.locate import detect_views
+from dropwatch.plugin_host import Registry
+from dropwatch.storage.report_files import Section, Table
+from dropwatch.types import TruthKey
 
 TITLE = "Detectors side by side: repeatability, bias and the Cramér–Rao bound"
 VIEWS = ("real", "mirror")
@@ -84,13 +86,14 @@ def run(ctx: EvalContext) -> Section:
         crlb = None
         if truth and hasattr(rig.camera, "position_crlb"):
             c = ctx.config.core
-            crlb = rig.camera.position_crlb(truth[0]["droplet_um"], delay_us=c.calibration.delay_us,
+            crlb = rig.camera.position_crlb(truth[0][TruthKey.DROPLET_UM],
+                                            delay_us=c.calibration.delay_us,
                                             pulse_width_us=c.monitor.pulse_width_us)
         results = {name: _measure(detector, frames, rig)
                    for name, detector in installed_detectors(ctx.registry, rig.context).items()}
     finally:
         rig.close()
-    true_uv = (np.array([[t["centres_px"][v] for v in VIEWS] for t in truth])
+    true_uv = (np.array([[t[TruthKey.CENTRES_PX][v] for v in VIEWS] for t in truth])
                if truth else None)
     section = build_section(results, cal, true_uv_px=true_uv, crlb=crlb)
     accuracy_side_by_side(ctx, section, list(results))

@@ -6,14 +6,17 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..procedure import measure_at_points
-from ..types import DropletStatus
-from .context import EvalContext, Section, Table
+from dropwatch.evaluation import simulated
+from dropwatch.evaluation.context import EvalContext
+from dropwatch.simulation import Condition
+from dropwatch.monitor.calibration_procedure import measure_at_points
+from dropwatch.storage.report_files import Section, Table
+from dropwatch.types import DropletStatus
 
 TITLE = "Working environment: ambient light (§4.5)"
 
-# Unstrobed light inside the views as a fraction of the backlight's grey level (the sim's
-# camera.ambient_light): 0.1 adds ~20 grey levels to a ~200 backlight, clearly visible in the
+# Unstrobed light inside the views as a fraction of the backlight's grey level
+# (Condition.AMBIENT_LIGHT): 0.1 adds ~20 grey levels to a ~200 backlight, clearly visible in the
 # image yet short of saturating it, a generous stand-in for a lit room seen through a ~1° view.
 AMBIENT_LIGHT = 0.1
 
@@ -59,7 +62,7 @@ def run(ctx: EvalContext) -> Section:
     per_axis = ctx.n(4, 2)
     points = grid_points_um(ctx.config, per_axis)
     camera = ctx.config.plugins["camera"]
-    if camera.type != "sim" or not hasattr(camera.settings, "ambient_light"):
+    if simulated.missing(ctx.config, ctx.registry, Condition.AMBIENT_LIGHT):
         section.figures["as_configured"] = accuracy(ctx, ctx.config, points, "illumination")
         section.notes.append(
             f"The camera ({camera.type}) is not simulated, so the room light cannot be switched "
@@ -67,11 +70,12 @@ def run(ctx: EvalContext) -> Section:
             "operator switches the room light (e.g. ~307 lux and ~0 lux, as in the paper) and "
             "runs this section once under each.")
         return section
-    base = float(camera.settings.ambient_light)
+    base = float(simulated.value_of(ctx.config, ctx.registry, Condition.AMBIENT_LIGHT))
     conditions = {"dark": 0.0, "ambient": max(AMBIENT_LIGHT, base)}
     results = {}
     for name, level in conditions.items():
-        changes = {"camera": {"ambient_light": level}}
+        changes = simulated.set_conditions(ctx.config, ctx.registry,
+                                           {Condition.AMBIENT_LIGHT: level})
         if ctx.quick:  # a preview: one frame per calibration point
             changes["calibration"] = {"frames_per_point": 1}
         config = ctx.variant(changes)

@@ -12,11 +12,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import Config, parse_config
-from ..procedure import calibrate_rig
-from ..locate import detect_views
-from .accuracy import GridResult, error_stats, grid_um, measure_grid, oracle_floor
-from .context import EvalContext, deep_merge
+from dropwatch.config import Config, parse_config
+from dropwatch.evaluation.accuracy import (GridResult, error_stats, grid_um, measure_grid,
+                                           oracle_floor)
+from dropwatch.evaluation.context import EvalContext, deep_merge
+from dropwatch.monitor.calibration_procedure import calibrate_rig
+from dropwatch.monitor.locate import detect_views
+from dropwatch.types import TruthKey
 
 VIEWS = ("real", "mirror")
 
@@ -94,21 +96,22 @@ def measure_repeatability(ctx: EvalContext, config: Config, n_frames: int) -> di
     try:
         cal = calibrate_rig(rig, config)
         frames = ctx.park_frames(rig, n_frames)
-        if not all(f.truth and "centres_px" in f.truth for f in frames):
+        if not all(f.truth and TruthKey.CENTRES_PX in f.truth for f in frames):
             return None
         uv = np.full((len(frames), 2, 2), np.nan)
         for i, frame in enumerate(frames):
             for r in detect_views(rig.detector, frame.image, rig.views, rig.polarity):
                 if r.ok and r.view in VIEWS:
                     uv[i, VIEWS.index(r.view)] = (r.u_px, r.v_px)
-        exact = np.array([[f.truth["centres_px"][v] for v in VIEWS] for f in frames], float)
+        exact = np.array([[f.truth[TruthKey.CENTRES_PX][v] for v in VIEWS] for f in frames],
+                         float)
         pair = cal.pair()
         X, _ = pair.triangulate(uv[:, 0], uv[:, 1])
         X_exact, _ = pair.triangulate(exact[:, 0], exact[:, 1])
         crlb = None
         if hasattr(rig.camera, "position_crlb"):
             c = config.core
-            droplet = np.mean([f.truth["droplet_um"] for f in frames], axis=0)
+            droplet = np.mean([f.truth[TruthKey.DROPLET_UM] for f in frames], axis=0)
             crlb = rig.camera.position_crlb(droplet, delay_us=c.calibration.delay_us,
                                             pulse_width_us=c.monitor.pulse_width_us)
     finally:

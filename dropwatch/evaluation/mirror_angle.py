@@ -6,8 +6,11 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from .. import geometry
-from .context import EvalContext, Section, Table
+from dropwatch.evaluation import simulated
+from dropwatch.evaluation.context import EvalContext
+from dropwatch.geometry import stereo
+from dropwatch.simulation import Condition
+from dropwatch.storage.report_files import Section, Table
 
 TITLE = "Mirror angle and resolution (Fig. 8)"
 
@@ -31,7 +34,7 @@ def run(ctx: EvalContext) -> Section:
     f["index_at_70"] = float(resolution_index(70.0))
     measured: list[dict] = []
     camera = ctx.config.plugins["camera"]
-    if camera.type != "sim":
+    if simulated.missing(ctx.config, ctx.registry, Condition.MIRROR_ANGLE_DEG):
         section.notes.append(
             f"The camera ({camera.type}) is not simulated: the mirror cannot be turned from "
             "here, so only the resolution index is shown. To measure, set the mirror to each "
@@ -40,7 +43,8 @@ def run(ctx: EvalContext) -> Section:
         angles = [40.0, 45.0, 50.0] if ctx.quick else [30.0, 40.0, 45.0, 50.0, 60.0]
         centre = np.asarray(ctx.config.core.calibration.centre_um, dtype=float)
         for k, angle in enumerate(angles):
-            changes = {"camera": {"mirror_angle_deg": angle}}
+            changes = simulated.set_conditions(ctx.config, ctx.registry,
+                                               {Condition.MIRROR_ANGLE_DEG: angle})
             if ctx.quick:  # a preview: one frame per calibration point
                 changes["calibration"] = {"frames_per_point": 1}
             config = ctx.variant(changes)
@@ -49,7 +53,7 @@ def run(ctx: EvalContext) -> Section:
                 calibration = ctx.calibrate(rig, config)
             finally:
                 rig.close()
-            res = geometry.resolution_um_per_px(calibration.P, calibration.Q, centre)
+            res = stereo.resolution_um_per_px(calibration.P, calibration.Q, centre)
             measured.append({"mirror_angle_deg": angle, "x_um_per_px": float(res[0]),
                              "y_um_per_px": float(res[1]), "z_um_per_px": float(res[2]),
                              "index": float(resolution_index(angle)),
@@ -61,8 +65,9 @@ def run(ctx: EvalContext) -> Section:
             ["mirror °", "X µm/px", "Y µm/px", "Z µm/px", "r(θ)", "calibration residual µm"],
             [[m["mirror_angle_deg"], m["x_um_per_px"], m["y_um_per_px"], m["z_um_per_px"],
               m["index"], m["calibration_residual_um"]] for m in measured]))
+        setting = simulated.setting(ctx.config, ctx.registry, Condition.MIRROR_ANGLE_DEG)
         section.notes.append(
-            "Measured on the simulated rig: each angle is its own camera.mirror_angle_deg "
+            f"Measured on the simulated rig: each angle is its own camera.{setting} "
             "variant, calibrated on the cube; resolution is geometry.resolution_um_per_px "
             "(stage µm that move both views' image points by 1 px RMS) at the cube centre. "
             "The camera looks along Y, so Y is the depth the mirror view resolves: it is the "

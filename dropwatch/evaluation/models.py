@@ -13,10 +13,11 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..calibration import Calibration, CalibrationError, fit_calibration
-from ..procedure import frame_centre_px
-from .accuracy import error_stats, grid_um, measure_grid
-from .context import EvalContext, Section, Table
+from dropwatch.evaluation.accuracy import error_stats, grid_um, measure_grid
+from dropwatch.evaluation.context import EvalContext
+from dropwatch.geometry.calibration import Calibration, CalibrationError, fit_calibration
+from dropwatch.monitor.calibration_procedure import frame_centre_px
+from dropwatch.storage.report_files import Section, Table
 
 TITLE = "Calibration models side by side"
 MODELS = (("dlt", 0), ("refined", 0), ("refined", 1), ("mirror", 0), ("mirror", 1))

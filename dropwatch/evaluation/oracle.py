@@ -1,7 +1,7 @@
 """The oracle floor: the accuracy that the exact image centres of the same droplets give through
 the same calibration procedure — what the calibration data allows any detector.
 
-A simulated camera knows each frame's exact centres (``Frame.truth["centres_px"]``). The oracle
+A simulated camera knows each frame's exact centres (``Frame.truth``'s ``centres_px``). The oracle
 rig is the same rig with a detector that reports those centres instead of looking at the image;
 built fresh from the same seeded config, it sees the same droplets as the detector under test.
 """
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..rig import Rig
-from ..types import DetectStatus, ViewResult
+from dropwatch.monitor.rig import Rig
+from dropwatch.types import DetectStatus, TruthKey, ViewResult
 
 
 class _RememberingCamera:
@@ -37,10 +37,10 @@ class _ExactDetector:
 
     def detect(self, image, views, polarity):
         truth = self.camera.last.truth if self.camera.last is not None else None
-        if not truth or not truth.get("present", True):
+        if not truth or not truth.get(TruthKey.PRESENT, True):
             return [ViewResult(v.name, DetectStatus.NONE, message="no droplet") for v in views]
-        return [ViewResult(v.name, DetectStatus.OK, *map(float, truth["centres_px"][v.name]))
-                for v in views]
+        return [ViewResult(v.name, DetectStatus.OK,
+                           *map(float, truth[TruthKey.CENTRES_PX][v.name])) for v in views]
 
 
 def oracle_rig(rig: Rig) -> Rig:

@@ -3,7 +3,7 @@ cube, from the calibration's P and Q.
 
 The resolution at a point along an axis is the stage displacement along that axis that moves
 the stacked image coordinates of both views by one pixel RMS
-(:func:`dropwatch.geometry.resolution_um_per_px`): smaller is finer. The paper reports about
+(:func:`dropwatch.geometry.stereo.resolution_um_per_px`): smaller is finer. The paper reports about
 2.52 µm/px on the X-Y plane and a finer Z.
 """
 
@@ -12,9 +12,10 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from .. import geometry
-from ..calibration import Calibration, grid_points_um
-from .context import EvalContext, Section, Table
+from dropwatch.evaluation.context import EvalContext
+from dropwatch.geometry import stereo
+from dropwatch.geometry.calibration import Calibration, grid_points_um
+from dropwatch.storage.report_files import Section, Table
 
 TITLE = "Resolution (§4.1, Fig. 9)"
 AXES = "XYZ"
@@ -26,7 +27,7 @@ def resolution_grid(cal: Calibration, centre_um, cube_um: float, n: int
     """The n×n×n grid over the cube (N×3 µm) and the resolution at each point (N×3, µm/px
     along X, Y, Z)."""
     points = grid_points_um(centre_um, cube_um, n)
-    return points, geometry.resolution_um_per_px(cal.P, cal.Q, points)
+    return points, stereo.resolution_um_per_px(cal.P, cal.Q, points)
 
 
 def resolution_stats(res_um_per_px: np.ndarray) -> dict[str, float]:

@@ -1,36 +1,19 @@
-"""The report's sections, in the paper's order. Each module has ``TITLE`` and ``run(ctx)``."""
+"""Running one section of the report: on the context's rig, or from its recorded dataset."""
 
 from __future__ import annotations
 
 import importlib
 
-# key → module of this package; a section is listed here once it exists and is tested.
-SECTIONS: dict[str, str] = {
-    "resolution": "resolution",  # Fig. 9
-    "accuracy": "accuracy",  # Fig. 10
-    "detectors": "detectors",  # beyond the paper: repeatability against the Cramér–Rao bound
-    "timing": "timing",  # Table 1, Fig. 11
-    "velocity": "velocity",  # Fig. 12
-    "closed_loop": "closed_loop",  # beyond the paper: issue 6, landing error open vs closed loop
-    "gauge_rr": "gauge_rr_study",  # Tables 2-4, Fig. 13
-    "mirror": "mirror_angle",  # Fig. 8
-    "illumination": "illumination",  # §4.5, working environment
-    "calibration": "calibration_quality",
-    "models": "models",  # beyond the paper: refinement, lens and mirror-constrained models
-    "targets": "targets",  # beyond the paper: its method and ours against the physical limits
-    "budget": "budget",  # beyond the paper: which error source dominates
-}
+from dropwatch.evaluation.section_index import SECTIONS, section_keys
 
-
-def section_keys() -> list[str]:
-    return list(SECTIONS)
+__all__ = ["SECTIONS", "run_section", "section_keys"]
 
 
 def run_section(key: str, ctx):
     if getattr(ctx, "dataset", None) is not None:
         # Recorded frames, not a rig: each section is measured from the dataset's rows, or
         # reported as unavailable with the reason (see the dataset subpackage).
-        from . import dataset
+        from dropwatch.evaluation import dataset
 
         return dataset.run_section(key, ctx)
     module = importlib.import_module(f".{SECTIONS[key]}", __package__)

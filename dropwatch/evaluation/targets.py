@@ -15,10 +15,12 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..config import Config
-from .accuracy import error_stats, paper_grid
-from .context import EvalContext, Section, Table
-from .methods import DROPWATCH, PAPER, measure_accuracy, measure_repeatability, method_config
+from dropwatch.config import Config
+from dropwatch.evaluation.accuracy import error_stats, paper_grid
+from dropwatch.evaluation.context import EvalContext
+from dropwatch.evaluation.methods import (DROPWATCH, PAPER, measure_accuracy,
+                                          measure_repeatability, method_config)
+from dropwatch.storage.report_files import Section, Table
 
 TITLE = "Targets: the paper's method and dropwatch's on the same frames"
 REPEATABILITY_TARGET = 1.5  # × the Cramér–Rao bound, every axis

@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from ._monitoring import finite_or_none, monitoring
-from .context import EvalContext, Section, Table
+from dropwatch.evaluation.context import EvalContext
+from dropwatch.evaluation.monitoring_run import finite_or_none, monitoring
+from dropwatch.storage.report_files import Section, Table
 
 TITLE = "Droplet velocity against drive voltage (Fig. 12)"
 

@@ -7,8 +7,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from dropwatch import Registration, RigContext, Settings, hookimpl
-from dropwatch.types import Event, EventKind
+from dropwatch.api import Event, EventKind, Registration, RigContext, Settings, hookimpl
 
 LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING,
           "error": logging.ERROR}

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from dropwatch.types import ViewRect
+from dropwatch.api import ViewRect
 
 MAD_TO_SIGMA = 1.4826  # sigma of a normal distribution per median absolute deviation
 

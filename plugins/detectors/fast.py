@@ -71,8 +71,8 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from dropwatch import Registration, RigContext, Settings, hookimpl
-from dropwatch.types import DetectStatus, Polarity, ViewRect, ViewResult
+from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, Settings, ViewRect,
+                           ViewResult, hookimpl)
 
 from . import fast_window
 

@@ -6,7 +6,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from dropwatch.types import DetectStatus, Polarity, ViewRect, ViewResult
+from dropwatch.api import DetectStatus, Polarity, ViewRect, ViewResult
 
 
 def detect_each_view(detect_view: Callable[[np.ndarray, ViewRect, Polarity], ViewResult],

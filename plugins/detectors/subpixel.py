@@ -32,8 +32,7 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from dropwatch import Registration, hookimpl
-from dropwatch.types import DetectStatus, Polarity, ViewRect
+from dropwatch.api import DetectStatus, Polarity, Registration, ViewRect, hookimpl
 
 from . import blobs, disk_fit
 from .paper import PaperDetector, PaperDetectorSettings

@@ -16,10 +16,8 @@ import logging
 import time
 from typing import Callable
 
-from dropwatch import RigContext, units
-from dropwatch.corrections import Governor, correction_numbers
-from dropwatch.delivery import RecentEvents
-from dropwatch.types import Event, EventKind
+from dropwatch.api import (Event, EventKind, Governor, RecentEvents, RigContext,
+                           correction_numbers, units)
 
 from .axes import AxisMap
 from .link import acquire, release

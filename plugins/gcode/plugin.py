@@ -3,7 +3,7 @@ serial port (pyserial), with line numbers, checksums and resends."""
 
 from __future__ import annotations
 
-from dropwatch import Registration, hookimpl
+from dropwatch.api import Registration, hookimpl
 
 from .alarm import GcodeAlarm
 from .settings import GcodeAlarmSettings, GcodeStageSettings

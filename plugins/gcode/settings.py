@@ -7,8 +7,7 @@ from typing import Literal
 
 from pydantic import Field, ValidationInfo, field_validator
 
-from dropwatch import Settings
-from dropwatch.types import EventKind
+from dropwatch.api import EventKind, Settings
 
 from .axes import IDENTITY, check_axes_map
 from .templates import DRIVE_FIELDS, EVENT_FIELDS, OFFSET_FIELDS, PRESETS, check

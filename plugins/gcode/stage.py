@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from dropwatch import RigContext, units
+from dropwatch.api import RigContext, units
 
 from .axes import AxisMap
 from .link import Response, acquire, release

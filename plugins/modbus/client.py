@@ -17,8 +17,7 @@ from pydantic import Field, model_validator
 from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ModbusException
 
-from dropwatch import RigContext, Settings
-from dropwatch.types import Event, EventKind
+from dropwatch.api import Event, EventKind, RigContext, Settings
 
 from .regmap import ALARM_BITS
 from .words import U16, WordOrder, f32, u32, width

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dropwatch import Registration, hookimpl
+from dropwatch.api import Registration, hookimpl
 
 from .client import ModbusClientAlarm, ModbusClientSettings
 from .server import ModbusServerAlarm, ModbusServerSettings

@@ -16,8 +16,7 @@ import threading
 import time
 from typing import Callable, Iterable
 
-from dropwatch.delivery import RecentEvents
-from dropwatch.types import CycleRecord, DropletStatus, Event, EventKind
+from dropwatch.api import CycleRecord, DropletStatus, Event, EventKind, RecentEvents
 
 from .words import U16, U32, WordOrder, f32, u32
 

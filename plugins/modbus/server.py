@@ -18,8 +18,7 @@ from pymodbus.constants import ExcCodes
 from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
-from dropwatch import RigContext, Settings
-from dropwatch.types import CycleRecord, Event, EventKind
+from dropwatch.api import CycleRecord, Event, EventKind, RigContext, Settings
 
 from . import regmap
 from .words import U16, WordOrder

@@ -1,6 +1,6 @@
 """The ``integral`` correction policy: the default, conservative closed loop.
 
-Two integral controllers (:class:`dropwatch.control.IntegralController`): one moves the print
+Two integral controllers (:class:`dropwatch.api.IntegralController`): one moves the print
 head's XY offset against the subgroup's mean landing error, one changes the drive voltage
 against the mean speed error through the printhead's sensitivity (m/s per V). Each has its
 deadband, hysteresis, step limit (per subgroup) and clamp. While the speed is being corrected the
@@ -15,9 +15,8 @@ import math
 import numpy as np
 from pydantic import Field, ValidationInfo, field_validator
 
-from dropwatch import Registration, RigContext, Settings, hookimpl
-from dropwatch.control import IntegralController
-from dropwatch.types import CorrectionProposal, ProcessState
+from dropwatch.api import (CorrectionProposal, IntegralController, ProcessState, Registration,
+                           RigContext, Settings, hookimpl)
 
 
 class IntegralSettings(Settings):

@@ -8,10 +8,8 @@ import time
 
 import numpy as np
 
-from dropwatch import RigContext, units
-from dropwatch.corrections import correction_numbers
-from dropwatch.delivery import RecentEvents
-from dropwatch.types import EventKind, Frame
+from dropwatch.api import (EventKind, Frame, RecentEvents, RigContext, TruthKey,
+                           correction_numbers, units)
 
 from . import crlb
 from .flight import DropletSample, FlightModel, position_at, sample_droplet
@@ -280,19 +278,19 @@ class SimCamera:
             diameters[view] = float(diameter)
             sigmas[view] = float(sigma)
             tips[view] = (float(tip_uv[0]), float(tip_uv[1]))
-        truth = {
-            "droplet_um": _t3(droplet.position_um),
-            "stage_um": _t3(nozzle),
-            "present": bool(droplet.present),
-            "centres_px": centres,
-            "diameter_px": diameters,
+        truth = {  # Frame.truth: the core's keys (TruthKey), then this simulator's own
+            TruthKey.DROPLET_UM: _t3(droplet.position_um),
+            TruthKey.STAGE_UM: _t3(nozzle),
+            TruthKey.PRESENT: bool(droplet.present),
+            TruthKey.CENTRES_PX: centres,
+            TruthKey.DIAMETER_PX: diameters,
+            TruthKey.SATELLITES: len(droplet.satellites_um),
+            TruthKey.DROPLET_NUMBER: int(droplet.number),
             "blur_sigma_px": sigmas,
-            "satellites": len(droplet.satellites_um),
             "satellites_um": [_t3(p) for p in droplet.satellites_um],
             "nozzle_tip_px": tips,
             "velocity_m_s": _t3(droplet.velocity_m_s),
             "delay_us": float(droplet.delay_us),
-            "droplet_number": int(droplet.number),
         }
         return contents, truth
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dropwatch import units
+from dropwatch.api import units
 
 
 @dataclass(frozen=True)

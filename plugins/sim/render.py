@@ -16,7 +16,7 @@ from typing import Mapping, Sequence
 import cv2
 import numpy as np
 
-from dropwatch.types import Polarity, ViewRect
+from dropwatch.api import Polarity, ViewRect
 
 # Below this many electrons shot noise is drawn exactly from a Poisson law; above it, from the
 # normal law N(λ, λ), whose skew 1/√λ is then under 10 %: a third of the cost on a bright frame.

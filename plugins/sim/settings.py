@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import Field, ValidationInfo, field_validator
 
-from dropwatch import Settings
+from dropwatch.api import Settings
 
 from .optics import corner_radius_px
 

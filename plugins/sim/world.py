@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dropwatch import RigContext
+from dropwatch.api import RigContext
 
 from .flight import FlightModel
 from .optics import CatadioptricRig

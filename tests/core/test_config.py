@@ -6,13 +6,14 @@ import pytest
 
 from dropwatch import Registration, hookimpl
 from dropwatch.config import ConfigError, load_config, parse_config
-from dropwatch.host import build_registry, make_plugin_manager
+from dropwatch.plugin_host import build_registry, make_plugin_manager
+
 from helpers import ToyPlugin, ToySettings, toy_config
 
 
 @pytest.fixture
 def registry():
-    return build_registry(make_plugin_manager([ToyPlugin()], entry_points=False))
+    return build_registry(make_plugin_manager([ToyPlugin()], installed=False))
 
 
 def error_of(data, registry) -> str:
@@ -127,7 +128,7 @@ class ToyPolicy:
 @pytest.fixture
 def policy_registry():
     return build_registry(make_plugin_manager([ToyPlugin(), ToyPolicyPlugin()],
-                                              entry_points=False))
+                                              installed=False))
 
 
 def test_process_and_correction_sections_are_optional(policy_registry):

@@ -8,14 +8,14 @@ import pytest
 import yaml
 
 from dropwatch import Registration, Settings, hookimpl
-from dropwatch.calibration import load_calibration
-from dropwatch.cli import main
+from dropwatch.cli.main import main
 from dropwatch.config import parse_config
-from dropwatch.delivery import DeliveryPolicy, Dispatcher
-from dropwatch.host import build_registry, make_plugin_manager
-from dropwatch.loop import Monitor
-from dropwatch.recorder import Recorder
-from dropwatch.rig import build_rig
+from dropwatch.geometry.calibration import load_calibration
+from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
+from dropwatch.monitor.loop import Monitor
+from dropwatch.monitor.rig import build_rig
+from dropwatch.plugin_host import build_registry, make_plugin_manager
+from dropwatch.storage.recorder import Recorder
 from dropwatch.types import EventKind
 
 

@@ -1,11 +1,11 @@
 """Every shipped config (rig variants and deploy examples) is valid for the installed plugins."""
 
+import pathlib
+
 import pytest
 
 from dropwatch.config import load_config
-from dropwatch.host import build_registry, make_plugin_manager
-
-import pathlib
+from dropwatch.plugin_host import build_registry, make_plugin_manager
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 CONFIGS = sorted((ROOT / "configs").glob("*.yaml")) + sorted((ROOT / "deploy").rglob("*.yaml"))

@@ -2,7 +2,7 @@
 
 import json
 
-from dropwatch.cli import main
+from dropwatch.cli.main import main
 from dropwatch.evaluation.sections import section_keys
 
 

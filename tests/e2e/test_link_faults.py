@@ -7,7 +7,8 @@ import sqlite3
 from pyModbusTCP.server import DataBank, DataHandler, ModbusServer
 
 from dropwatch.config import load_yaml
-from dropwatch.delivery import DeliveryPolicy
+from dropwatch.monitor.alarm_delivery import DeliveryPolicy
+
 from emulators.marlin import Marlin
 from emulators.pty_peer import PtyPeer
 from helpers import monitor_rig

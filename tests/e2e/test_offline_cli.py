@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 import yaml
 
+from dropwatch.cli.main import main
+from dropwatch.geometry.calibration import load_calibration
+
 from cli_helpers import read_csv, run
-from dropwatch.calibration import load_calibration
-from dropwatch.cli import main
 
 EXIT_INPUT = 2
 

@@ -10,9 +10,10 @@ import os
 
 import pytest
 
+from dropwatch.cli.main import main
+from dropwatch.offline import measure_dataset_pooled
+
 from cli_helpers import read_csv, run
-from dropwatch import offline_parallel
-from dropwatch.cli import main
 
 EXIT_RUNTIME, EXIT_INPUT = 1, 2
 CHUNK_ROWS = 4  # the 33-row dataset below is then 9 chunks, enough for 2 workers
@@ -42,8 +43,8 @@ def recorded(tmp_path_factory):
 @pytest.fixture
 def small_chunks(recorded, monkeypatch):
     """Chunks small enough that the test dataset goes to the pool."""
-    monkeypatch.setattr(offline_parallel, "CHUNK_ROWS", CHUNK_ROWS)
-    assert offline_parallel.use_pool(recorded["rows"], 2)
+    monkeypatch.setattr(measure_dataset_pooled, "CHUNK_ROWS", CHUNK_ROWS)
+    assert measure_dataset_pooled.use_pool(recorded["rows"], 2)
 
 
 def _both(capsys, tmp_path, caplog, *argv):
@@ -52,7 +53,7 @@ def _both(capsys, tmp_path, caplog, *argv):
     for jobs in (1, 2):
         caplog.clear()
         path = tmp_path / f"jobs{jobs}.csv"
-        with caplog.at_level(logging.INFO, logger="dropwatch.offline_parallel"):
+        with caplog.at_level(logging.INFO, logger="dropwatch.offline.measure_dataset_pooled"):
             code, _, err = run(capsys, *argv, "--out", path, "--jobs", jobs)
         assert code == 0, err
         out[jobs] = path.read_bytes()
@@ -81,8 +82,8 @@ def test_detect_on_two_workers_writes_the_same_csv(recorded, small_chunks, capsy
 
 
 def test_a_small_dataset_stays_in_process(recorded, capsys, tmp_path, caplog):
-    assert not offline_parallel.use_pool(recorded["rows"], 2)  # default chunks: too few rows
-    with caplog.at_level(logging.INFO, logger="dropwatch.offline_parallel"):
+    assert not measure_dataset_pooled.use_pool(recorded["rows"], 2)  # default chunks: too few rows
+    with caplog.at_level(logging.INFO, logger="dropwatch.offline.measure_dataset_pooled"):
         code, _, _ = run(capsys, "detect", "--dataset", recorded["ds"], "--out",
                          tmp_path / "d.csv", "--jobs", 2)
     assert code == 0 and "worker processes" not in caplog.text
@@ -91,15 +92,15 @@ def test_a_small_dataset_stays_in_process(recorded, capsys, tmp_path, caplog):
 def crash_at_line(start: int, stop: int):
     """A measure chunk that kills its worker process when it holds CRASH_LINE (run in the
     worker: imported there by name)."""
-    rows = offline_parallel._worker["dataset"].rows[start:stop]
+    rows = measure_dataset_pooled._worker["dataset"].rows[start:stop]
     if any(r.line == CRASH_LINE for r in rows):
         os._exit(3)
-    return offline_parallel._measure_chunk(start, stop)
+    return measure_dataset_pooled._measure_chunk(start, stop)
 
 
 def test_a_dead_worker_is_one_line_naming_the_rows_lost(recorded, small_chunks, capsys,
                                                         tmp_path, monkeypatch):
-    monkeypatch.setitem(offline_parallel.CHUNK_FUNCTIONS, "measured", crash_at_line)
+    monkeypatch.setitem(measure_dataset_pooled.CHUNK_FUNCTIONS, "measured", crash_at_line)
     out = tmp_path / "m.csv"
     code, _, err = run(capsys, "measure", "--dataset", recorded["ds"], "--calibration",
                        recorded["cal"], "--out", out, "--jobs", 2)

@@ -1,6 +1,7 @@
-"""The README is the user's contract: its quick start, CI's command, its config reference."""
+"""The README is the user's contract: its quick start (which CI runs), its config reference."""
 
 import re
+import subprocess
 
 from dropwatch import config as cfg
 
@@ -11,12 +12,17 @@ def quick_start(readme: str) -> list[str]:
             if line.strip() and not line.lstrip().startswith("#")]
 
 
-def test_quick_start_is_two_commands_and_ci_runs_the_second(repo_root):
+def test_quick_start_is_two_commands_and_ci_runs_both_in_order(repo_root):
     commands = quick_start((repo_root / "README.md").read_text())
     assert len(commands) == 2
     assert "dropwatch run" in commands[0] and "pytest" in commands[1]
-    ci = (repo_root / ".ci" / "run").read_text()
-    assert "sed -n 2p" in ci  # .ci/run extracts and runs the second quick-start command
+    # .ci/run extracts the quick start itself; --dry-run prints what it would run
+    ci = subprocess.run(["bash", str(repo_root / ".ci" / "run"), "--dry-run"], capture_output=True,
+                        text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert ci.returncode == 0, ci.stderr
+    assert ci.stdout.splitlines() == [f"+ {c}" for c in commands] + [
+        "+ (outside the checkout) dropwatch --version",
+        "+ (outside the checkout) dropwatch run --cycles 5"]
 
 
 def test_every_core_option_is_documented_in_the_readme(repo_root):

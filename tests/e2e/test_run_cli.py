@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from dropwatch.cli import main
-from dropwatch.host import build_registry, make_plugin_manager
+from dropwatch.cli.main import main
+from dropwatch.plugin_host import build_registry, make_plugin_manager
 
 
 def run_cli(*args, cwd):

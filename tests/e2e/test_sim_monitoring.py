@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import yaml
 
-from dropwatch.calibration import grid_points_um
-from dropwatch.cli import main
+from dropwatch.cli.main import main
 from dropwatch.config import load_config, load_yaml
-from dropwatch.host import build_registry, make_plugin_manager
-from dropwatch.procedure import calibrate_rig, measure_at_points
-from dropwatch.rig import build_rig
+from dropwatch.geometry.calibration import grid_points_um
+from dropwatch.monitor.calibration_procedure import calibrate_rig, measure_at_points
+from dropwatch.monitor.rig import build_rig
+from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.types import DropletStatus
 
 PAPER_MEAN_3D_ERROR_UM = 2.7

@@ -1,6 +1,6 @@
 import pytest
 
-from dropwatch.host import build_registry, make_plugin_manager
+from dropwatch.plugin_host import build_registry, make_plugin_manager
 
 
 @pytest.fixture(scope="session")

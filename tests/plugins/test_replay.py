@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from dropwatch import RigContext
-from dropwatch.dataset import Row, write_dataset, write_image
-from dropwatch.host import build_registry, make_plugin_manager
+from dropwatch.plugin_host import build_registry, make_plugin_manager
+from dropwatch.storage.datasets import Row, write_dataset, write_image
 from dropwatch.types import Polarity, ViewRect
 
 VIEWS = (ViewRect("real", 0, 0, 8, 6), ViewRect("mirror", 8, 0, 8, 6))

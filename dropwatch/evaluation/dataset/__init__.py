@@ -15,9 +15,10 @@ How the parts fit:
 :func:`dropwatch.evaluation.sections.run_section` comes here when the context has a dataset.
 """
 
-from .plan import RowPlan, plan_rows, read_truth, rows_summary, steady_rows
-from .sections import UNAVAILABLE, run_section
-from .source import DatasetSource
+from dropwatch.evaluation.dataset.plan import (RowPlan, plan_rows, read_truth, rows_summary,
+                                               steady_rows)
+from dropwatch.evaluation.dataset.sections import UNAVAILABLE, run_section
+from dropwatch.evaluation.dataset.source import DatasetSource
 
 __all__ = ["DatasetSource", "RowPlan", "UNAVAILABLE", "plan_rows", "read_truth", "rows_summary",
            "run_section", "steady_rows"]

@@ -23,10 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-from ... import offline
-from ...dataset import MANIFEST, STEREO_VIEWS, Dataset, DatasetError, Row
-from ...simulate import TRUTH
-from ..detectors import MIN_FRAMES
+from dropwatch.evaluation.detectors import MIN_FRAMES
+from dropwatch.offline import measure_dataset
+from dropwatch.offline.record_dataset import TRUTH
+from dropwatch.storage.datasets import MANIFEST, STEREO_VIEWS, Dataset, DatasetError, Row
+from dropwatch.types import TruthKey
 
 KIND_CUBE, KIND_GRID, KIND_MONITOR = "cube", "grid", "monitor"
 # Fewer frames at one position and delay give the detectors section no usable scatter.
@@ -115,7 +116,7 @@ def steady_rows(rows: Sequence[Row], prefer_delay_us: float) -> list[Row]:
     delay, the group at ``prefer_delay_us`` (the calibration's) if it has enough frames."""
     groups = _groups(rows)
     preferred = [g for (stage, delay), g in groups.items()
-                 if delay is not None and offline.same_delay(delay, prefer_delay_us)
+                 if delay is not None and measure_dataset.same_delay(delay, prefer_delay_us)
                  and len(g) >= MIN_REPEATS]
     if preferred:
         return max(preferred, key=len)
@@ -167,9 +168,9 @@ def read_truth(folder: Path) -> dict[str, dict] | None:
         truth: dict = {}
         stage = [num[f"nozzle_{a}_um"] for a in "xyz"]
         if all(math.isfinite(v) for v in stage):
-            truth["stage_um"] = tuple(stage)
+            truth[TruthKey.STAGE_UM] = tuple(stage)
         centres = {v: (num[f"u_{v}_px"], num[f"v_{v}_px"]) for v in STEREO_VIEWS}
         if all(math.isfinite(c) for uv in centres.values() for c in uv):
-            truth["centres_px"] = centres
+            truth[TruthKey.CENTRES_PX] = centres
         out[(cells.get("image") or "").strip()] = truth
     return out

@@ -9,15 +9,17 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ... import offline
-from ...dataset import Row
-from ...simulate import TRUTH
-from ...types import DropletStatus, Frame
-from .. import accuracy, calibration_quality, detectors, resolution, timing
-from ..context import EvalContext, Section
-from ..sections import SECTIONS
-from .plan import MIN_REPEATS, steady_rows
-from .source import FrameResult, locate_rows, read_rows, unreadable_note
+from dropwatch.evaluation import accuracy, calibration_quality, detectors, resolution, timing
+from dropwatch.evaluation.context import EvalContext
+from dropwatch.evaluation.dataset.plan import MIN_REPEATS, steady_rows
+from dropwatch.evaluation.dataset.source import (FrameResult, locate_rows, read_rows,
+                                                 unreadable_note)
+from dropwatch.evaluation.section_index import SECTIONS
+from dropwatch.offline import measure_dataset
+from dropwatch.offline.record_dataset import TRUTH
+from dropwatch.storage.datasets import Row
+from dropwatch.storage.report_files import Section
+from dropwatch.types import DropletStatus, Frame, TruthKey
 
 # The sections a recording cannot give, and why.
 UNAVAILABLE = {
@@ -91,8 +93,8 @@ def grid_result(results: Sequence[FrameResult], truth_of: Callable) -> accuracy.
     measured = np.array([r.droplet.position_um for r in ok]).reshape(-1, 3)
     stage = np.array([r.row.stage_um for r in ok], dtype=float).reshape(-1, 3)
     true_stage = None
-    if ok and all("stage_um" in truth_of(r.row) for r in ok):
-        true_stage = np.array([truth_of(r.row)["stage_um"] for r in ok], dtype=float)
+    if ok and all(TruthKey.STAGE_UM in truth_of(r.row) for r in ok):
+        true_stage = np.array([truth_of(r.row)[TruthKey.STAGE_UM] for r in ok], dtype=float)
     return accuracy.GridResult(points, measured, stage, true_stage, len(results))
 
 
@@ -101,7 +103,7 @@ def run_accuracy(ctx: EvalContext) -> Section:
     if src.plan.no_accuracy:
         return unavailable("accuracy", src.plan.no_accuracy)
     cal = ctx.calibration()
-    rows = [r for r in src.plan.grid if offline.same_delay(r.delay_us, cal.delay_us)]
+    rows = [r for r in src.plan.grid if measure_dataset.same_delay(r.delay_us, cal.delay_us)]
     if not rows:
         return unavailable("accuracy", f"none of {src.plan.how['accuracy']} is at the "
                                        f"calibration's delay ({cal.delay_us:g} µs), where the "
@@ -170,7 +172,7 @@ def run_detectors(ctx: EvalContext) -> Section:
     cal = ctx.calibration()
     rows = steady_rows(src.plan.repeated, cal.delay_us)
     measured, bad = _detector_pass(ctx, rows)
-    truth = [src.truth_of(r).get("centres_px") for r in rows]
+    truth = [src.truth_of(r).get(TruthKey.CENTRES_PX) for r in rows]
     true_uv = (np.array([[t[v] for v in detectors.VIEWS] for t in truth], dtype=float)
                if all(truth) else None)
     section = detectors.build_section(measured, cal, true_uv_px=true_uv,

@@ -10,15 +10,15 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
-from ... import offline
-from ...calibration import Calibration
-from ...config import PluginChoice
-from ...dataset import MANIFEST, Dataset, DatasetError, Row
-from ...locate import detect_views, locate
-from ...rig import Rig
-from ...types import Droplet, Frame
-from ..context import EvalContext
-from .plan import KIND_CUBE, RowPlan, kind
+from dropwatch.config import PluginChoice
+from dropwatch.evaluation.context import EvalContext
+from dropwatch.evaluation.dataset.plan import KIND_CUBE, RowPlan, kind
+from dropwatch.geometry.calibration import Calibration
+from dropwatch.monitor.locate import detect_views, locate
+from dropwatch.monitor.rig import Rig
+from dropwatch.offline import measure_dataset
+from dropwatch.storage.datasets import MANIFEST, Dataset, DatasetError, Row
+from dropwatch.types import Droplet, Frame
 
 
 class _NotingCamera:
@@ -68,7 +68,7 @@ class DatasetSource:
     def rig(self, ctx: EvalContext, rows: Sequence[Row] | None = None, step: str = "") -> Rig:
         """A replay rig over ``rows`` (default: every row); frames it cannot give are noted
         under ``step``."""
-        rig = offline.open_replay_rig(self.dataset, ctx.config, ctx.registry, self.detector,
+        rig = measure_dataset.open_replay_rig(self.dataset, ctx.config, ctx.registry, self.detector,
                                       rows=rows)
         noted = self.unreadable.setdefault(step or "frames", [])
         return dataclasses.replace(rig, camera=_NotingCamera(rig.camera, noted))
@@ -80,7 +80,7 @@ class DatasetSource:
         rows = self.plan.calibration
         rig = self.rig(ctx, rows, "calibration")
         try:
-            return offline.calibrate_dataset(
+            return measure_dataset.calibrate_dataset(
                 rig, dataclasses.replace(self.dataset, rows=rows), ctx.config, self.detector,
                 progress=lambda done, total: ctx.progress("calibration", done, total))
         finally:
@@ -118,7 +118,7 @@ def read_rows(ctx: EvalContext, rows: Sequence[Row], step: str,
     try:
         for i, row in enumerate(rows):
             t0 = time.perf_counter()
-            frame, why = offline.grab_row(rig, row, timeout_s)
+            frame, why = measure_dataset.grab_row(rig, row, timeout_s)
             each(rig, row, frame, why, time.perf_counter() - t0)
             ctx.progress(step, i + 1, len(rows))
     finally:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from dropwatch import RigContext
-from dropwatch.tracking import window_views
+from dropwatch.monitor.tracking import window_views
 from dropwatch.types import DetectStatus, Polarity, ViewRect
 from dropwatch_plugins.detectors.fast import FastDetector, FastDetectorSettings
 

@@ -2,9 +2,9 @@
 
 import pytest
 
-from dropwatch.corrections import Governor
-from dropwatch_plugins.gcode.protocol import (ReplyKind, checksum, classify, frame,
-                                              parse_position, reconcile)
+from dropwatch.process.correction_limits import Governor
+from dropwatch_plugins.gcode.protocol import (ReplyKind, checksum, classify, frame, parse_position,
+                                              reconcile)
 from dropwatch_plugins.gcode.templates import PRESETS, render
 
 

@@ -5,8 +5,8 @@ import time
 
 import pytest
 
-from dropwatch.types import (CycleRecord, Droplet, DropletStatus, Event, EventKind,
-                             ProcessSample, Velocity)
+from dropwatch.types import (CycleRecord, Droplet, DropletStatus, Event, EventKind, ProcessSample,
+                             Velocity)
 
 
 @pytest.fixture

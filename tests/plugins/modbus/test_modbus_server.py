@@ -13,7 +13,7 @@ import pytest
 from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ModbusException
 
-from dropwatch.host import build_registry, make_plugin_manager
+from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.types import EventKind
 from dropwatch_plugins.modbus import regmap
 from dropwatch_plugins.modbus.server import ModbusServerAlarm, ModbusServerSettings

@@ -12,10 +12,11 @@ from pydantic import ValidationError
 
 from dropwatch import RigContext
 from dropwatch.config import ConfigError, parse_config
-from dropwatch.host import build_registry, make_plugin_manager
+from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.types import Event, EventKind, Polarity
 from dropwatch_plugins.moonraker import MoonrakerAlarm
 from dropwatch_plugins.moonraker_http import KlippyUnavailable, MoonrakerError
+
 from emulators.moonraker import Klipper, MoonrakerPeer
 
 CONTEXT = RigContext(polarity=Polarity.DARK, views=(), config_dir=Path("."))
@@ -248,7 +249,7 @@ def test_api_key_header(registry, monkeypatch):
 
 def test_through_the_core_outbox_a_printer_that_was_down_gets_each_event_once(registry, peer,
                                                                               tmp_path):
-    from dropwatch.delivery import DeliveryPolicy, Dispatcher
+    from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
 
     alarm = build(registry, "alarm", url=peer.url, min_interval_s=0)
     peer.stop()

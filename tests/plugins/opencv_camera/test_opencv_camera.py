@@ -14,8 +14,8 @@ import pytest
 from pydantic import ValidationError
 
 from dropwatch import RigContext
-from dropwatch.dataset import FrameError
-from dropwatch.host import build_registry, make_plugin_manager
+from dropwatch.plugin_host import build_registry, make_plugin_manager
+from dropwatch.storage.datasets import FrameError
 from dropwatch.types import Polarity, ViewRect
 from dropwatch_plugins.opencv_camera import EndOfStream, OpenCVCamera
 

@@ -4,14 +4,13 @@ needed step, its settings, and that it is installed as policy type `integral`.""
 
 from __future__ import annotations
 
-import importlib.metadata
 import math
 
 import pytest
 
 from dropwatch.config import ConfigError, parse_config
-from dropwatch.host import ENTRY_POINT_GROUP, make_plugin_manager
-from dropwatch.rig import build_rig
+from dropwatch.monitor.rig import build_rig
+from dropwatch.plugin_host import DEFAULT_PLUGINS, make_plugin_manager
 from dropwatch.types import ProcessState
 from dropwatch_plugins.policies.integral import IntegralPolicy, IntegralSettings
 
@@ -219,15 +218,14 @@ def test_a_built_rig_has_the_configured_policy(registry):
         rig.close()
 
 
-def test_registered_under_the_entry_point_group_as_policy_integral(registry):
+def test_registered_as_the_default_plugin_integral_policy_as_policy_integral(registry):
     reg = registry.get("policy", "integral")
     assert reg is not None
     assert reg.factory is IntegralPolicy and reg.settings is IntegralSettings
     assert "integral" in registry.names("policy")
-    names = {ep.name: ep.value for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
-    assert names.get("integral_policy") == "dropwatch_plugins.policies.integral"
+    assert DEFAULT_PLUGINS.get("integral_policy") == "dropwatch_plugins.policies.integral"
     assert make_plugin_manager().get_plugin("integral_policy") is not None
     # a blocked plugin is gone: the policy comes from that entry point and no other
-    from dropwatch.host import build_registry
+    from dropwatch.plugin_host import build_registry
     blocked = build_registry(make_plugin_manager(block=["integral_policy"]))
     assert blocked.get("policy", "integral") is None

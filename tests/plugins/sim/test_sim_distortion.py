@@ -9,13 +9,14 @@ import math
 import numpy as np
 import pytest
 
-from cli_helpers import config_error
-from dropwatch import refine
 from dropwatch.config import parse_config
+from dropwatch.geometry import refinement
 from dropwatch.types import Polarity
 from dropwatch_plugins.sim import crlb
 from dropwatch_plugins.sim.optics import (VIEWS, RadialDistortion, k1_for_corner_shift,
                                           radial_distort_px, radial_distortion_jacobian)
+
+from cli_helpers import config_error
 
 EXACT_STAGE = {"backlash_um": (0.0, 0.0, 0.0), "position_error_um": 0.0}
 CENTRE_PX = (319.5, 239.5)  # frame centre of the default 640×480 sensor (pixel centres at ints)
@@ -66,8 +67,8 @@ def test_the_sim_lens_is_the_core_model_so_a_calibration_can_remove_it():
     k1 = k1_for_corner_shift(1.0, math.hypot(319.5, 239.5))
     uv = np.random.default_rng(1).uniform([0, 0], [640, 480], (200, 2))
     observed = radial_distort_px(uv, (k1, 0.0), CENTRE_PX)
-    np.testing.assert_allclose(observed, refine.distort_px(uv, [k1], CENTRE_PX), atol=1e-9)
-    np.testing.assert_allclose(refine.undistort_px(observed, [k1], CENTRE_PX), uv, atol=1e-9)
+    np.testing.assert_allclose(observed, refinement.distort_px(uv, [k1], CENTRE_PX), atol=1e-9)
+    np.testing.assert_allclose(refinement.undistort_px(observed, [k1], CENTRE_PX), uv, atol=1e-9)
 
 
 def test_jacobian_matches_finite_differences():

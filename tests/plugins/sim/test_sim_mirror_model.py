@@ -3,13 +3,15 @@
 import numpy as np
 import pytest
 
-from dropwatch import mirror_model
+from dropwatch.geometry import mirror_model
 
 
 def angle_rad(a, b):
-    a = np.asarray(a, float) / np.linalg.norm(a)
-    b = np.asarray(b, float) / np.linalg.norm(b)
-    return float(np.arccos(np.clip(abs(a @ b), -1, 1)))
+    """The angle between two lines (either sign of direction), from atan2 of the cross and dot
+    products: well conditioned near 0, where arccos of a dot near 1 loses half the digits."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    return float(np.arctan2(np.linalg.norm(np.cross(a, b)), abs(a @ b)))
 
 
 def test_the_simulator_mirror_view_is_p_times_the_reflection():

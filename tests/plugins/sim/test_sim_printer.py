@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 
 from dropwatch.config import ProcessSection
-from dropwatch.delivery import DeliveryPolicy, Dispatcher
-from dropwatch.process import NozzleProcess
-from dropwatch.types import (CorrectionProposal, Droplet, DropletStatus, Event, EventKind,
-                             Velocity)
+from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
+from dropwatch.process.nozzle_process import NozzleProcess
+from dropwatch.types import CorrectionProposal, Droplet, DropletStatus, Event, EventKind, Velocity
 
 EXACT_STAGE = {"backlash_um": (0.0, 0.0, 0.0), "position_error_um": 0.0}
 DELAY_US, PULSE_US = 550.0, 1.0

@@ -1,0 +1,59 @@
+"""The plugin API: everything a dropwatch plugin may import from the core, and nothing else.
+
+A plugin (first-party under ``dropwatch_plugins`` or a third party's) imports the core only as
+``from dropwatch.api import …``; the names below are the supported surface and keep their meaning
+across releases. The rest of the core may be reorganised at any time. A test walks every
+first-party plugin and fails when one imports anything else of the core.
+
+- **Hooks and registrations**: :data:`hookimpl` marks a hook implementation (the hooks are in
+  :mod:`dropwatch.hookspecs`); each hook yields :class:`Registration` objects whose ``settings``
+  is a :class:`Settings` model and whose factory gets the settings and a :class:`RigContext`.
+- **Roles**: the protocols a factory's object must satisfy (:class:`Stage`, :class:`Strobe`,
+  :class:`Camera`, :class:`Detector`, :class:`Alarm`, :class:`Policy`).
+- **Data types** that cross a hook: frames, view rectangles and results, droplets, events, the
+  process state a policy reads and the proposal it returns, the record of a cycle.
+- **Units**: :mod:`units`, every conversion in one place.
+- **Helpers a target needs**: :class:`RecentEvents` (event ids already acted on, since delivery
+  is at least once), :class:`Governor` and :func:`correction_numbers` (the clamps and rate
+  limits every correction target obeys, and a correction event's steps), and
+  :class:`IntegralController` (the controller policies are built from).
+- **Simulation**: a simulated type declares on its registration a :class:`Simulation`, what
+  the evaluation may ask of it in the core's names (:class:`ErrorSource` to switch off,
+  :class:`Condition` to set); the truth its frames carry is keyed by :class:`TruthKey`.
+- **Recorded datasets** for cameras and stages that replay them: :func:`load_dataset`,
+  :class:`Dataset`, :class:`Row`, :data:`MANIFEST`, :func:`read_image`, and :class:`FrameError`
+  for a frame that cannot be read.
+"""
+
+from __future__ import annotations
+
+from dropwatch import units
+from dropwatch.hookspecs import Registration, RigContext, Settings, hookimpl
+from dropwatch.monitor.alarm_delivery import RecentEvents
+from dropwatch.process.controllers import IntegralController, Proposal
+from dropwatch.process.correction_limits import Governor, Step, correction_numbers
+from dropwatch.roles import Alarm, Camera, Detector, Policy, Stage, Strobe
+from dropwatch.simulation import Condition, ErrorSource, Simulation
+from dropwatch.storage.datasets import MANIFEST, Dataset, FrameError, Row, load_dataset, read_image
+from dropwatch.types import (CorrectionProposal, CycleRecord, DetectStatus, Droplet, DropletStatus,
+                             Event, EventKind, Frame, Polarity, ProcessSample, ProcessState,
+                             TruthKey, Velocity, ViewRect, ViewResult)
+
+__all__ = [
+    # hooks and registrations
+    "hookimpl", "Registration", "RigContext", "Settings",
+    # roles
+    "Alarm", "Camera", "Detector", "Policy", "Stage", "Strobe",
+    # data types
+    "CorrectionProposal", "CycleRecord", "DetectStatus", "Droplet", "DropletStatus", "Event",
+    "EventKind", "Frame", "Polarity", "ProcessSample", "ProcessState", "Velocity", "ViewRect",
+    "ViewResult",
+    # units
+    "units",
+    # helpers a target needs
+    "RecentEvents", "Governor", "Step", "correction_numbers", "IntegralController", "Proposal",
+    # simulation
+    "Simulation", "ErrorSource", "Condition", "TruthKey",
+    # recorded datasets
+    "MANIFEST", "Dataset", "FrameError", "Row", "load_dataset", "read_image",
+]

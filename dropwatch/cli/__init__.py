@@ -1,0 +1,13 @@
+"""The command line: one module per group of commands, each a thin wiring of the rooms below.
+
+What belongs here: argument parsing, the console (status line, progress bars, the end-of-run
+summary), and the commands ``run``, ``plugins``, ``simulate``, ``calibrate``, ``detect``,
+``measure`` and ``evaluate``. Exit status: 0 done; 1 the run failed at run time; 2 bad input,
+reported as one line on stderr.
+
+May import: everything in the core. Nothing in the core imports it.
+"""
+
+from dropwatch.cli.main import main
+
+__all__ = ["main"]

@@ -1,0 +1,115 @@
+"""What a person watching sees: a live status line, progress bars and the end-of-run summary."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+import numpy as np
+from rich.console import Console
+from rich.live import Live
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from dropwatch.monitor.loop import RunStats
+from dropwatch.types import CycleRecord, DropletStatus
+
+NON_TTY_PERIOD_S = 2.0  # without a terminal, a status line every so often instead of a live one
+
+
+def status_text(stats: RunStats) -> str:
+    last = stats.last
+    pos = vel = "-"
+    if last is not None:
+        first = last.droplets[0]
+        if first.status is DropletStatus.OK:
+            pos = f"({first.x_um:+.1f}, {first.y_um:+.1f}, {first.z_um:+.1f}) µm"
+        if last.velocity is not None:
+            v = last.velocity
+            vel = f"({v.vx_m_s:+.3f}, {v.vy_m_s:+.3f}, {v.vz_m_s:+.3f}) m/s"
+    alarms = ", ".join(f"{k} {n}" for k, n in sorted(stats.events.items())) or "none"
+    lands = ""
+    p = last.process if last is not None else None
+    if p is not None and p.landed:
+        lands = f"  lands ({p.landing_x_um:+.1f}, {p.landing_y_um:+.1f}) µm"
+        if p.error_x_um == p.error_x_um:
+            lands += f" off by {np.hypot(p.error_x_um, p.error_y_um):.1f} µm"
+    return (f"cycle {stats.cycles}  {stats.droplets_per_s:.0f} drops/s  located "
+            f"{stats.located}/{stats.droplets}  pos {pos}  vel {vel}{lands}  alarms: {alarms}")
+
+
+class StatusLine:
+    def __init__(self, console: Console) -> None:
+        self.console = console
+        self._live = Live(console=console, refresh_per_second=8, transient=False) \
+            if console.is_terminal else None
+        self._last_print = 0.0
+
+    def __enter__(self):
+        if self._live:
+            self._live.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        if self._live:
+            self._live.__exit__(*exc)
+
+    def update(self, record: CycleRecord, stats: RunStats) -> None:
+        now = time.monotonic()
+        if self._live:
+            self._live.update(status_text(stats))
+        elif now - self._last_print >= NON_TTY_PERIOD_S:
+            self._last_print = now
+            self.console.print(status_text(stats), highlight=False, soft_wrap=True)
+
+
+def print_summary(console: Console, stats: RunStats, record_path, dispatcher=None,
+                  process=None) -> None:
+    table = Table(title="dropwatch run summary", show_header=False)
+    table.add_row("cycles", str(stats.cycles))
+    table.add_row("droplets located", f"{stats.located} of {stats.droplets}")
+    table.add_row("elapsed", f"{stats.elapsed_s:.2f} s ({stats.droplets_per_s:.0f} drops/s)")
+    if stats.total_s:
+        t = np.asarray(stats.total_s) * 1e3
+        table.add_row("cycle time", f"median {np.median(t):.2f} ms, p99 "
+                                    f"{np.percentile(t, 99):.2f} ms")
+    if stats.landed:
+        rms = np.sqrt(stats.landing_error_sq_um2 / stats.landed)
+        table.add_row("landing error", f"RMS {rms:.2f} µm, max {stats.landing_error_max_um:.2f} "
+                                       f"µm over {stats.landed} droplets")
+    if process is not None and (any(process.offset_um) or process.drive_offset_V):
+        (x, y), volts = process.offset_um, process.drive_offset_V
+        table.add_row("correction in effect", f"head ({x:+.2f}, {y:+.2f}) µm, drive "
+                                              f"{volts:+.3f} V")
+    for name, st in (process.summary() if process is not None else {}).items():
+        table.add_row(f"nozzle {process.nozzle}: {name}",
+                      f"{st['mean']:+.4g} ± {st['std']:.3g} (trend "
+                      f"{st['trend_per_1000']:+.2g}/1000)")
+    for kind, n in sorted(stats.events.items()):
+        table.add_row(f"events: {kind}", str(n))
+    for worker in dispatcher.workers if dispatcher else ():
+        w = worker.stats
+        pending = worker.outbox.pending(worker.name)
+        table.add_row(f"target {worker.name}",
+                      f"{w.delivered} delivered, {pending} pending, {w.failures} failed attempts"
+                      + (f", {w.overflow} overflowed" if w.overflow else "")
+                      + ("" if w.link_up else ", link down"))
+    table.add_row("record", str(record_path))
+    console.print(status_text(stats), highlight=False, soft_wrap=True)
+    console.print(table)
+
+
+@contextlib.contextmanager
+def progress_bar(console: Console, label: str):
+    """Yields ``advance(done, total)``; quiet when stderr is not a terminal."""
+    if not console.is_terminal:
+        yield lambda done, total: None
+        return
+    with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, transient=True) as progress:
+        task = progress.add_task(label, total=None)
+
+        def advance(done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total)
+
+        yield advance

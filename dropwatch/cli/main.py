@@ -1,0 +1,44 @@
+"""``dropwatch``'s parser and entry point: each command group adds its own sub-parsers."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from dropwatch import __version__
+from dropwatch.cli.common import EXIT_INPUT, INPUT_ERRORS
+
+
+def _commands():
+    # Imported here so `dropwatch --help` stays fast and each command lives in its own module.
+    from dropwatch.cli import evaluate_command, offline_commands, run_command
+
+    return [run_command, offline_commands, evaluate_command]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dropwatch", description="Catadioptric stereo droplet monitor for inkjet 3D printers.")
+    parser.add_argument("--version", action="version", version=f"dropwatch {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in _commands():
+        module.add_parsers(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except INPUT_ERRORS as exc:
+        print(f"dropwatch: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("dropwatch: interrupted", file=sys.stderr)
+        return 130

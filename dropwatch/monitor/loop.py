@@ -1,0 +1,228 @@
+"""The monitoring loop: strobe → grab → detect → locate → velocity → tolerances → record → alarms.
+
+A fault in one frame or one plugin becomes an event and the loop goes on. Every cycle is recorded
+before its events are handed to the dispatcher, whose outbox and delivery threads take them to
+the alarm targets without ever blocking the loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from dropwatch.config import MonitorSection
+from dropwatch.geometry import stereo
+from dropwatch.geometry.calibration import Calibration
+from dropwatch.monitor.alarm_delivery import Dispatcher
+from dropwatch.monitor.locate import detect_views, locate
+from dropwatch.monitor.rig import Rig
+from dropwatch.monitor.tolerance import cycle_events
+from dropwatch.monitor.tracking import Search, Tracker
+from dropwatch.process.nozzle_process import NozzleProcess
+from dropwatch.types import (CycleRecord, DetectStatus, Droplet, DropletStatus, Event, EventKind,
+                             Frame, Velocity, ViewResult)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunStats:
+    """What the status line and the summary show."""
+
+    cycles: int = 0
+    droplets: int = 0
+    located: int = 0
+    events: Counter = field(default_factory=Counter)
+    started_s: float = field(default_factory=time.monotonic)
+    last: CycleRecord | None = None
+    # Cycle times of the most recent cycles (bounded, so a run of days keeps flat memory).
+    total_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
+
+    # Cycles whose landing error is known (process section, target set) and steady (no
+    # correction settling), as the process report scores them.
+    landed: int = 0
+    landing_error_sq_um2: float = 0.0
+    landing_error_max_um: float = 0.0
+
+    def add(self, record: CycleRecord) -> None:
+        p = record.process
+        if p is not None and not p.settling and p.error_x_um == p.error_x_um:  # not NaN
+            e2 = p.error_x_um * p.error_x_um + p.error_y_um * p.error_y_um
+            self.landed += 1
+            self.landing_error_sq_um2 += e2
+            self.landing_error_max_um = max(self.landing_error_max_um, math.sqrt(e2))
+        self.cycles += 1
+        self.droplets += len(record.droplets)
+        self.located += sum(d.status is DropletStatus.OK for d in record.droplets)
+        self.events.update(e.kind.value for e in record.events)
+        self.total_s.append(record.timing_s["total_s"])
+        self.last = record
+
+    @property
+    def elapsed_s(self) -> float:
+        return time.monotonic() - self.started_s
+
+    @property
+    def droplets_per_s(self) -> float:
+        return self.droplets / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+
+class Monitor:
+    """Runs cycles on a built rig with a calibration; records them and delivers their events."""
+
+    def __init__(self, rig: Rig, calibration: Calibration, monitor: MonitorSection, recorder,
+                 dispatcher: Dispatcher, clock: Callable[[], float] = time.monotonic,
+                 process: NozzleProcess | None = None) -> None:
+        self.rig = rig
+        self.process = process  # landing, statistics and the closed loop (None: none)
+        self.dispatcher = dispatcher
+        self._carry: list[Event] = []  # events raised by delivery itself, recorded next cycle
+        self.pair = calibration.pair()
+        self.tracker = Tracker(monitor.tracking_window_px) if monitor.tracking_window_px else None
+        self.monitor = monitor
+        self.recorder = recorder
+        self.clock = clock
+        self.stats = RunStats()
+        self.ended = False  # the camera reported the end of its stream
+
+    def _grab(self, delay_us: float, cycle: int) -> tuple[Frame | None, Event | None]:
+        m = self.monitor
+        try:
+            self.rig.strobe.set_timing(delay_us, m.pulse_width_us)
+            getattr(self.rig.strobe, m.trigger)()
+            frame = self.rig.camera.grab(m.grab_timeout_s)
+        except EOFError:  # a recorded source has ended: the run ends after this cycle
+            self.ended = True
+            return None, None
+        except Exception as exc:  # a lost or corrupt frame is an event, not the end of the run
+            kind = "timeout" if isinstance(exc, TimeoutError) else type(exc).__name__
+            return None, Event(EventKind.CAMERA_FAULT, cycle=cycle, t_s=self.clock(),
+                               message=f"no frame at {delay_us:g} µs ({kind}): {exc}",
+                               details={"delay_us": delay_us, "error": str(exc)})
+        if not math.isfinite(frame.delay_us):  # a camera that cannot know the strobe's timing
+            frame = dataclasses.replace(frame, delay_us=delay_us)
+        return frame, None
+
+    def _detect(self, frame: Frame, delay_us: float) -> tuple[list[ViewResult], Search]:
+        """The frame's view results: in the tracking windows when there is a track, in the whole
+        views when there is none or a window missed."""
+        rig = self.rig
+        windows = self.tracker.windows(delay_us, rig.views) if self.tracker else None
+        search = Search.FULL
+        if windows is not None:
+            results = detect_views(rig.detector, frame.image, windows, rig.polarity)
+            if self.tracker.update(delay_us, results):
+                return results, Search.WINDOW
+            search = Search.MISSED
+        results = detect_views(rig.detector, frame.image, rig.views, rig.polarity)
+        if self.tracker:
+            self.tracker.update(delay_us, results)
+        return results, search
+
+    def _no_frame(self, cycle: int, delay_us: float) -> Droplet:
+        views = tuple(ViewResult(v.name, DetectStatus.ERROR, message="no frame")
+                      for v in self.rig.views)
+        return Droplet(cycle=cycle, frame_index=-1, t_s=self.clock(), delay_us=delay_us,
+                       status=DropletStatus.NO_FRAME, views=views)
+
+    def cycle(self, cycle: int) -> CycleRecord:
+        """One cycle: a droplet at each strobe delay, their velocity, the events they raise."""
+        t0 = self.clock()
+        timing = {"capture_s": 0.0, "detect_s": 0.0, "locate_s": 0.0}
+        droplets: list[Droplet] = []
+        faults: list[Event] = []
+        for delay_us in self.monitor.delays_us:
+            ta = self.clock()
+            frame, fault = self._grab(delay_us, cycle)
+            tb = self.clock()
+            timing["capture_s"] += tb - ta
+            if frame is None:
+                faults += [fault] if fault else []
+                droplets.append(self._no_frame(cycle, delay_us))
+                continue
+            results, search = self._detect(frame, delay_us)
+            tc = self.clock()
+            droplets.append(locate(results, self.pair, cycle=cycle, frame=frame,
+                                   search=search.value))
+            timing["detect_s"] += tc - tb
+            timing["locate_s"] += self.clock() - tc
+        velocity = self._velocity(droplets)
+        events = faults + cycle_events(droplets, velocity, self.monitor.tolerance, cycle, t0)
+        sample = None
+        if self.process is not None:
+            sample, process_events = self._observe(droplets, velocity, cycle, t0)
+            events += process_events
+        timing["total_s"] = self.clock() - t0
+        return CycleRecord(cycle=cycle, t_s=t0, droplets=tuple(droplets), velocity=velocity,
+                           events=tuple(events), timing_s=timing, process=sample)
+
+    def _observe(self, droplets, velocity, cycle: int, t_s: float):
+        try:
+            in_flight = self.dispatcher.corrections_in_flight() if self.dispatcher else 0
+            return self.process.observe(droplets, velocity, cycle, t_s,
+                                        corrections_in_flight=in_flight)
+        except Exception as exc:  # a broken policy must not stop monitoring
+            log.exception("process statistics failed at cycle %d", cycle)
+            return None, [Event(EventKind.PLUGIN_FAULT, cycle=cycle, t_s=t_s,
+                                message=f"process/correction policy failed: "
+                                        f"{type(exc).__name__}: {exc}",
+                                details={"error": str(exc), "role": "policy"})]
+
+    def _velocity(self, droplets: list[Droplet]) -> Velocity | None:
+        first, second = droplets[0], droplets[1]
+        if first.status is not DropletStatus.OK or second.status is not DropletStatus.OK:
+            return None
+        v = stereo.velocity_m_s(first.position_um, second.position_um, first.delay_us,
+                                  second.delay_us)
+        if not np.isfinite(v).all():  # not measured, rather than out of tolerance
+            return None
+        return Velocity(*map(float, v))
+
+    def _record_and_dispatch(self, record: CycleRecord) -> CycleRecord:
+        extra = self._carry + self.dispatcher.notices()
+        if extra:
+            record = dataclasses.replace(record, events=record.events + tuple(extra))
+        # Recorded before delivery: an alarm target is only ever told what the record holds.
+        # The recorder commits in batches on its own thread; a cycle with events (rare) waits
+        # for its commit, which takes every cycle queued before it along, in order. Cheaper
+        # than committing events apart, and the record never holds an event without its cycle.
+        self.recorder.record(record)
+        if record.events:
+            self.recorder.flush()
+        self._carry = self.dispatcher.submit(list(record.events))  # overflow, if any
+        self.dispatcher.observe(record)
+        return record
+
+    def run(self, cycles: int | None = None,
+            on_cycle: Callable[[CycleRecord, RunStats], None] | None = None,
+            should_stop: Callable[[], bool] = lambda: False) -> RunStats:
+        """Run ``cycles`` cycles (None: until ``should_stop``, Ctrl-C, or the camera's end of
+        stream, which it signals by raising EOFError)."""
+        n = 0
+        while (cycles is None or n < cycles) and not should_stop() and not self.ended:
+            record = self._record_and_dispatch(self.cycle(n))
+            self.stats.add(record)
+            if on_cycle:
+                on_cycle(record, self.stats)
+            n += 1
+        self.flush()
+        return self.stats
+
+    def flush(self) -> None:
+        """Record the delivery events raised after the last cycle (overflow, lost links), and
+        commit everything recorded so far."""
+        extra = self._carry + self.dispatcher.notices()
+        self._carry = []
+        if extra:
+            self.recorder.write_events(extra)  # committed when it returns
+            self.stats.events.update(e.kind.value for e in extra)
+            self.dispatcher.submit(extra)
+        self.recorder.flush()  # whoever reads the record now sees every cycle so far
+

@@ -1,0 +1,379 @@
+"""The recorder: batched on a writer thread, in cycle order, nothing lost on a stop or a failure."""
+
+import logging
+import math
+import sqlite3
+import threading
+import time
+
+import pytest
+
+from dropwatch.storage import recorder as recorder_module
+from dropwatch.storage.recorder import PROCESS_COLUMNS, Recorder, RecorderError
+from dropwatch.types import (CycleRecord, DetectStatus, Droplet, DropletStatus, Event, EventKind,
+                             Velocity, ViewResult)
+
+NEVER = 3600.0  # a max_delay_s that never comes: only flush() and close() commit
+
+
+def cycle_record(c, events=(), located=True):
+    droplets = []
+    for i, delay in enumerate((400.0, 700.0)):
+        if located:
+            views = (ViewResult("real", DetectStatus.OK, 100.0 + c, 200.0 + i, 12.0, satellites=1),
+                     ViewResult("mirror", DetectStatus.OK, 300.0 + c, 50.0 + i, 11.0))
+            droplets.append(Droplet(c, 2 * c + i, 10.0 + c, delay, DropletStatus.OK, 1.0 * c,
+                                    -2.0, -300.0 * i, 0.05, views))
+        else:
+            views = (ViewResult("real", DetectStatus.NONE), ViewResult("mirror", DetectStatus.OK,
+                                                                        1.0, 2.0, 3.0))
+            droplets.append(Droplet(c, 2 * c + i, 10.0 + c, delay, DropletStatus.UNDETECTED,
+                                    views=views))
+    velocity = Velocity(0.0, 0.0, -1.0) if located else None
+    return CycleRecord(c, 10.0 + c, tuple(droplets), velocity, tuple(events),
+                       {"capture_s": 1e-4, "detect_s": 2e-4, "locate_s": 1e-5, "total_s": 4e-4})
+
+
+def event(c, message="x out of the box"):
+    return Event(EventKind.OUT_OF_TOLERANCE, c, 10.0 + c, message, {"axis": "x", "value": c})
+
+
+def read(path, sql):
+    with sqlite3.connect(path) as db:
+        return db.execute(sql).fetchall()
+
+
+def counts(path):
+    return tuple(read(path, f"SELECT count(*) FROM {t}")[0][0]
+                 for t in ("cycles", "droplets", "events"))
+
+
+def wait_until(condition, what, timeout_s=30.0):
+    """Poll for a state another thread reaches (a generous deadline, not a timing assertion)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"never happened: {what}")
+        time.sleep(0.005)
+
+
+class FlakyDb:
+    """The recorder's connection, with a batch's first droplet insert failing as a full disk
+    would, after it has inserted its rows: the rollback must take them back out. ``attempts``
+    counts the batches that reached their droplet insert."""
+
+    def __init__(self, db, failures):
+        self.db, self.failures, self.attempts = db, failures, 0
+        self._first = False
+
+    def _fail(self) -> bool:
+        self.attempts += 1
+        return self.attempts <= self.failures
+
+    def execute(self, sql, *args):
+        if sql == "BEGIN":
+            self._first = True
+        first = self._first and sql.startswith("INSERT INTO droplets")
+        if first:
+            self._first = False
+            if self._fails_before():
+                raise sqlite3.OperationalError("database is locked")
+        cur = self.db.execute(sql, *args)
+        if first and self._fail():
+            raise sqlite3.OperationalError("database or disk is full")
+        return cur
+
+    def _fails_before(self) -> bool:
+        return False
+
+    def __getattr__(self, name):
+        return getattr(self.db, name)
+
+
+class BrokenDb(FlakyDb):
+    """Fails every batch's droplet insert, before it writes, while ``broken`` is set."""
+
+    def __init__(self, db):
+        super().__init__(db, failures=0)
+        self.broken = True
+
+    def _fails_before(self) -> bool:
+        if self.broken:
+            self.attempts += 1
+        return self.broken
+
+    def _fail(self) -> bool:
+        return False
+
+
+class GatedDb:
+    """The recorder's connection, with every batch held at the door until ``gate`` opens."""
+
+    def __init__(self, db):
+        self.db, self.gate, self.waiting = db, threading.Event(), threading.Event()
+
+    def execute(self, sql, *args):
+        if sql == "BEGIN":
+            self.waiting.set()
+            self.gate.wait()
+        return self.db.execute(sql, *args)
+
+    def __getattr__(self, name):
+        return getattr(self.db, name)
+
+
+def test_every_cycle_is_in_the_record_after_close_whole_and_in_order(tmp_path):
+    path = tmp_path / "run.sqlite"
+    recorder = Recorder(path, config_source="cfg", rig_name="rig", calibration="cal.yaml")
+    n = 1000
+    for c in range(n):
+        recorder.record(cycle_record(c, events=[event(c)] if c % 97 == 0 else (),
+                                     located=c % 5 != 0))
+    recorder.close()
+    assert counts(path) == (n, 2 * n, len(range(0, n, 97)))
+    assert read(path, "SELECT cycle FROM cycles ORDER BY rowid") == [(c,) for c in range(n)]
+    droplets = read(path, "SELECT cycle, frame_index FROM droplets ORDER BY rowid")
+    assert droplets == [(c, 2 * c + i) for c in range(n) for i in (0, 1)]
+    assert read(path, "SELECT cycle FROM events ORDER BY rowid") == \
+        [(c,) for c in range(0, n, 97)]
+    assert read(path, "SELECT DISTINCT run_id FROM droplets") == [(recorder.run_id,)]
+    assert read(path, "SELECT config, rig_name, calibration FROM runs") == \
+        [("cfg", "rig", "cal.yaml")]
+
+
+def test_rows_hold_what_the_cycle_measured_and_null_for_what_it_did_not(tmp_path):
+    path = tmp_path / "run.sqlite"
+    recorder = Recorder(path)
+    recorder.record(cycle_record(3, events=[event(3)]))
+    recorder.record(cycle_record(4, located=False))
+    recorder.close()
+    rows = read(path, "SELECT * FROM droplets ORDER BY rowid")
+    assert rows[1] == (recorder.run_id, 3, 7, 13.0, 700.0, "ok", 3.0, -2.0, -300.0, 0.05,
+                       "ok", 103.0, 201.0, 12.0, "ok", 303.0, 51.0, 11.0, 1, "full")
+    # Not located: the NaN position and the NaN centroid of the empty view are NULL.
+    assert rows[2] == (recorder.run_id, 4, 8, 14.0, 400.0, "undetected", None, None, None, None,
+                       "none", None, None, None, "ok", 1.0, 2.0, 3.0, 0, "full")
+    cycles = read(path, "SELECT * FROM cycles ORDER BY rowid")
+    no_process = (None,) * len(PROCESS_COLUMNS)  # no process section: nothing landed
+    assert cycles == [(recorder.run_id, 3, 13.0, 0.0, 0.0, -1.0, 1.0, 1e-4, 2e-4, 1e-5, 4e-4, 1,
+                       *no_process),
+                      (recorder.run_id, 4, 14.0, None, None, None, None, 1e-4, 2e-4, 1e-5,
+                       4e-4, 0, *no_process)]
+    assert read(path, "SELECT cycle, t_s, kind, message, details FROM events") == \
+        [(3, 13.0, "out_of_tolerance", "x out of the box", '{"axis": "x", "value": 3}')]
+    assert math.isclose(Velocity(0.3, -0.4, 1.2).speed_m_s, 1.3)
+
+
+def test_flush_makes_everything_recorded_so_far_visible(tmp_path):
+    path = tmp_path / "run.sqlite"
+    recorder = Recorder(path, max_delay_s=NEVER)
+    for c in range(50):
+        recorder.record(cycle_record(c))
+    assert counts(path) == (0, 0, 0)  # batched, not committed one by one
+    assert recorder.pending_rows == 150
+    assert recorder.flush() is True
+    assert counts(path) == (50, 100, 0) and recorder.pending_rows == 0
+    recorder.record(cycle_record(50))
+    recorder.write_events([event(50, "link lost")])  # commits the cycle before it as well
+    assert counts(path) == (51, 102, 1)
+    recorder.write(cycle_record(51))
+    assert counts(path) == (52, 104, 1)
+    assert recorder.flush() is True  # nothing queued: returns at once
+    recorder.close()
+
+
+def test_idle_records_are_committed_without_a_flush(tmp_path):
+    path = tmp_path / "run.sqlite"
+    recorder = Recorder(path, max_delay_s=0.01)
+    recorder.record(cycle_record(0))
+    wait_until(lambda: counts(path) == (1, 2, 0), "the writer committing after max_delay_s")
+    recorder.close()
+
+
+def test_a_failing_write_loses_nothing_and_the_rows_arrive_after_recovery(tmp_path, caplog):
+    path = tmp_path / "run.sqlite"
+    recorder = Recorder(path, max_delay_s=NEVER, backoff_initial_s=0.001, backoff_max_s=0.01)
+    flaky = recorder._db = FlakyDb(recorder._db, failures=2)
+    for c in range(10):
+        recorder.record(cycle_record(c))
+    with caplog.at_level(logging.WARNING, logger="dropwatch.storage.recorder"):
+        assert recorder.flush() is True  # through two failed attempts
+        for c in range(10, 20):  # and on as usual afterwards
+            recorder.record(cycle_record(c))
+        recorder.close()
+    assert flaky.attempts == 4 and recorder.failures == 2 and recorder.last_error is None
+    assert counts(path) == (20, 40, 0)  # each row once: the failed tries were rolled back
+    assert read(path, "SELECT cycle FROM cycles ORDER BY rowid") == [(c,) for c in range(20)]
+    errors = [r for r in caplog.records if r.levelno == logging.ERROR]
+    assert len(errors) == 1 and "database or disk is full" in errors[0].getMessage()
+    assert "30 rows kept" in errors[0].getMessage()
+    assert any("writing again after 2 failed attempts" in r.getMessage() for r in caplog.records)
+
+
+def test_while_the_disk_fails_the_loop_goes_on_queueing_and_it_is_logged_once(tmp_path, caplog):
+    path = tmp_path / "run.sqlite"
+    recorder = Recorder(path, max_delay_s=0.001, backoff_initial_s=0.001, backoff_max_s=0.002)
+    broken = recorder._db = BrokenDb(recorder._db)
+    with caplog.at_level(logging.WARNING, logger="dropwatch.storage.recorder"):
+        for c in range(10):
+            recorder.record(cycle_record(c))
+        wait_until(lambda: broken.attempts >= 5, "five failed attempts")
+        assert recorder.flush(timeout_s=0.01) is False  # cannot be committed while it fails
+        assert recorder.last_error == "OperationalError: database is locked"
+        for c in range(10, 30):  # record() does not wait for the failing writer
+            recorder.record(cycle_record(c, events=[event(c)] if c == 20 else ()))
+        assert counts(path) == (0, 0, 0) and recorder.pending_rows == 30 * 3 + 1
+        broken.broken = False
+        assert recorder.flush() is True
+    assert counts(path) == (30, 60, 1)
+    assert read(path, "SELECT cycle FROM cycles ORDER BY rowid") == [(c,) for c in range(30)]
+    errors = [r for r in caplog.records if r.levelno == logging.ERROR]
+    assert len(errors) == 1 and recorder.failures == broken.attempts >= 5
+    recorder.close()
+
+
+def test_past_max_pending_rows_record_waits_for_the_writer_and_drops_nothing(tmp_path):
+    path = tmp_path / "run.sqlite"
+    recorder = Recorder(path, max_delay_s=0.001, max_pending_rows=30)
+    gated = recorder._db = GatedDb(recorder._db)
+    recorder.record(cycle_record(0))
+    gated.waiting.wait(30)  # the writer holds cycle 0 and is stuck at the door
+    done = []
+
+    def loop():
+        for c in range(1, 40):
+            recorder.record(cycle_record(c))
+            done.append(c)
+
+    producer = threading.Thread(target=loop, daemon=True)
+    producer.start()
+    # Cycles 1..9 fit beside cycle 0 (3 rows each, 30 in all); cycle 10 waits.
+    wait_until(lambda: recorder._blocked == 1, "record() held back by max_pending_rows")
+    assert done == list(range(1, 10)) and producer.is_alive()
+    assert recorder.pending_rows == 30 and counts(path) == (0, 0, 0)
+    gated.gate.set()
+    producer.join(30)
+    assert not producer.is_alive() and done == list(range(1, 40))
+    recorder.close()
+    assert counts(path) == (40, 80, 0)
+    assert read(path, "SELECT cycle FROM cycles ORDER BY rowid") == [(c,) for c in range(40)]
+    assert read(path, "SELECT cycle FROM droplets ORDER BY rowid") == \
+        [(c,) for c in range(40) for _ in (0, 1)]
+
+
+def test_a_cycle_with_events_is_committed_before_they_are_dispatched(tmp_path):
+    from scripted_loop import make_monitor
+
+    # Every first-delay droplet (x = 1 µm) is outside the box: each cycle raises an event.
+    monitor, recorder, alarm = make_monitor(tmp_path, box={"x": (-0.5, 0.5)})
+    recorder.close()
+    path = tmp_path / "batched.sqlite"
+    monitor.recorder = Recorder(path, max_delay_s=NEVER)  # commits only when asked to
+    seen = []
+    submit = monitor.dispatcher.submit
+
+    def checking_submit(events):
+        # What the alarm targets are about to be told is in the record already.
+        recorded = set(read(path, "SELECT kind, cycle, message FROM events"))
+        seen.extend((e.kind.value, e.cycle, e.message) in recorded for e in events)
+        return submit(events)
+
+    monitor.dispatcher.submit = checking_submit
+    monitor.run(4)
+    monitor.dispatcher.close()
+    monitor.flush()
+    assert len(seen) >= 4 and all(seen)  # 4 out_of_tolerance, and the failing target's news
+    assert counts(path)[:2] == (4, 8)
+    kinds = read(path, "SELECT cycle FROM events WHERE kind = 'out_of_tolerance' ORDER BY rowid")
+    assert kinds == [(c,) for c in range(4)]
+    monitor.recorder.close()
+
+
+def test_monitor_flush_commits_the_cycles_without_events(tmp_path):
+    from scripted_loop import make_monitor
+
+    monitor, recorder, alarm = make_monitor(tmp_path)
+    recorder.close()
+    path = tmp_path / "batched.sqlite"
+    monitor.recorder = Recorder(path, max_delay_s=NEVER)
+    monitor._record_and_dispatch(monitor.cycle(0))
+    monitor._record_and_dispatch(monitor.cycle(1))
+    assert counts(path) == (0, 0, 0)  # no events: nothing waited for the commit
+    monitor.flush()
+    assert counts(path) == (2, 4, 0)
+    monitor.dispatcher.close()
+    monitor.recorder.close()
+
+
+def test_close_is_idempotent_and_a_closed_recorder_refuses_records(tmp_path):
+    recorder = Recorder(tmp_path / "run.sqlite")
+    recorder.record(cycle_record(0))
+    recorder.close()
+    recorder.close()
+    assert recorder.flush() is True
+    with pytest.raises(RecorderError, match="closed"):
+        recorder.record(cycle_record(1))
+    assert counts(tmp_path / "run.sqlite") == (1, 2, 0)
+
+
+def test_a_writer_thread_that_dies_is_reported_not_waited_for_forever(tmp_path, caplog):
+    class Bug(BaseException):
+        pass
+
+    recorder = Recorder(tmp_path / "run.sqlite", max_delay_s=NEVER)
+
+    def crash(batch):
+        raise Bug("a bug, not a disk")
+
+    recorder._write = crash
+    recorder.record(cycle_record(0))
+    with caplog.at_level(logging.ERROR, logger="dropwatch.storage.recorder"):
+        with pytest.raises(RecorderError, match="writer thread died with 3 rows not committed"):
+            recorder.flush()
+        with pytest.raises(RecorderError, match="died"):
+            recorder.record(cycle_record(1))
+        recorder.close()
+    assert any("closed with 3 rows not committed" in r.getMessage() for r in caplog.records)
+
+
+def test_records_of_several_recorders_on_one_file_are_kept_apart(tmp_path):
+    path = tmp_path / "run.sqlite"
+    first, second = Recorder(path), Recorder(path)
+    for c in range(20):
+        first.record(cycle_record(c))
+        second.record(cycle_record(c))
+    first.close()
+    second.close()
+    per_run = read(path, "SELECT run_id, count(*) FROM cycles GROUP BY run_id ORDER BY run_id")
+    assert per_run == [(first.run_id, 20), (second.run_id, 20)]
+
+
+def test_where_each_droplet_was_searched_is_recorded_and_old_records_gain_the_column(tmp_path):
+    import dataclasses
+    import sqlite3
+
+    path = tmp_path / "old.sqlite"
+    old = sqlite3.connect(path)  # a record from before tracking mode: no search column
+    old.executescript(recorder_module.SCHEMA.replace(", search TEXT", ""))
+    old.commit()
+    old.close()
+    rec = Recorder(path)
+    record = cycle_record(0)
+    d0, d1 = record.droplets
+    rec.record(dataclasses.replace(record, droplets=(d0, dataclasses.replace(d1, search="window"))))
+    rec.close()
+    rows = sqlite3.connect(path).execute("SELECT search FROM droplets ORDER BY rowid").fetchall()
+    assert rows == [("full",), ("window",)]
+
+
+def test_a_large_batch_is_written_whole_in_order_many_rows_to_a_statement(tmp_path):
+    # 777 cycles in one batch: 1554 droplet rows, in statements of 256, 16 and 2 rows
+    path = tmp_path / "run.sqlite"
+    recorder = Recorder(path, max_delay_s=NEVER)
+    for c in range(777):
+        recorder.record(cycle_record(c, events=[event(c)] if c % 100 == 7 else ()))
+    recorder.close()
+    assert counts(path) == (777, 1554, 8)
+    assert read(path, "SELECT cycle, frame_index FROM droplets ORDER BY rowid") == \
+        [(c, 2 * c + i) for c in range(777) for i in range(2)]
+    assert read(path, "SELECT cycle FROM events ORDER BY rowid") == [(c,) for c in range(7, 777, 100)]
