@@ -2,7 +2,8 @@
 kept in memory, and the detector plugins under test.
 
 The rig is the embedded simulated one (``configs/sim.yaml``; another sim config may be given),
-calibrated the way ``dropwatch run`` does it (:func:`dropwatch.monitor.calibration_procedure.calibrate_rig`), then
+calibrated the way ``dropwatch run`` does it
+(:func:`dropwatch.monitor.calibration_procedure.calibrate_rig`), then
 parked at the monitoring position; the frames are cycles of the monitor's two strobe delays,
 each with the exact image centres the simulator drew (``frame.truth["centres_px"]``).
 """

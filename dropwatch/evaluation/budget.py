@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from dropwatch.config import ConfigError
-from dropwatch.evaluation import simulated
+from dropwatch.evaluation import rig_variants
 from dropwatch.evaluation.accuracy import oracle_floor
 from dropwatch.evaluation.context import EvalContext, deep_merge
 from dropwatch.evaluation.methods import budget_grid, measure_accuracy
@@ -53,10 +53,10 @@ def run(ctx: EvalContext) -> Section:
             if switched == ORACLE:
                 oracle = True
             elif switched is not None:
-                changes = deep_merge(changes, simulated.switch_off(ctx.config, ctx.registry,
+                changes = deep_merge(changes, rig_variants.switch_off(ctx.config, ctx.registry,
                                                                    switched))
             steps.append((source, meaning, ctx.variant(changes), oracle))
-        except (simulated.NotSimulated, ConfigError) as exc:
+        except (rig_variants.NotSimulated, ConfigError) as exc:
             section.unavailable = ("the error sources can only be switched off on the "
                                    f"simulated rig ({exc})")
             return section

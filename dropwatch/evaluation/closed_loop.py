@@ -11,7 +11,7 @@ from importlib import resources
 import yaml
 
 from dropwatch.config import Config, parse_config
-from dropwatch.evaluation import simulated
+from dropwatch.evaluation import rig_variants
 from dropwatch.evaluation.context import EvalContext, deep_merge
 from dropwatch.evaluation.monitoring_run import monitoring
 from dropwatch.simulation import Condition
@@ -45,12 +45,12 @@ def why_unavailable(config: Config, registry: Registry) -> str:
     """Why the section cannot run on this rig ("" when it can): the faults are injected into a
     simulated strobe, and a simulated printer applies the corrections."""
     strobe = config.plugins["strobe"].type
-    if simulated.missing(config, registry, *FAULTS):
-        able = " or ".join(f"strobe type {t}" for t in simulated.types_that(registry, *FAULTS))
+    if rig_variants.missing(config, registry, *FAULTS):
+        able = " or ".join(f"strobe type {t}" for t in rig_variants.types_that(registry, *FAULTS))
         return (f"needs the simulated rig ({able or 'no installed strobe type can'}) to inject "
                 f"a nozzle drift, a drive-voltage step and a clog; this rig's strobe is "
                 f"{strobe!r}")
-    if simulated.printer_type(registry) is None:
+    if rig_variants.printer_type(registry) is None:
         return ("needs a simulated printer (an alarm type that applies corrections) to close "
                 "the loop; none is installed")
     return ""
@@ -59,8 +59,8 @@ def why_unavailable(config: Config, registry: Registry) -> str:
 def demo_faults(registry: Registry) -> tuple[tuple[float, float, float], float]:
     """The demo's nozzle drift (x, y, z µm per 1000 droplets) and drive-voltage step (V)."""
     demo = parse_config(_DEMO, registry, DEMO_CONFIG)
-    return (tuple(simulated.value_of(demo, registry, Condition.NOZZLE_DRIFT_UM_PER_1000)),
-            float(simulated.value_of(demo, registry, Condition.DRIVE_STEP_V)))
+    return (tuple(rig_variants.value_of(demo, registry, Condition.NOZZLE_DRIFT_UM_PER_1000)),
+            float(rig_variants.value_of(demo, registry, Condition.DRIVE_STEP_V)))
 
 
 def scenario(ctx: EvalContext, cycles: int, closed: bool, clog_at_droplet: int | None = None
@@ -80,7 +80,7 @@ def scenario(ctx: EvalContext, cycles: int, closed: bool, clog_at_droplet: int |
     step_cycle = round(STEP_AT * cycles)
     seed = raw["rig"].get("seed")
     drift_um_per_1000, drive_step_V = demo_faults(ctx.registry)
-    changes = simulated.set_conditions(ctx.config, ctx.registry, {
+    changes = rig_variants.set_conditions(ctx.config, ctx.registry, {
         Condition.NOZZLE_DRIFT_UM_PER_1000: [d * scale for d in drift_um_per_1000],
         Condition.DRIVE_STEP_V: drive_step_V,
         # the first droplet of step_cycle: one droplet per strobe delay per cycle
@@ -89,7 +89,7 @@ def scenario(ctx: EvalContext, cycles: int, closed: bool, clog_at_droplet: int |
     changes["rig"] = {"seed": DEFAULT_SEED if seed is None else seed}
     # Only the simulated printer: it applies the corrections; a log target would print
     # every simulated out-of-tolerance droplet, a real one must not hear of them at all.
-    changes["alarms"] = [{"type": simulated.printer_type(
+    changes["alarms"] = [{"type": rig_variants.printer_type(
         ctx.registry, ("strobe", ctx.config.plugins["strobe"].type))}]
     data = deep_merge(raw, changes)
     data["process"] = process
@@ -148,7 +148,7 @@ def run(ctx: EvalContext) -> Section:
     f = section.figures
 
     def fault(condition: Condition):
-        return simulated.value_of(closed_cfg, ctx.registry, condition)
+        return rig_variants.value_of(closed_cfg, ctx.registry, condition)
 
     step_cycle = (fault(Condition.DRIVE_STEP_AT_DROPLET) - 1) // per_cycle
     tol = process.landing_tolerance_um

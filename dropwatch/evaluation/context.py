@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from dropwatch.config import Config, parse_config
-from dropwatch.evaluation import simulated
+from dropwatch.evaluation import rig_variants
 from dropwatch.geometry.calibration import Calibration
 from dropwatch.simulation import ErrorSource
 from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
@@ -55,8 +55,8 @@ class EvalContext:
         droplets are as steady as they are, so its config is returned as it is."""
         config = config or self.config
         try:
-            changes = simulated.switch_off(config, self.registry, ErrorSource.DROPLET_JITTER)
-        except simulated.NotSimulated:
+            changes = rig_variants.switch_off(config, self.registry, ErrorSource.DROPLET_JITTER)
+        except rig_variants.NotSimulated:
             return config
         return parse_config(deep_merge(config.raw, changes), self.registry,
                             f"{config.source} (droplet at rest)")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from dropwatch.evaluation import simulated
+from dropwatch.evaluation import rig_variants
 from dropwatch.evaluation.context import EvalContext
 from dropwatch.simulation import Condition
 from dropwatch.monitor.calibration_procedure import measure_at_points
@@ -62,7 +62,7 @@ def run(ctx: EvalContext) -> Section:
     per_axis = ctx.n(4, 2)
     points = grid_points_um(ctx.config, per_axis)
     camera = ctx.config.plugins["camera"]
-    if simulated.missing(ctx.config, ctx.registry, Condition.AMBIENT_LIGHT):
+    if rig_variants.missing(ctx.config, ctx.registry, Condition.AMBIENT_LIGHT):
         section.figures["as_configured"] = accuracy(ctx, ctx.config, points, "illumination")
         section.notes.append(
             f"The camera ({camera.type}) is not simulated, so the room light cannot be switched "
@@ -70,11 +70,11 @@ def run(ctx: EvalContext) -> Section:
             "operator switches the room light (e.g. ~307 lux and ~0 lux, as in the paper) and "
             "runs this section once under each.")
         return section
-    base = float(simulated.value_of(ctx.config, ctx.registry, Condition.AMBIENT_LIGHT))
+    base = float(rig_variants.value_of(ctx.config, ctx.registry, Condition.AMBIENT_LIGHT))
     conditions = {"dark": 0.0, "ambient": max(AMBIENT_LIGHT, base)}
     results = {}
     for name, level in conditions.items():
-        changes = simulated.set_conditions(ctx.config, ctx.registry,
+        changes = rig_variants.set_conditions(ctx.config, ctx.registry,
                                            {Condition.AMBIENT_LIGHT: level})
         if ctx.quick:  # a preview: one frame per calibration point
             changes["calibration"] = {"frames_per_point": 1}

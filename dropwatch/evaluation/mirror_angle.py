@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
-from dropwatch.evaluation import simulated
+from dropwatch.evaluation import rig_variants
 from dropwatch.evaluation.context import EvalContext
 from dropwatch.geometry import stereo
 from dropwatch.simulation import Condition
@@ -34,7 +34,7 @@ def run(ctx: EvalContext) -> Section:
     f["index_at_70"] = float(resolution_index(70.0))
     measured: list[dict] = []
     camera = ctx.config.plugins["camera"]
-    if simulated.missing(ctx.config, ctx.registry, Condition.MIRROR_ANGLE_DEG):
+    if rig_variants.missing(ctx.config, ctx.registry, Condition.MIRROR_ANGLE_DEG):
         section.notes.append(
             f"The camera ({camera.type}) is not simulated: the mirror cannot be turned from "
             "here, so only the resolution index is shown. To measure, set the mirror to each "
@@ -43,7 +43,7 @@ def run(ctx: EvalContext) -> Section:
         angles = [40.0, 45.0, 50.0] if ctx.quick else [30.0, 40.0, 45.0, 50.0, 60.0]
         centre = np.asarray(ctx.config.core.calibration.centre_um, dtype=float)
         for k, angle in enumerate(angles):
-            changes = simulated.set_conditions(ctx.config, ctx.registry,
+            changes = rig_variants.set_conditions(ctx.config, ctx.registry,
                                                {Condition.MIRROR_ANGLE_DEG: angle})
             if ctx.quick:  # a preview: one frame per calibration point
                 changes["calibration"] = {"frames_per_point": 1}
@@ -65,7 +65,7 @@ def run(ctx: EvalContext) -> Section:
             ["mirror °", "X µm/px", "Y µm/px", "Z µm/px", "r(θ)", "calibration residual µm"],
             [[m["mirror_angle_deg"], m["x_um_per_px"], m["y_um_per_px"], m["z_um_per_px"],
               m["index"], m["calibration_residual_um"]] for m in measured]))
-        setting = simulated.setting(ctx.config, ctx.registry, Condition.MIRROR_ANGLE_DEG)
+        setting = rig_variants.setting(ctx.config, ctx.registry, Condition.MIRROR_ANGLE_DEG)
         section.notes.append(
             f"Measured on the simulated rig: each angle is its own camera.{setting} "
             "variant, calibrated on the cube; resolution is geometry.resolution_um_per_px "

@@ -8,7 +8,7 @@ from typing import Mapping
 import numpy as np
 from matplotlib.figure import Figure
 
-from dropwatch.evaluation import simulated
+from dropwatch.evaluation import rig_variants
 from dropwatch.evaluation.context import EvalContext
 from dropwatch.evaluation.monitoring_run import monitoring
 from dropwatch.storage.report_files import Section, Table
@@ -49,7 +49,7 @@ def run(ctx: EvalContext) -> Section:
         "Per droplet = per cycle divided by the droplets a cycle takes "
         f"({per_cycle} strobe delays); 'total' is the whole cycle (also velocity, tolerance "
         "check) per droplet, without recording and alarm delivery.")
-    if simulated.is_simulated(ctx.config, ctx.registry, "camera"):
+    if rig_variants.is_simulated(ctx.config, ctx.registry, "camera"):
         section.notes.append("On the simulated rig 'capture' is the simulator's rendering of the "
                              "frame, not a camera's exposure and transfer (the paper's USB 2.0).")
     return section

@@ -45,7 +45,8 @@ def grid_points_um(centre_um, span_um: float, n: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Lens:
-    """Radial distortion of one view (:mod:`dropwatch.geometry.refinement`'s model): the observed pixel is
+    """Radial distortion of one view (:mod:`dropwatch.geometry.refinement`'s model): the observed
+    pixel is
     ``distort(ideal)``; triangulation undistorts centroids first."""
 
     k: tuple[float, float]
@@ -94,7 +95,8 @@ class CalibratedPair:
 
     def triangulate_one(self, u_real_px: float, v_real_px: float, u_mirror_px: float,
                         v_mirror_px: float) -> tuple[float, float, float, float]:
-        """One droplet, the live loop's case, compiled (:mod:`dropwatch.geometry.compiled_triangulation`): (x, y, z)
+        """One droplet, the live loop's case, compiled
+        (:mod:`dropwatch.geometry.compiled_triangulation`): (x, y, z)
         µm and the RMS reprojection residual (px, undistorted)."""
         return _triangulate_one(self._packed, u_real_px, v_real_px, u_mirror_px, v_mirror_px)
 

@@ -1,7 +1,9 @@
 """Compiled (numba) triangulation of one droplet: the live loop's hot path.
 
-:func:`triangulate_one` is :class:`dropwatch.geometry.calibration.CalibratedPair`'s arithmetic for one
-droplet — each view's centroid undistorted by its radial lens (:func:`dropwatch.geometry.refinement.
+:func:`triangulate_one` is :class:`dropwatch.geometry.calibration.CalibratedPair`'s arithmetic for
+one
+droplet — each view's centroid undistorted by its radial lens
+(:func:`dropwatch.geometry.refinement.
 undistort_px`'s Newton iteration), then the weighted Eq. 10 in closed form
 (:func:`dropwatch.geometry.stereo._solve`) — on scalars, in about a microsecond where Python floats
 take ~10. A pure function of its arguments; :func:`pack` lays a calibrated pair out for it.

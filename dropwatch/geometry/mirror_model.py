@@ -13,9 +13,11 @@ points give the same 3-D accuracy.
 
 :func:`fit_mirror_model` minimises the reprojection error in pixels of both views (Hartley &
 Zisserman §7.2, the geometric error) with :func:`scipy.optimize.least_squares`, starting from the
-DLT pair; distortion follows :mod:`dropwatch.geometry.refinement` (observed = distort(P X), fixed centre).
+DLT pair; distortion follows :mod:`dropwatch.geometry.refinement` (observed = distort(P X), fixed
+centre).
 To triangulate, undistort both views' centroids with the shared k and call
-:func:`dropwatch.geometry.stereo.triangulate` with the fitted P and Q: :meth:`MirrorFit.triangulate`
+:func:`dropwatch.geometry.stereo.triangulate` with the fitted P and Q:
+:meth:`MirrorFit.triangulate`
 does exactly that.
 
 Sign convention of the plane: the normal points out of the reflecting face, i.e. the real
@@ -321,7 +323,8 @@ def fit_mirror_model(world_um, uv_real_px, uv_mirror_px, *, P0=None, Q0=None,
       normal pivots the plane near the points rather than about the stage origin);
     * ``radial`` 1 or 2 coefficients (k1, k2) shared by both views, about one fixed centre:
       ``centre_px``, by default the principal point of P0 (the mirror view's principal point is
-      the same, as Q = K R H [I | −C']); ``scale_px`` as in :mod:`dropwatch.geometry.refinement`. Through a
+      the same, as Q = K R H [I | −C']); ``scale_px`` as in :mod:`dropwatch.geometry.refinement`.
+      Through a
       magnifying lens that principal point is poorly determined (often hundreds to thousands
       of px off), so pass the image centre or the lens's known centre; the default is refused
       with :class:`geometry.GeometryError` when it falls outside the imaged region.

@@ -112,7 +112,8 @@ def radial_terms(radial: bool | int) -> int:
 def refine_projection(P0, world_um, image_px, *, radial: bool | int = False,
                       centre_px=None, scale_px: float = DISTORTION_SCALE_PX,
                       ) -> tuple[np.ndarray, np.ndarray, RefineReport]:
-    """Refine ``P0`` (e.g. from :func:`~dropwatch.geometry.stereo.dlt_projection`) by minimising the
+    """Refine ``P0`` (e.g. from :func:`~dropwatch.geometry.stereo.dlt_projection`) by minimising
+    the
     reprojection error in pixels of ``world_um`` (N×3) against ``image_px`` (N×2).
 
     P is parametrised in Hartley-normalised coordinates (Pn = T P U⁻¹) by its 11 degrees of

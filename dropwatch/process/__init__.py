@@ -1,4 +1,4 @@
-"""Process: a nozzle's droplets as a production process, and the corrections that keep it on target.
+"""Process: a nozzle's droplets as a production process, and the corrections keeping it on target.
 
 What belongs here: where a droplet lands (flight to the substrate, with its uncertainty), the
 running statistics and control charts of each nozzle, its health (clogs, missing droplets), the

@@ -13,7 +13,8 @@ Lens distortion: the magnifying lens may add Brown radial distortion about the p
 (:class:`RadialDistortion`). It belongs to the lens, so it acts on the pixel coordinates of both
 views alike (the mirror view is the same lens imaging the reflected point): an observed pixel is
 ``distort(project(X))``, :meth:`CatadioptricRig.image_px`. The form and scale are those of
-:func:`dropwatch.geometry.refinement.distort_px`, so a calibration refined with ``radial=1`` and the frame
+:func:`dropwatch.geometry.refinement.distort_px`, so a calibration refined with ``radial=1`` and
+the frame
 centre as ``centre_px`` can remove it exactly.
 """
 
@@ -26,7 +27,8 @@ import numpy as np
 
 VIEWS = ("real", "mirror")
 # Radius that makes the distortion coefficients dimensionless: k1 is the fractional radial shift
-# 1000 px from the centre. The same value as dropwatch.geometry.refinement.DISTORTION_SCALE_PX (restated, not
+# 1000 px from the centre. The same value as dropwatch.geometry.refinement.DISTORTION_SCALE_PX
+# (restated, not
 # imported, so the simulated lens cannot change when the core's model does).
 DISTORTION_SCALE_PX = 1000.0
 

@@ -1,4 +1,5 @@
-"""Crossed gauge R&R (dropwatch.evaluation.anova) against published examples, hand formulas and invariances."""
+"""Crossed gauge R&R (dropwatch.evaluation.anova) against published examples, hand formulas and
+invariances."""
 
 import json
 import math

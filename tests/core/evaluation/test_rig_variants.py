@@ -1,5 +1,6 @@
 """The interface through which the evaluation asks a plugin type what it can simulate
-(:class:`dropwatch.simulation.Simulation`, :mod:`dropwatch.evaluation.simulated`): the core names
+(:class:`dropwatch.simulation.Simulation`, :mod:`dropwatch.evaluation.rig_variants`): the core
+names
 error sources and conditions, the plugin maps them to its settings."""
 
 import ast
@@ -8,7 +9,7 @@ import copy
 import pytest
 
 from dropwatch.config import parse_config
-from dropwatch.evaluation import budget, closed_loop, simulated
+from dropwatch.evaluation import budget, closed_loop, rig_variants
 from dropwatch.hookspecs import Registration, Settings, hookimpl
 from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.simulation import Condition, ErrorSource, Simulation
@@ -24,12 +25,12 @@ def test_the_sections_need_every_name_the_core_defines():
 
 @pytest.mark.parametrize("need", sorted(NEEDS), ids=str)
 def test_the_sim_rig_declares_every_need_of_the_sections(sim_ctx, need):
-    assert simulated.missing(sim_ctx.config, sim_ctx.registry, need) == ""
-    assert simulated.types_that(sim_ctx.registry, need) == ["sim"]
+    assert rig_variants.missing(sim_ctx.config, sim_ctx.registry, need) == ""
+    assert rig_variants.types_that(sim_ctx.registry, need) == ["sim"]
 
 
 def test_switching_every_source_off_gives_valid_settings_that_really_are_off(sim_ctx):
-    changes = simulated.switch_off(sim_ctx.config, sim_ctx.registry, *ErrorSource)
+    changes = rig_variants.switch_off(sim_ctx.config, sim_ctx.registry, *ErrorSource)
     assert set(changes) == {"stage", "strobe", "camera"}
     config = sim_ctx.variant(changes)  # validated again by each type's settings model
     for role, change in changes.items():
@@ -38,7 +39,7 @@ def test_switching_every_source_off_gives_valid_settings_that_really_are_off(sim
             k: tuple(v) if isinstance(v, list) else v for k, v in change.items()}
     # Each call gives a fresh copy: a section may add to it without touching the declaration.
     changes["stage"]["backlash_um"].append(9.0)
-    assert simulated.switch_off(sim_ctx.config, sim_ctx.registry, ErrorSource.STAGE_ERROR)[
+    assert rig_variants.switch_off(sim_ctx.config, sim_ctx.registry, ErrorSource.STAGE_ERROR)[
         "stage"]["backlash_um"] == [0.0, 0.0, 0.0]
 
 
@@ -46,8 +47,8 @@ def test_conditions_are_set_and_read_back_through_the_plugins_settings(sim_ctx):
     values = {Condition.AMBIENT_LIGHT: 0.2, Condition.MIRROR_ANGLE_DEG: 40.0,
               Condition.NOZZLE_DRIFT_UM_PER_1000: [1.0, 2.0, 0.0], Condition.DRIVE_STEP_V: -0.5,
               Condition.DRIVE_STEP_AT_DROPLET: 11, Condition.CLOG_AT_DROPLET: 21}
-    config = sim_ctx.variant(simulated.set_conditions(sim_ctx.config, sim_ctx.registry, values))
-    got = {c: simulated.value_of(config, sim_ctx.registry, c) for c in values}
+    config = sim_ctx.variant(rig_variants.set_conditions(sim_ctx.config, sim_ctx.registry, values))
+    got = {c: rig_variants.value_of(config, sim_ctx.registry, c) for c in values}
     assert got == {**values, Condition.NOZZLE_DRIFT_UM_PER_1000: (1.0, 2.0, 0.0)}
 
 
@@ -58,8 +59,8 @@ def test_at_rest_switches_the_droplet_jitter_off(realistic_ctx):
 
 
 def test_the_simulated_printer_is_the_sims_alarm_and_the_log_is_not(sim_registry):
-    assert simulated.printer_type(sim_registry) == "sim"
-    assert simulated.printer_type(sim_registry, ("strobe", "sim")) == "sim"
+    assert rig_variants.printer_type(sim_registry) == "sim"
+    assert rig_variants.printer_type(sim_registry, ("strobe", "sim")) == "sim"
     assert sim_registry.get("alarm", "log").simulation is None
 
 
@@ -71,31 +72,31 @@ def _with(ctx, role, section):
 
 def test_a_real_camera_is_not_simulated_and_says_who_could(sim_ctx):
     config = _with(sim_ctx, "camera", {"type": "opencv", "source": "frames.avi"})
-    assert not simulated.is_simulated(config, sim_ctx.registry, "camera")
-    why = simulated.missing(config, sim_ctx.registry, ErrorSource.SENSOR_NOISE)
+    assert not rig_variants.is_simulated(config, sim_ctx.registry, "camera")
+    why = rig_variants.missing(config, sim_ctx.registry, ErrorSource.SENSOR_NOISE)
     assert why == ("the camera (opencv) cannot switch off sensor noise; camera type sim does it "
                    "with camera.read_noise_e, camera.full_well_e, camera.bit_depth")
     # The other roles are still simulated.
-    assert not simulated.missing(config, sim_ctx.registry, ErrorSource.STAGE_ERROR)
-    with pytest.raises(simulated.NotSimulated, match=r"camera \(opencv\) cannot set ambient_light;"):
-        simulated.set_conditions(config, sim_ctx.registry, {Condition.AMBIENT_LIGHT: 0.1})
-    with pytest.raises(simulated.NotSimulated):
-        simulated.value_of(config, sim_ctx.registry, Condition.MIRROR_ANGLE_DEG)
+    assert not rig_variants.missing(config, sim_ctx.registry, ErrorSource.STAGE_ERROR)
+    with pytest.raises(rig_variants.NotSimulated, match=r"camera \(opencv\) cannot set ambient_light;"):
+        rig_variants.set_conditions(config, sim_ctx.registry, {Condition.AMBIENT_LIGHT: 0.1})
+    with pytest.raises(rig_variants.NotSimulated):
+        rig_variants.value_of(config, sim_ctx.registry, Condition.MIRROR_ANGLE_DEG)
 
 
 @pytest.mark.parametrize("role", ["stage", "strobe", "camera"])
 def test_replay_types_simulate_nothing(sim_registry, role):
-    assert simulated.simulation(sim_registry, role, "replay") is None
-    assert simulated.simulation(sim_registry, role, "no-such-type") is None
+    assert rig_variants.simulation(sim_registry, role, "replay") is None
+    assert rig_variants.simulation(sim_registry, role, "no-such-type") is None
 
 
 def test_a_real_strobe_keeps_its_droplets_as_they_are(sim_ctx):
     config = _with(sim_ctx, "strobe", {"type": "serial", "port": "/dev/ttyACM0"})
     assert sim_ctx.at_rest(config) is config
     assert "strobe type sim" in closed_loop.why_unavailable(config, sim_ctx.registry)
-    with pytest.raises(simulated.NotSimulated, match=r"strobe \(serial\) cannot switch off "
+    with pytest.raises(rig_variants.NotSimulated, match=r"strobe \(serial\) cannot switch off "
                        "droplet jitter; strobe type sim does it"):
-        simulated.switch_off(config, sim_ctx.registry, ErrorSource.DROPLET_JITTER)
+        rig_variants.switch_off(config, sim_ctx.registry, ErrorSource.DROPLET_JITTER)
 
 
 class _CamSettings(Settings):
@@ -119,12 +120,12 @@ def test_another_plugin_maps_the_same_names_to_its_own_settings(sim_ctx):
     raw = copy.deepcopy(sim_ctx.config.raw)
     raw["camera"] = {"type": "other"}
     config = parse_config(raw, registry, "other.yaml")
-    assert simulated.switch_off(config, registry, ErrorSource.SENSOR_NOISE) == {
+    assert rig_variants.switch_off(config, registry, ErrorSource.SENSOR_NOISE) == {
         "camera": {"noise": 0.0}}
-    assert simulated.set_conditions(config, registry, {Condition.AMBIENT_LIGHT: 0.3}) == {
+    assert rig_variants.set_conditions(config, registry, {Condition.AMBIENT_LIGHT: 0.3}) == {
         "camera": {"room_lux": 0.3}}
-    assert simulated.types_that(registry, Condition.AMBIENT_LIGHT) == ["other", "sim"]
-    assert "camera (other) cannot switch off lens distortion" in simulated.missing(
+    assert rig_variants.types_that(registry, Condition.AMBIENT_LIGHT) == ["other", "sim"]
+    assert "camera (other) cannot switch off lens distortion" in rig_variants.missing(
         config, registry, ErrorSource.LENS_DISTORTION)
 
 
