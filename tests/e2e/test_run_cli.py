@@ -72,3 +72,14 @@ def test_rig_variants_run(variant, repo_root, tmp_path, capsys):
     assert main(["run", str(repo_root / "configs" / variant), "--cycles", "3",
                  "--record", str(record)]) == 0
     assert "6 of 6" in capsys.readouterr().err
+
+
+def test_plugins_into_a_reader_that_stops_early_ends_quietly(tmp_path):
+    # `dropwatch plugins | head -1`: the pipe closes after the first line.
+    proc = subprocess.Popen([sys.executable, "-m", "dropwatch", "plugins", "--settings"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+    first = proc.stdout.readline()
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 1
+    assert first.startswith(b"stage.type:") and "Traceback" not in err and err == ""
