@@ -1,5 +1,7 @@
 """`dropwatch run` end to end on the simulated rig, as a newcomer runs it."""
 
+import fcntl
+import os
 import sqlite3
 import subprocess
 import sys
@@ -75,11 +77,15 @@ def test_rig_variants_run(variant, repo_root, tmp_path, capsys):
 
 
 def test_plugins_into_a_reader_that_stops_early_ends_quietly(tmp_path):
-    # `dropwatch plugins | head -1`: the pipe closes after the first line.
+    # `dropwatch plugins | head -1`: the pipe closes after the first line. The pipe holds one
+    # page, far less than the listing, so the command is still writing when it closes.
+    read_end, write_end = os.pipe()
+    fcntl.fcntl(write_end, fcntl.F_SETPIPE_SZ, 4096)
     proc = subprocess.Popen([sys.executable, "-m", "dropwatch", "plugins", "--settings"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
-    first = proc.stdout.readline()
-    proc.stdout.close()
+                            stdout=write_end, stderr=subprocess.PIPE, cwd=tmp_path)
+    os.close(write_end)
+    with os.fdopen(read_end, "rb") as reader:
+        first = reader.readline()
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == 1
-    assert first.startswith(b"stage.type:") and "Traceback" not in err and err == ""
+    assert first.startswith(b"stage.type:") and err == ""
