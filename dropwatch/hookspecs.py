@@ -65,7 +65,9 @@ class Registration:
     the type's YAML section (without ``type``), each field documented with ``Field(description=…)``
     and a default where one makes sense; ``summary`` is one line for ``dropwatch plugins``;
     ``simulation`` what the type can simulate for the evaluation (:class:`Simulation`), None for
-    a type that simulates nothing.
+    a type that simulates nothing; ``process_safe`` that objects of the type hold no device, port
+    or shared file, so rigs of it may be built in several worker processes at once (the default,
+    False, is what a device needs).
     """
 
     name: str
@@ -73,6 +75,7 @@ class Registration:
     settings: type[Settings]
     summary: str
     simulation: Simulation | None = None
+    process_safe: bool = False
 
 
 @hookspec

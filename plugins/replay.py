@@ -178,16 +178,19 @@ class ReplayCamera:
 @hookimpl
 def dropwatch_stages():
     yield Registration("replay", ReplayStage, ReplaySettings,
-                       "Replay a recorded dataset: goes to the recorded positions.")
+                       "Replay a recorded dataset: goes to the recorded positions.",
+                       process_safe=True)
 
 
 @hookimpl
 def dropwatch_strobes():
     yield Registration("replay", ReplayStrobe, ReplaySettings,
-                       "Replay a recorded dataset: records the timing, fires nothing.")
+                       "Replay a recorded dataset: records the timing, fires nothing.",
+                       process_safe=True)
 
 
 @hookimpl
 def dropwatch_cameras():
     yield Registration("replay", ReplayCamera, ReplayCameraSettings,
-                       "Replay a recorded dataset's frames at the stage's position and delay.")
+                       "Replay a recorded dataset's frames at the stage's position and delay.",
+                       process_safe=True)

@@ -31,9 +31,6 @@ from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.storage.report_files import Section, png
 
 ALONE = frozenset({"timing"})  # Table 1: ms per step, measured with nothing else running
-# Plugin types that hold no device or port, so rigs of them may be built in two processes at once.
-PROCESS_SAFE = {"stage": {"sim", "replay"}, "strobe": {"sim", "replay"},
-                "camera": {"sim", "replay"}, "alarm": {"log", "sim"}}
 # Wall time of each section in the full report on the embedded sim rig (s, measured on 2 cores):
 # the longest are handed out first so the workers finish together. Unknown sections count 10 s.
 COST_S = {"targets": 54, "closed_loop": 64, "detectors": 24, "accuracy": 20, "gauge_rr": 20,
@@ -59,7 +56,9 @@ def why_serial(ctx: EvalContext, jobs: int, keys: list[str]) -> str:
                                          for role in ("stage", "strobe", "camera")]
     roles += [("alarm", a.type) for a in config.alarms]
     for role, kind in roles:
-        if kind not in PROCESS_SAFE[role]:
+        # Rigs of types that hold no device (their registration says so) may be built twice.
+        registration = ctx.registry.get(role, kind)
+        if registration is None or not registration.process_safe:
             return (f"the rig's {role} ({kind}) may hold a device, which two processes cannot "
                     "share")
     return ""

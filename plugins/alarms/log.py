@@ -41,4 +41,5 @@ class LogAlarm:
 
 @hookimpl
 def dropwatch_alarms():
-    yield Registration("log", LogAlarm, LogAlarmSettings, "Log every event as one line.")
+    yield Registration("log", LogAlarm, LogAlarmSettings, "Log every event as one line.",
+                       process_safe=True)

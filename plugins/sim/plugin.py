@@ -33,25 +33,26 @@ PRINTER = Simulation(applies_corrections=True)
 def dropwatch_stages():
     yield Registration("sim", SimStage, SimStageSettings,
                        "Simulated stepper XYZ stage with backlash and positioning error.",
-                       simulation=STAGE)
+                       simulation=STAGE, process_safe=True)
 
 
 @hookimpl
 def dropwatch_strobes():
     yield Registration("sim", SimStrobe, SimStrobeSettings,
-                       "Simulated printhead and strobe: droplet flight, timing and jetting faults.",
-                       simulation=STROBE)
+                       "Simulated printhead and strobe: droplet flight, timing and jetting "
+                       "faults.",
+                       simulation=STROBE, process_safe=True)
 
 
 @hookimpl
 def dropwatch_cameras():
     yield Registration("sim", SimCamera, SimCameraSettings,
                        "Simulated camera with mirror: two defocused views, noise, nozzle tip.",
-                       simulation=CAMERA)
+                       simulation=CAMERA, process_safe=True)
 
 
 @hookimpl
 def dropwatch_alarms():
     yield Registration("sim", SimPrinter, SimPrinterSettings,
                        "Simulated printer controller: applies corrections to the simulated head "
-                       "offset and drive voltage.", simulation=PRINTER)
+                       "offset and drive voltage.", simulation=PRINTER, process_safe=True)

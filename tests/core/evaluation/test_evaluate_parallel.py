@@ -11,7 +11,9 @@ from types import SimpleNamespace
 import pytest
 
 from dropwatch.evaluation import parallel_sections as eval_parallel
+from dropwatch.api import Registration, Settings, hookimpl
 from dropwatch.evaluation.sections import run_section
+from dropwatch.plugin_host import build_registry, make_plugin_manager
 
 from cli_helpers import run
 
@@ -62,15 +64,34 @@ def _config(stage="sim", alarms=("log",)):
     return SimpleNamespace(plugins=plugins, alarms=[SimpleNamespace(type=a) for a in alarms])
 
 
-def test_a_rig_with_devices_runs_one_section_at_a_time():
+def test_a_rig_with_devices_runs_one_section_at_a_time(sim_registry):
     def why(config, jobs=2, keys=KEYS):
-        return eval_parallel.why_serial(SimpleNamespace(config=config, dataset=None), jobs, keys)
+        ctx = SimpleNamespace(config=config, dataset=None, registry=sim_registry)
+        return eval_parallel.why_serial(ctx, jobs, keys)
 
     assert why(_config()) == ""
     assert "stage (velmex)" in why(_config(stage="velmex"))
     assert "alarm (modbus_server)" in why(_config(alarms=("log", "modbus_server")))
     assert why(_config(), jobs=1) == eval_parallel.NOTHING_TO_SHARE
     assert why(_config(), keys=["timing", "resolution"]) == eval_parallel.NOTHING_TO_SHARE
+
+
+def test_whether_a_type_may_run_in_workers_is_its_registration_s_word():
+    # A third party's simulated stage says it holds no device: its rigs may run in workers; the
+    # same type without the word is taken to hold one.
+    def registry_with(process_safe):
+        class ThirdParty:
+            @hookimpl
+            def dropwatch_stages(self):
+                yield Registration("bench_stage", object, Settings, "a simulated stage",
+                                   process_safe=process_safe)
+
+        return build_registry(make_plugin_manager([ThirdParty()]))
+
+    for safe, expected in ((True, ""), (False, "the rig's stage (bench_stage) may hold a device")):
+        ctx = SimpleNamespace(config=_config(stage="bench_stage"), dataset=None,
+                              registry=registry_with(safe))
+        assert eval_parallel.why_serial(ctx, 2, KEYS).startswith(expected)
 
 
 def crash_in_resolution(key, calibration, unreadable):

@@ -158,7 +158,6 @@ def test_no_evaluation_module_spells_a_sim_setting_or_type(repo_root, sim_regist
             name = path.relative_to(repo_root).as_posix()
             if node.value in settings - FIGURE_KEYS:
                 found.append(f"{name}:{node.lineno}: setting {node.value!r}")
-            # parallel_sections lists the types that hold no device, which is not simulation.
-            if node.value == "sim" and not name.endswith("parallel_sections.py"):
-                found.append(f"{name}:{node.lineno}: type 'sim'")
+            if node.value in ("sim", "replay"):  # plugin type names
+                found.append(f"{name}:{node.lineno}: type {node.value!r}")
     assert not found, "\n".join(found)
