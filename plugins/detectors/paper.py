@@ -47,6 +47,17 @@ from . import blobs
 from .per_view import detect_each_view
 
 
+def _span(centre: float, radius: float, margin: int, first: int, last: int,
+          size: int) -> tuple[int, int]:
+    """The refinement box along one axis: the droplet's circle with the margin, widened to the
+    whole region (with the margin) when the region reaches past it: a droplet with a tail or a
+    ligament, which is longer than the circle of its area."""
+    lo, hi = max(0, int(centre - radius) - margin), min(size, int(centre + radius) + margin + 1)
+    if first < lo or last >= hi:
+        lo, hi = max(0, min(lo, first - margin)), min(size, max(hi, last + margin + 1))
+    return lo, hi
+
+
 class PaperDetectorSettings(Settings):
     sigma_px: float = Field(
         1.5, ge=0, le=20,
@@ -109,9 +120,10 @@ class PaperDetectorSettings(Settings):
         4, ge=0, le=8, description="Degree of the 2-D polynomial background of each view.")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _Region:
-    """A cut region of one blob, view coordinates."""
+    """A cut region of one blob, view coordinates. Compared by identity: two regions of one
+    blob are two objects, and comparing their masks by value is meaningless (and raises)."""
 
     blob: blobs.Blob  # the low-threshold blob it belongs to
     mask: np.ndarray  # boolean, over the blob's bounding box
@@ -280,8 +292,8 @@ class PaperDetector:
         cy, cx = b.y0 + ys.mean(), b.x0 + xs.mean()
         radius = max(np.sqrt(drop.area_px / np.pi), 1.0)
         margin = int(np.ceil(radius + 3 * s.sigma_px + 12))
-        x0, x1 = max(0, int(cx - radius) - margin), min(w, int(cx + radius) + margin + 1)
-        y0, y1 = max(0, int(cy - radius) - margin), min(h, int(cy + radius) + margin + 1)
+        x0, x1 = _span(cx, radius, margin, b.x0 + int(xs.min()), b.x0 + int(xs.max()), w)
+        y0, y1 = _span(cy, radius, margin, b.y0 + int(ys.min()), b.y0 + int(ys.max()), h)
         roi = contrast[y0:y1, x0:x1]
         corrected = roi
         if s.local_plane:

@@ -291,3 +291,34 @@ def test_round_blob_hanging_from_the_top_is_the_nozzle():
 
     real = PaperDetector().detect(hanging_drop_frame(), VIEWS, Polarity.DARK)[0]
     assert real.status is DetectStatus.NONE and real.satellites == 0, real
+
+
+def shadowgraph(shapes, h=240, w=320):
+    """A backlit frame (grey 200) with dark shapes, blurred as a lens would."""
+    import cv2
+
+    img = np.full((h, w), 200, np.uint8)
+    for kind, a, b in shapes:
+        if kind == "disk":
+            cv2.circle(img, a, b, 40, -1)
+        else:
+            cv2.rectangle(img, a, b, 40, -1)
+    return cv2.GaussianBlur(img, (0, 0), 1.5)
+
+
+# A droplet with a ligament running out of the view's right edge: its region is far longer than
+# the circle of its area. And a chain in one blob: a droplet, a second one as large touching it,
+# a satellite touching that one. Both raised (IndexError, ValueError) inside the paper family.
+TAIL = [("disk", (150, 120), 12), ("bar", (150, 117), (319, 123))]
+CHAIN = [("disk", (100, 120), 15), ("disk", (134, 120), 14), ("disk", (159, 120), 5)]
+
+
+@pytest.mark.parametrize("name", ["paper", "weighted", "fit"])
+def test_a_tail_or_a_chain_of_blobs_is_a_status_not_an_exception(registry, name):
+    reg = registry.get("detector", name)
+    detector = reg.factory(reg.settings(), None)
+    view = (ViewRect("real", 0, 0, 320, 240),)
+    (tail,) = detector.detect(shadowgraph(TAIL), view, Polarity.DARK)
+    assert tail.status is DetectStatus.EDGE, tail.message
+    (chain,) = detector.detect(shadowgraph(CHAIN), view, Polarity.DARK)
+    assert chain.status is DetectStatus.SEVERAL and "droplet-sized" in chain.message, chain.message
