@@ -217,6 +217,12 @@ def fit_disk(values: np.ndarray, use: np.ndarray, shading: np.ndarray,
     # A sweep of ≲1 px hardly changes a blurred edge (it adds ~ℓ²/16 to σ² along the columns):
     # there the pixels cannot tell it, and left free it would only wander; it is held at none.
     fit_sweep = float(start[3]) <= SWEEP_MAX_SIGMA_PX
+    # A disk larger than its window, or an edge blurred over more than a quarter of it, cannot be
+    # told from the background: bounded there, a window with no edge ends the fit instead of
+    # growing the blur's kernel without end (gigabytes, and minutes).
+    side = float(min(use.shape))
+    upper = np.array([np.inf, np.inf, float(np.hypot(*use.shape)) / 2, side / 4,
+                      float(max(use.shape)) ** 2, np.inf, np.inf])
     shape0 = np.array([*(float(v) for v in start), START_SWEEP_PX**2 if fit_sweep else 0.0])
     held = np.zeros(N_SHAPE + 2, bool)
     held[4] = not fit_sweep
@@ -237,12 +243,15 @@ def fit_disk(values: np.ndarray, use: np.ndarray, shading: np.ndarray,
         jw = jac * w[:, None]
         hess = jw.T @ jac
         cost = float((w * res * res).sum())
-        step = _bounded_step(p, hess, jw.T @ res, held)
+        step = _bounded_step(p, hess, jw.T @ res, held, upper)
         if float(np.abs(step[:2]).max()) < tolerance_px:
             # The centre is at the optimum to well within its noise; the other parameters are
             # even about the centre, so their last digits cannot move it (and rounding could
             # fail a line search this close).
-            p = _bounded(p + step)
+            p = _bounded(p + step, upper)
+            if p[3] >= upper[3] or p[2] >= upper[2]:
+                return _result(p, False, evaluations, "no edge in the window: the disk's blur or "
+                               "radius grew to the bound its window sets")
             needed = sweep_steps(math.sqrt(p[4]))
             if needed <= steps:
                 return _converged(p, evaluations, cost, hess, z.size, held)
@@ -255,7 +264,7 @@ def fit_disk(values: np.ndarray, use: np.ndarray, shading: np.ndarray,
             if evaluations >= max_evaluations:
                 return _result(p, False, evaluations,
                                f"no convergence after {max_evaluations} model evaluations")
-            trial = _bounded(p + frac * step)
+            trial = _bounded(p + frac * step, upper)
             if trial[2] > 0 and np.all(np.isfinite(trial)):
                 # with the derivatives: an accepted trial (nearly every one) is the next point
                 trial_state = evaluate(trial, steps)
@@ -271,16 +280,16 @@ def fit_disk(values: np.ndarray, use: np.ndarray, shading: np.ndarray,
 LOWER = np.array([-np.inf, -np.inf, 0.0, MIN_SIGMA_PX, 0.0, -np.inf, -np.inf])  # bounds of p
 
 
-def _bounded(p: np.ndarray) -> np.ndarray:
-    return np.maximum(p, LOWER)
+def _bounded(p: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    return np.minimum(np.maximum(p, LOWER), upper)
 
 
-def _bounded_step(p: np.ndarray, hess: np.ndarray, grad: np.ndarray,
-                  held: np.ndarray) -> np.ndarray:
-    """The Gauss–Newton step of the parameters not ``held``, with one that sits on its lower
-    bound and would step below it held there too (a projected step would bounce off the bound:
-    the data may want a 'negative' sweep). Jacobi-scaled normal equations with a whisker of
-    damping, for a σ or sweep the pixels cannot resolve."""
+def _bounded_step(p: np.ndarray, hess: np.ndarray, grad: np.ndarray, held: np.ndarray,
+                  upper: np.ndarray) -> np.ndarray:
+    """The Gauss–Newton step of the parameters not ``held``, with one that sits on a bound and
+    would step past it held there too (a projected step would bounce off the bound: the data may
+    want a 'negative' sweep). Jacobi-scaled normal equations with a whisker of damping, for a σ
+    or sweep the pixels cannot resolve."""
     free = ~held
     for _ in range(2):  # the full step, then at most once more with the stuck ones held
         h, g = hess[np.ix_(free, free)], grad[free]
@@ -288,7 +297,7 @@ def _bounded_step(p: np.ndarray, hess: np.ndarray, grad: np.ndarray,
         step = np.zeros(p.size)
         step[free] = np.linalg.solve(h / np.outer(norm, norm) + 1e-9 * np.eye(h.shape[0]),
                                      g / norm) / norm
-        stuck = free & (p <= LOWER) & (step < 0)
+        stuck = free & (((p <= LOWER) & (step < 0)) | ((p >= upper) & (step > 0)))
         if not stuck.any():
             break
         free &= ~stuck

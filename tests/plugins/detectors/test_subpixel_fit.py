@@ -165,3 +165,19 @@ def test_fit_disk_recovers_its_own_model_under_shading():
     assert fit.contrast == pytest.approx(truth["contrast"], abs=1e-5)
     assert fit.level_grey == pytest.approx(truth["level"], rel=1e-6)
     assert fit.evaluations < 15, fit
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_window_without_an_edge_ends_the_fit_with_its_blur_bounded(seed):
+    # No droplet at all, or one blurred far beyond its window: the blur used to grow without end
+    # (np.arange 'Maximum allowed size exceeded', or minutes and a gigabyte on a real frame).
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:64, :64]
+    flat = 200 + rng.normal(0, 2, (64, 64))
+    broad = flat - 150 * np.exp(-((xx - 32) ** 2 + (yy - 32) ** 2) / (2 * 25.0**2))
+    use, shading = np.ones((64, 64), bool), np.ones((64, 64))
+    for values in (flat, broad):
+        fit = disk_fit.fit_disk(values, use, shading, (32.0, 32.0, 8.0 + seed, 2.0))
+        assert not fit.converged and fit.message
+        assert fit.sigma_px <= 64 / 4 and fit.radius_px <= np.hypot(64, 64) / 2
+        assert fit.evaluations <= 50
