@@ -87,13 +87,19 @@ class Registry:
             plugin = _load_by_name(plugin_name)
             if plugin is None:
                 continue
-            pm = pluggy.PluginManager(hookspecs.PROJECT)
-            pm.add_hookspecs(hookspecs)
+            pm = _new_manager()
             pm.register(plugin, name=plugin_name)
             for answer in getattr(pm.hook, ROLE_HOOKS[role])():
                 if any(getattr(r, "name", None) == name for r in answer or ()):
                     return plugin_name
         return None
+
+
+def _new_manager() -> pluggy.PluginManager:
+    """A plugin manager with dropwatch's hook specs and no plugin yet."""
+    pm = pluggy.PluginManager(hookspecs.PROJECT)
+    pm.add_hookspecs(hookspecs)
+    return pm
 
 
 def blocked_names() -> list[str]:
@@ -122,8 +128,7 @@ def make_plugin_manager(
     plugins not to load (default: from ``DROPWATCH_BLOCK_PLUGINS``). Raises :class:`PluginError`
     if a plugin cannot be imported or implements a hook that has no spec.
     """
-    pm = pluggy.PluginManager(hookspecs.PROJECT)
-    pm.add_hookspecs(hookspecs)
+    pm = _new_manager()
     for name in blocked_names() if block is None else block:
         pm.set_blocked(name)
     if installed:
@@ -133,8 +138,8 @@ def make_plugin_manager(
             try:
                 pm.register(importlib.import_module(module), name=name)
             except ImportError as exc:
-                raise PluginError(f"first-party plugin {name!r} ({module}) cannot be imported: "
-                                  f"{exc}; reinstall dropwatch") from exc
+                raise PluginError(f"first-party plugin {name!r} ({module}) cannot be "
+                                  f"imported: {exc}; reinstall dropwatch") from exc
         # Entry points whose name is taken (a first-party plugin's, or blocked) are skipped.
         pm.load_setuptools_entrypoints(ENTRY_POINT_GROUP)
     for plugin in extra_plugins:

@@ -7,8 +7,8 @@ through the same plugins, procedures and geometry as the live loop, and returns 
 :mod:`dropwatch.storage.report_files` writes them as ``report.json``, PNG files and a
 self-contained ``report.html``. What belongs here: the sections, what they share (the context,
 the methods measured, the oracle floor, the gauge R&R arithmetic in :mod:`.anova`, what a
-simulated rig can do in :mod:`.simulated`), and their runs on worker processes; the report from
-a recorded dataset is the :mod:`.dataset` subpackage.
+simulated rig can do in :mod:`.rig_variants`), and their runs on worker processes; the report
+from a recorded dataset is the :mod:`.dataset` subpackage.
 
 May import: every room below it (contracts, geometry, storage, process, monitor, offline).
 Nothing from ``cli``.

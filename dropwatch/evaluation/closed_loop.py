@@ -14,10 +14,10 @@ from dropwatch.config import Config, parse_config
 from dropwatch.evaluation import rig_variants
 from dropwatch.evaluation.context import EvalContext, deep_merge
 from dropwatch.evaluation.monitoring_run import monitoring
-from dropwatch.simulation import Condition
 from dropwatch.plugin_host import Registry
 from dropwatch.process import run_report
 from dropwatch.process.run_report import ProcessRun
+from dropwatch.simulation import Condition
 from dropwatch.storage.report_files import Section, Table
 from dropwatch.types import DropletStatus, EventKind
 

@@ -9,10 +9,10 @@ from typing import Any, Callable
 from dropwatch.config import Config, parse_config
 from dropwatch.evaluation import rig_variants
 from dropwatch.geometry.calibration import Calibration
-from dropwatch.simulation import ErrorSource
 from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
 from dropwatch.monitor.rig import Rig, build_rig
 from dropwatch.plugin_host import Registry
+from dropwatch.simulation import ErrorSource
 
 
 def deep_merge(base: dict, changes: dict) -> dict:

@@ -8,8 +8,8 @@ from matplotlib.figure import Figure
 
 from dropwatch.evaluation import rig_variants
 from dropwatch.evaluation.context import EvalContext
-from dropwatch.simulation import Condition
 from dropwatch.monitor.calibration_procedure import measure_at_points
+from dropwatch.simulation import Condition
 from dropwatch.storage.report_files import Section, Table
 from dropwatch.types import DropletStatus
 

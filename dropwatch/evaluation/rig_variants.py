@@ -14,8 +14,8 @@ import copy
 from typing import Any, Iterable, Mapping
 
 from dropwatch.config import Config
-from dropwatch.simulation import Condition, ErrorSource, Simulation
 from dropwatch.plugin_host import Registry
+from dropwatch.simulation import Condition, ErrorSource, Simulation
 
 Need = ErrorSource | Condition
 

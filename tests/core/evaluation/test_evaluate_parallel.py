@@ -10,8 +10,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from dropwatch.evaluation import parallel_sections as eval_parallel
 from dropwatch.api import Registration, Settings, hookimpl
+from dropwatch.evaluation import parallel_sections as eval_parallel
 from dropwatch.evaluation.sections import run_section
 from dropwatch.plugin_host import build_registry, make_plugin_manager
 
