@@ -80,6 +80,10 @@ class Frame:
     - ``diameter_px``: view name → the droplet's imaged diameter, px;
     - ``satellites``: how many satellites trail the droplet;
     - ``droplet_number``: the droplet's number, counted from 1 at start-up.
+
+    ``exposure_count`` is the camera's own count of the exposures it made (a GenICam camera's
+    frame id), None when the camera keeps none: set beside the strobe's count of its flashes, it
+    tells whether each frame is the flash it should be.
     """
 
     image: np.ndarray
@@ -89,6 +93,7 @@ class Frame:
     stage_um: tuple[float, float, float] | None = None
     source: str = ""
     truth: Mapping[str, Any] | None = None
+    exposure_count: int | None = None
 
 
 @dataclass(frozen=True, init=False)
