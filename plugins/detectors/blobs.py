@@ -344,3 +344,128 @@ def shape_of(region: np.ndarray) -> tuple[float, float, float]:
     if perimeter <= 0:
         return area, diameter, 0.0
     return area, diameter, float(min(1.0, 4.0 * np.pi * area / perimeter**2))
+
+
+def fill_holes(region: np.ndarray) -> np.ndarray:
+    """The region with its holes filled: a backlit droplet focuses the light into a bright
+    spot at its centre, which is inside the droplet although it is not dark."""
+    m = np.pad(np.asarray(region, dtype=np.uint8), 1)
+    outside = m.copy()
+    cv2.floodFill(outside, None, (0, 0), 2)  # the background reachable from the padded border
+    return (outside != 2)[1:-1, 1:-1]
+
+
+NECK_RATIO = 0.45  # widest join, as a half-width over the droplet's radius, cut off a droplet
+# ... and off the nozzle: only a ligament, which is thinner than the nozzle's tip
+LIGAMENT_RATIO = 0.3
+OWN_OUTLINE = 0.75  # least part of a droplet's outline that is the region's outline
+
+
+def droplet_head(region: np.ndarray, min_radius_px: float, max_radius_px: float,
+                 from_top: bool = False) -> np.ndarray | None:
+    """The round droplet in a region that holds more (a ligament, a touching satellite, the
+    nozzle it hangs from by a ligament): found as the largest disk that fits in the region away
+    from what is thinner than it, grown back to the droplet's outline; None when there is none
+    of ``min_radius_px``–``max_radius_px``.
+
+    The centres of the disks of radius ρ that fit fall apart, as ρ grows past the half-width of
+    a ligament or the radius of a satellite, into one piece per object. Tried from thin to
+    thick, the first ρ at which a piece holds a disk of the droplet's size, at most
+    :data:`NECK_RATIO` of its radius, gives the droplet: what joins it is thinner than that (a
+    droplet that merges into anything wider, the nozzle's tip or a satellite near its own size,
+    is not cut apart; from the nozzle, only a ligament of :data:`LIGAMENT_RATIO`). ``from_top``: the region enters from the view's top edge, and a piece
+    whose disks reach that edge is the nozzle plate, never a droplet. The outline is the
+    region near that disk opened by a disk of 0.6 of its radius: a disk is open under any
+    smaller disk, and what is thinner than that is cut off but for a sliver where it joined."""
+    filled = fill_holes(region)
+    dist = cv2.distanceTransform(np.pad(filled, 1).astype(np.uint8), cv2.DIST_L2,
+                                 cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    if float(dist.max()) < min_radius_px:
+        return None
+    rows = np.arange(dist.shape[0], dtype=np.float32)[:, None]
+    reach = rows - dist  # the top of each pixel's inscribed disk
+    best = None
+    rho = 1.5
+    neck = LIGAMENT_RATIO if from_top else NECK_RATIO
+    while best is None and rho <= max(0.7 * max_radius_px, 1.5):
+        n, lab, stats, _ = cv2.connectedComponentsWithStats((dist >= rho).astype(np.uint8),
+                                                            connectivity=8, ltype=cv2.CV_32S)
+        for i in range(1, n):  # loop over the pieces at this ρ
+            piece = lab == i
+            if from_top and float(reach[piece].min()) <= 1.0:
+                continue  # the nozzle plate
+            r = float(dist[piece].max())
+            if min_radius_px <= r <= max_radius_px and rho <= neck * r + 1e-6 and (
+                    best is None or r > best[0]):
+                y, x = np.unravel_index(int(np.argmax(np.where(piece, dist, 0))), dist.shape)
+                best = (r, int(x), int(y))
+        rho *= 1.4
+    if best is None:
+        return None
+    r, x, y = best
+    yy, xx = np.ogrid[:dist.shape[0], :dist.shape[1]]
+    near = filled & ((yy - y) ** 2 + (xx - x) ** 2 <= (1.3 * r + 2) ** 2)
+    k = max(1, int(0.6 * r))
+    opened = cv2.morphologyEx(near.astype(np.uint8), cv2.MORPH_OPEN,
+                              cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1)))
+    head = region_at(opened.astype(bool), (x, y))
+    if not head.any():
+        return None
+    # A droplet's outline is the region's own; a disk carved out of a wide dark patch (what
+    # vignetting leaves at a border) has an outline the region does not have.
+    k3 = np.ones((3, 3), np.uint8)
+    rim = head & ~cv2.erode(head.astype(np.uint8), k3, borderType=cv2.BORDER_CONSTANT,
+                            borderValue=0).astype(bool)
+    outside = cv2.dilate((~np.pad(filled, 1)).astype(np.uint8), k3).astype(bool)[1:-1, 1:-1]
+    own = rim & outside
+    if rim.sum() == 0 or own.sum() < OWN_OUTLINE * rim.sum():
+        return None
+    # The opening leaves fillets where a ligament joins; the circle through the droplet's own
+    # outline does not.
+    oy, ox = np.nonzero(own)
+    circle = fit_circle(ox.astype(np.float64), oy.astype(np.float64))
+    if circle is None:
+        return head
+    cx, cy, cr = circle
+    disk = (yy - cy) ** 2 + (xx - cx) ** 2 <= (cr + 0.5) ** 2
+    return region_at(filled & disk, (x, y)) if (filled & disk)[y, x] else head
+
+
+def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float] | None:
+    """The circle (centre x, centre y, radius) through points, by the algebraic (Kåsa) least
+    squares fit; None for fewer than 3 points or a degenerate fit."""
+    if len(x) < 3:
+        return None
+    a = np.column_stack([x, y, np.ones_like(x)])
+    sol, *_ = np.linalg.lstsq(a, x * x + y * y, rcond=None)
+    cx, cy = sol[0] / 2, sol[1] / 2
+    r2 = sol[2] + cx * cx + cy * cy
+    return (float(cx), float(cy), float(np.sqrt(r2))) if r2 > 0 else None
+
+
+def cut_disk(region: np.ndarray, inside: np.ndarray, min_radius_px: float,
+             max_radius_px: float) -> bool:
+    """Whether a region that the view's border cuts is a disk of droplet size seen in part: the
+    outline it has inside the view (``inside``: the pixels not on the view's border) lies on a
+    circle of ``min_radius_px``–``max_radius_px`` (algebraic fit, RMS under 5 % of the radius
+    and at least 1 px), and the region lies within that circle. What vignetting or a dark corner
+    leaves at a border is no circle, and is not taken for a droplet leaving the view."""
+    m = np.asarray(region, dtype=np.uint8)
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return False
+    pts = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    keep = inside[pts[:, 1].astype(int), pts[:, 0].astype(int)]
+    pts = pts[keep]
+    if len(pts) < 8:
+        return False
+    x, y = pts[:, 0], pts[:, 1]
+    circle = fit_circle(x, y)
+    if circle is None:
+        return False
+    cx, cy, r = circle
+    rms = float(np.sqrt(np.mean((np.hypot(x - cx, y - cy) - r) ** 2)))
+    if not (min_radius_px <= r <= max_radius_px) or rms > max(1.0, 0.05 * r):
+        return False
+    ry, rx = np.nonzero(m)
+    return bool(np.mean(np.hypot(rx - cx, ry - cy) <= r + 2) >= 0.95)

@@ -133,6 +133,7 @@ class _Region:
     top: bool  # touches the view's top edge: part of the nozzle
     border: bool  # touches the view's left, right or bottom edge
     attached: bool = False  # the nozzle's own cut runs into it: not yet apart from the nozzle
+    parent: "_Region | None" = None  # the region this droplet's head was cut out of
 
     def in_view(self, shape: tuple[int, int]) -> np.ndarray:
         """The region as a mask over the whole view."""
@@ -196,10 +197,13 @@ class PaperDetector:
             merged += m
         a_min = np.pi * (s.min_diameter_px / 2) ** 2
         a_max = np.pi * (s.max_diameter_px / 2) ** 2
-        free = [r for r in regions if not r.top and not r.attached]
+        regions += self._heads(regions)
+        parents = {id(r.parent) for r in regions if r.parent is not None}
+        free = [r for r in regions if not r.top and not r.attached and id(r) not in parents]
         attached = sum(r.attached for r in regions)
         drops = sorted((r for r in free if a_min <= r.area_px <= a_max
-                        and (r.circularity >= s.min_circularity or r.border)),
+                        and (r.circularity >= s.min_circularity if not r.border
+                             else self._leaving(r, contrast.shape))),
                        key=lambda r: -r.area_px)
         if not drops:
             merges = f", {merged} merged with the nozzle or a blob" if merged else ""
@@ -216,8 +220,50 @@ class PaperDetector:
                            f"{1 + len(comparable)} droplet-sized blobs (areas "
                            + ", ".join(f"{r.area_px:.0f}" for r in [drop, *comparable])
                            + " px)", contrast=drop.peak, satellites=satellites)
-        others = [r for r in regions if r is not drop]
+        others = [r for r in regions if r is not drop and r is not drop.parent]
+        if drop.parent is not None:
+            satellites += self._pieces(drop)
         return self._refine(view, contrast, bg, labels, drop, others, satellites, x_off, y_off)
+
+    def _leaving(self, region: _Region, shape: tuple[int, int]) -> bool:
+        """Whether a region the view's border cuts is a droplet leaving the view
+        (:func:`blobs.cut_disk`), not what vignetting leaves at the border."""
+        s = self.settings
+        b = region.blob
+        inside = np.zeros(region.mask.shape, bool)
+        h, w = shape
+        inside[max(0, 1 - b.y0):max(0, h - 1 - b.y0), max(0, 1 - b.x0):max(0, w - 1 - b.x0)] = True
+        return blobs.cut_disk(region.mask, inside, s.min_diameter_px / 2, s.max_diameter_px / 2)
+
+    def _heads(self, regions: list[_Region]) -> list[_Region]:
+        """The round droplets in regions that hold more than one: a droplet with its ligament or
+        a touching satellite, or one hanging from the nozzle by a ligament
+        (:func:`blobs.droplet_head`). A droplet still on the nozzle, which no thin neck joins
+        to it, stays part of the nozzle."""
+        s = self.settings
+        heads = []
+        for r in regions:  # loop over regions
+            if r.attached or (r.circularity >= s.min_circularity and not (r.top or r.border)):
+                continue  # a droplet the nozzle's own cut runs into overlaps it: no head
+            head = blobs.droplet_head(r.mask, s.min_diameter_px / 2, s.max_diameter_px / 2,
+                                      from_top=r.top)
+            if head is None:
+                continue
+            area, _, circ = blobs.shape_of(head)
+            if circ >= s.min_circularity:
+                heads.append(_Region(r.blob, head, area, circ, r.peak, False, False,
+                                     parent=r))
+        return heads
+
+    def _pieces(self, drop: _Region) -> int:
+        """How many satellite-sized pieces the droplet's head was cut from (a ligament counts
+        as one)."""
+        grow = cv2.dilate(drop.mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        rest = drop.parent.mask & ~grow
+        if drop.parent.top or drop.parent.attached:
+            return 0  # the rest is the nozzle (and its ligament)
+        return sum(int(m.sum()) >= self.settings.min_satellite_area_px
+                   for m in _components(rest))
 
     def _cut(self, contrast: np.ndarray, labels: np.ndarray, blob: blobs.Blob,
              accept: float) -> tuple[list[_Region], int]:
@@ -262,6 +308,7 @@ class PaperDetector:
                 merged += int(was_region)
                 continue
             taken |= mask
+            mask = blobs.fill_holes(mask)  # the lensing spot is inside the droplet
             area = int(mask.sum())
             if area < s.min_satellite_area_px:
                 continue
@@ -312,6 +359,23 @@ class PaperDetector:
         peak = float(corrected[py, px])
         threshold = s.threshold_fraction * peak
         region = blobs.region_at(corrected >= threshold, (int(px), int(py)))
+        spot = blobs.fill_holes(region) & ~region
+        if spot.any():  # the lensing spot counts as inside: its cut edge is no droplet edge
+            region |= spot
+            corrected = np.where(spot, max(peak, float(corrected.max())), corrected)
+        tail = np.zeros(region.shape, bool)
+        if drop.parent is not None or blobs.shape_of(region)[2] < s.min_circularity:
+            head = blobs.droplet_head(region, s.min_diameter_px / 2, s.max_diameter_px / 2,
+                                      from_top=y0 == 0 and bool(region[0].any()))
+            if head is None or blobs.shape_of(head)[2] < s.min_circularity:
+                return _result(view, DetectStatus.SEVERAL, "the droplet cannot be cut apart "
+                               "from what it touches at its own threshold",
+                               contrast=float(peak), satellites=satellites)
+            # what joins it, from 3 px beyond its outline (nearer lies the droplet's own edge)
+            near_head = cv2.dilate(head.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+            region, tail = head, region & ~near_head
+            corrected = np.where(tail, 0.0, corrected)  # the ligament adds nothing to the cut
+        self._not_droplet(tail | spot, (y0, x0))
         area, diameter, circularity = blobs.shape_of(region)
         ry, rx = np.nonzero(region)
         peak_grey = blobs.grey_at(bg, x0 + int(px), y0 + int(py), peak, s.normalize_background)
@@ -335,7 +399,8 @@ class PaperDetector:
                            contrast=peak_grey, satellites=satellites)
 
         def neighbours() -> np.ndarray:  # the other blobs and regions over the ROI, for _centre
-            near = (labels[y0:y1, x0:x1] > 0) & (labels[y0:y1, x0:x1] != b.label)
+            # and the droplet's ligament and lensing spot, which no disk model describes
+            near = (labels[y0:y1, x0:x1] > 0) & (labels[y0:y1, x0:x1] != b.label) | tail | spot
             for r in others:  # loop over regions
                 if r.blob.x0 < x1 and r.blob.x1 > x0 and r.blob.y0 < y1 and r.blob.y1 > y0:
                     near |= r.in_view((h, w))[y0:y1, x0:x1]
@@ -350,6 +415,11 @@ class PaperDetector:
         if failure:
             return _result(view, DetectStatus.ERROR, failure, **common)
         return _result(view, DetectStatus.OK, "", **common)
+
+    def _not_droplet(self, mask: np.ndarray, origin: tuple[int, int]) -> None:
+        """Told, per droplet refined, the pixels next to it that belong to it but are no part
+        of a disk: its ligament and its lensing spot (``mask`` over the ROI whose top-left view
+        pixel is ``origin`` (y, x)). A subclass that models the disk leaves them out."""
 
     def _centre(self, corrected: np.ndarray, region: np.ndarray, threshold: float, peak: float,
                 neighbours) -> tuple[float, float, str]:

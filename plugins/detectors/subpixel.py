@@ -182,6 +182,10 @@ class _FitPass(PaperDetector):
         super().__init__(settings)
         self._image = image
         self._dark = Polarity(polarity) is Polarity.DARK
+        self._excluded: tuple[np.ndarray, tuple[int, int]] | None = None
+
+    def _not_droplet(self, mask, origin):
+        self._excluded = (mask, origin)
 
     def _refine(self, view, contrast, bg, labels, drop, others, satellites, x_off, y_off):
         res = super()._refine(view, contrast, bg, labels, drop, others, satellites, x_off, y_off)
@@ -216,6 +220,11 @@ class _FitPass(PaperDetector):
         near = (labels[box] > 0) & (labels[box] != drop.blob.label)
         for r in others:  # loop over the other regions (a satellite cut out of the same blob)
             near |= r.in_view((h, w))[box]
+        if self._excluded is not None:  # its ligament and lensing spot
+            mask, (oy, ox) = self._excluded
+            full = np.zeros((h, w), bool)
+            full[oy:oy + mask.shape[0], ox:ox + mask.shape[1]] = mask
+            near |= full[box]
         use = (np.hypot(gx - u0, gy - v0) <= reach) & ~_masked_out(
             near, s.neighbour_margin_px + int(np.ceil(2.0 * sigma0)))
         if use.sum() < 12:

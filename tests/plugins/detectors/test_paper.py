@@ -308,7 +308,8 @@ def shadowgraph(shapes, h=240, w=320):
 
 # A droplet with a ligament running out of the view's right edge: its region is far longer than
 # the circle of its area. And a chain in one blob: a droplet, a second one as large touching it,
-# a satellite touching that one. Both raised (IndexError, ValueError) inside the paper family.
+# a satellite touching that one. Both raised (IndexError, ValueError) inside the paper family;
+# now the droplet is cut off its ligament and measured, and the chain is two droplets.
 TAIL = [("disk", (150, 120), 12), ("bar", (150, 117), (319, 123))]
 CHAIN = [("disk", (100, 120), 15), ("disk", (134, 120), 14), ("disk", (159, 120), 5)]
 
@@ -319,6 +320,8 @@ def test_a_tail_or_a_chain_of_blobs_is_a_status_not_an_exception(registry, name)
     detector = reg.factory(reg.settings(), None)
     view = (ViewRect("real", 0, 0, 320, 240),)
     (tail,) = detector.detect(shadowgraph(TAIL), view, Polarity.DARK)
-    assert tail.status is DetectStatus.EDGE, tail.message
+    assert tail.ok, tail.message
+    # a ligament half as wide as the droplet's radius pulls the paper's area centroid by ~0.3 px
+    assert abs(tail.u_px - 150) < 0.4 and abs(tail.v_px - 120) < 0.05, tail
     (chain,) = detector.detect(shadowgraph(CHAIN), view, Polarity.DARK)
     assert chain.status is DetectStatus.SEVERAL and "droplet-sized" in chain.message, chain.message
