@@ -42,6 +42,11 @@ class SceneSection(_Section):
                                                           "front-lit.")
     views: dict[str, tuple[int, int, int, int]] = Field(
         description="Pixel rectangles [x, y, w, h] of the views: `real` and `mirror`.")
+    um_per_px: float | None = Field(
+        None, gt=0, description="Image scale at the droplet, µm per pixel: the lens's "
+        "magnification over the sensor's pixel pitch (5 µm pixels behind a 2× lens: 2.5). "
+        "Detectors size the droplets they look for (their *_um settings) from it; unset, they "
+        "take 2.5, the paper's rig and the simulator's default.")
 
     @field_validator("views")
     @classmethod

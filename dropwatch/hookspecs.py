@@ -43,7 +43,9 @@ class RigContext:
     one package meet (a simulated camera finds the simulated stage that shares its world there);
     keys are namespaced by the plugin, e.g. ``"sim.world"``. ``config_dir``: the folder of the
     YAML config, for resolving relative paths in settings. ``seed``: the run's random seed, for
-    plugins that simulate.
+    plugins that simulate. ``um_per_px``: the image's scale at the droplet, µm per pixel (the
+    lens's magnification over the sensor's pixel pitch; ``scene.um_per_px``), None when the config
+    does not say: detectors size the droplets they look for from it.
     """
 
     polarity: Polarity
@@ -51,6 +53,7 @@ class RigContext:
     config_dir: Path
     seed: int | None = None
     shared: dict[str, Any] | None = None
+    um_per_px: float | None = None
 
     def __post_init__(self) -> None:
         if self.shared is None:

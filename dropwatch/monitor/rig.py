@@ -64,7 +64,8 @@ def build_rig(config: Config, registry: Registry, overrides: dict[str, PluginCho
     choices = {**config.plugins, **(overrides or {})}
     scene = config.core.scene
     context = context or RigContext(polarity=scene.polarity, views=scene.view_rects(),
-                                    config_dir=config.config_dir, seed=config.core.rig.seed)
+                                    config_dir=config.config_dir, seed=config.core.rig.seed,
+                                    um_per_px=scene.um_per_px)
     built: dict[str, Any] = {}
     alarms: list[tuple[str, Any]] = []
     rig = None

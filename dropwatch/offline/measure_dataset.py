@@ -82,7 +82,8 @@ def open_replay_rig(dataset: Dataset, config: Config, registry: Registry,
     # The context is built here, not from the config's scene, because a dataset's views may be a
     # single one (detect) that the config's scene section would reject.
     context = RigContext(polarity=dataset.polarity, views=dataset.views,
-                         config_dir=dataset.folder, seed=config.core.rig.seed)
+                         config_dir=dataset.folder, seed=config.core.rig.seed,
+                         um_per_px=config.core.scene.um_per_px)
     return build_rig(config, registry, overrides=overrides, context=context)
 
 

@@ -371,12 +371,15 @@ def droplet_head(region: np.ndarray, min_radius_px: float, max_radius_px: float,
     The centres of the disks of radius ρ that fit fall apart, as ρ grows past the half-width of
     a ligament or the radius of a satellite, into one piece per object. Tried from thin to
     thick, the first ρ at which a piece holds a disk of the droplet's size, at most
-    :data:`NECK_RATIO` of its radius, gives the droplet: what joins it is thinner than that (a
-    droplet that merges into anything wider, the nozzle's tip or a satellite near its own size,
-    is not cut apart; from the nozzle, only a ligament of :data:`LIGAMENT_RATIO`). ``from_top``: the region enters from the view's top edge, and a piece
-    whose disks reach that edge is the nozzle plate, never a droplet. The outline is the
-    region near that disk opened by a disk of 0.6 of its radius: a disk is open under any
-    smaller disk, and what is thinner than that is cut off but for a sliver where it joined."""
+    :data:`NECK_RATIO` of its radius, gives the droplet: what joins it is thinner than that. A
+    droplet that merges into anything wider (the nozzle's tip, a satellite near its own size)
+    is not cut apart; nor from the nozzle, unless by a ligament of :data:`LIGAMENT_RATIO`.
+    ``from_top``: the region enters from the view's top edge, and a piece whose disks reach that
+    edge is the nozzle plate, never a droplet. The outline: the region near that disk opened by
+    a disk of 0.6 of its radius (a disk is open under any smaller disk; what is thinner is cut
+    off), then the circle through the part of it that is the region's own outline, so that no
+    fillet is left where a ligament joined. A disk carved out of a wide dark patch, whose
+    outline is mostly not the region's (what vignetting leaves at a border), is None."""
     filled = fill_holes(region)
     dist = cv2.distanceTransform(np.pad(filled, 1).astype(np.uint8), cv2.DIST_L2,
                                  cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]

@@ -74,7 +74,7 @@ from pydantic import Field
 from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, Settings, ViewRect,
                            ViewResult, hookimpl)
 
-from . import fast_window
+from . import fast_window, paper, sizes
 
 _OK, _NONE, _EDGE = DetectStatus.OK, DetectStatus.NONE, DetectStatus.EDGE
 _SEVERAL, _ERROR = DetectStatus.SEVERAL, DetectStatus.ERROR
@@ -93,7 +93,7 @@ _compare = cv2.compare
 _contours = cv2.findContours
 _rect = cv2.boundingRect
 _GT = cv2.CMP_GT
-_EXTERNAL, _SIMPLE = cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+_CCOMP, _SIMPLE = cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE
 
 MAX_BUFFERS = 64  # scratch buffer shapes kept (the cold mode's windows vary in size)
 _BEYOND = ("the droplet's blob reaches beyond its search window (larger or more blurred than "
@@ -116,13 +116,18 @@ class FastDetectorSettings(Settings):
                     "scale (×257 for 16-bit frames); less is 'none'. Keep it above the noise: "
                     "an empty window's extreme pixel is ~4 noise sigmas off the ground (a lone "
                     "noise pixel is then still 'none', being no droplet-sized blob).")
-    min_diameter_px: float = Field(
-        12.0, gt=0,
-        description="Smallest diameter of a droplet, pixels; a smaller blob is a satellite.")
-    max_diameter_px: float = Field(
-        48.0, gt=0,
-        description="Largest diameter of a droplet, pixels (with its blur): sets the cold "
-                    "mode's ground filter; a larger blob is not a droplet ('none').")
+    min_diameter_um: float = Field(
+        30.0, gt=0,
+        description="Smallest diameter of a droplet, µm (at the rig's scene.um_per_px); a "
+                    "smaller blob is a satellite.")
+    max_diameter_um: float = Field(
+        120.0, gt=0,
+        description="Largest diameter of a droplet, µm (with its blur): sets the cold mode's "
+                    "ground filter; a larger blob is not a droplet ('none').")
+    min_diameter_px: float | None = Field(
+        None, gt=0, description="The smallest droplet in pixels, instead of min_diameter_um.")
+    max_diameter_px: float | None = Field(
+        None, gt=0, description="The largest droplet in pixels, instead of max_diameter_um.")
     several_weight_ratio: float = Field(
         0.5, gt=0, le=1,
         description="Status 'several' when a second blob's integrated contrast is more than "
@@ -167,6 +172,13 @@ class FastDetectorSettings(Settings):
                     "of 16 px give a mean centroid error of 0.0082 px front-lit and 0.0069 px "
                     "backlit, against 0.0093 and 0.0070 px for the halves of 8 px strips, from "
                     "a quarter of the rows read.")
+    hard_views: Literal["paper", "report"] = Field(
+        "paper",
+        description="Cold mode: what decides a view whose droplet the quick search cannot take "
+                    "as a clean disk (a ligament, a touching satellite, the nozzle it hangs "
+                    "from, a lensing spot that fools the running-max ground, or no droplet "
+                    "found at all): 'paper', the paper detector's cut of the view (slower); "
+                    "'report', the quick search's own status.")
     decimation: Literal[1, 2, 4, 8] = Field(
         4, description="Cold mode: the view is searched at 1/decimation of its resolution.")
     cold_threshold_fraction: float = Field(
@@ -189,7 +201,8 @@ class FastDetector:
                  context: RigContext | None = None) -> None:
         s = self.settings = settings or FastDetectorSettings()
         self._views = {v.name: v for v in (context.views if context is not None else ())}
-        k = int(math.ceil(s.max_diameter_px / s.decimation)) + 1
+        self.min_diameter_px, self.max_diameter_px = sizes.diameter_range_px(s, context)
+        k = int(math.ceil(self.max_diameter_px / s.decimation)) + 1
         self._kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k | 1, k | 1))
         self._buffers: dict[tuple, tuple[np.ndarray, ...]] = {}
         self._geometry: dict[tuple, tuple] = {}
@@ -203,6 +216,9 @@ class FastDetector:
         self._runs = np.empty((0, fast_window.R_SIZE))
         self._parent = np.empty(0, np.int64)
         self._blobs = np.empty((fast_window.MAX_BLOBS, fast_window.B_SIZE))
+        self._paper = None if s.hard_views == "report" else paper.PaperDetector(
+            paper.PaperDetectorSettings(min_diameter_px=self.min_diameter_px,
+                                        max_diameter_px=self.max_diameter_px), context)
 
     # -- the protocol ---------------------------------------------------------------------------
 
@@ -230,7 +246,10 @@ class FastDetector:
                 elif view.w_px <= wmax and view.h_px <= wmax:
                     out.append(self._window_view(image, view, dark, scale))
                 else:
-                    out.append(self._cold(image, view, dark, scale))
+                    res, clean = self._cold(image, view, dark, scale)
+                    if not clean and self._paper is not None:
+                        res = self._paper.detect_view(image, view, polarity)
+                    out.append(res)
                     continue
                 if len(views) == 2 and len(out) == 2:  # both windows: next time in one call
                     ga = self._geometry.get((views[0], shape))
@@ -323,7 +342,8 @@ class FastDetector:
             p[fast_window.P_FLOOR] = s.min_contrast_grey8 * scale
             p[fast_window.P_RATIO] = s.several_weight_ratio
             p[fast_window.P_MIN_SAT] = s.min_satellite_area_px
-            p[fast_window.P_DMIN], p[fast_window.P_DMAX] = s.min_diameter_px, s.max_diameter_px
+            p[fast_window.P_DMIN] = self.min_diameter_px
+            p[fast_window.P_DMAX] = self.max_diameter_px
             p[fast_window.P_SHADE] = 1.0 if s.shading_correction else 0.0
             p[fast_window.P_BLACK] = s.black_level_grey8 * scale
             p[fast_window.P_GROUND] = s.min_ground_grey8 * scale
@@ -369,8 +389,10 @@ class FastDetector:
 
     # -- cold mode ------------------------------------------------------------------------------
 
-    def _cold(self, image, view: ViewRect, dark: bool, scale: float) -> ViewResult:
-        """A full view: the droplet's blob on a decimated copy, then window mode around it."""
+    def _cold(self, image, view: ViewRect, dark: bool,
+              scale: float) -> tuple[ViewResult, bool]:
+        """A full view: the droplet's blob on a decimated copy, then window mode around it; and
+        whether that droplet was a clean disk found ``ok`` (else a harder look may be due)."""
         s = self.settings
         ih, iw = image.shape
         vx0, vy0 = min(max(view.x_px, 0), iw), min(max(view.y_px, 0), ih)
@@ -379,8 +401,8 @@ class FastDetector:
         d = s.decimation
         sw, sh = (vx1 - vx0) // d, (vy1 - vy0) // d
         if sw < 4 or sh < 4:
-            return ViewResult(view.name, _NONE, message=f"view too small: {vx1 - vx0}×"
-                                                        f"{vy1 - vy0} px in the frame")
+            return _unclean(ViewResult(view.name, _NONE, message=f"view too small: "
+                                       f"{vx1 - vx0}×{vy1 - vy0} px in the frame"))
         bufs = self._cold_buffers(sh, sw, image.dtype)
         small = image[vy0:vy0 + sh * d, vx0:vx0 + sw * d]
         for half in bufs[:-3]:  # halve down to 1/d
@@ -397,25 +419,25 @@ class FastDetector:
         top = _minmax(contrast)[1]
         floor = s.min_contrast_grey8 * scale
         if top < floor:
-            return ViewResult(view.name, _NONE, contrast=float(top),
+            return _unclean(ViewResult(view.name, _NONE, contrast=float(top),
                               message=f"nothing reaches the minimum contrast {floor:.1f} "
-                                      f"(highest {top:.1f})")
+                                      f"(highest {top:.1f})"))
         level = max(floor, s.cold_threshold_fraction * top)
         free, nozzle, large = self._cold_blobs(contrast, binary, level)
-        if level > floor and (not free or d * max(free[0][3], free[0][4]) < s.min_diameter_px):
+        if level > floor and (not free or d * max(free[0][3], free[0][4]) < self.min_diameter_px):
             # no droplet-sized blob at a fraction of the highest contrast, which may be the
             # nozzle's: a faint droplet beside a dark nozzle shows at the minimum contrast
             free, nozzle, large = self._cold_blobs(contrast, binary, floor)
         if not free:
-            return ViewResult(view.name, _NONE, contrast=float(top),
+            return _unclean(ViewResult(view.name, _NONE, contrast=float(top),
                               message=f"no droplet-sized blob apart from the nozzle ({nozzle} "
-                                      f"at the top edge, {large} larger than max_diameter_px)")
-        mass, x, y, w, h = free[0]
+                                      f"at the top edge, {large} larger than max_diameter_px)"))
+        mass, x, y, w, h, area = free[0]
         big = sum(1 for f in free[1:] if f[0] > s.several_weight_ratio * mass)
         if big:
-            return ViewResult(view.name, _SEVERAL, contrast=float(top),
+            return _unclean(ViewResult(view.name, _SEVERAL, contrast=float(top),
                               satellites=len(free) - 1 - big,
-                              message=f"{1 + big} droplet-sized blobs in the view")
+                              message=f"{1 + big} droplet-sized blobs in the view"))
         # the full-resolution window around the blob (pixel i of the small image covers full
         # pixels d·i … d·i + d − 1), and once more twice as wide if the blob reaches beyond it
         cx, cy = vx0 + d * (x + 0.5 * w) - 0.5, vy0 + d * (y + 0.5 * h) - 0.5
@@ -426,8 +448,8 @@ class FastDetector:
             wx1 = min(int(math.ceil(cx + half)) + 1, vx1)
             wy1 = min(int(math.ceil(cy + half)) + 1, vy1)
             if wx1 - wx0 < 8 or wy1 - wy0 < 8:  # cut down by the view's edge
-                return ViewResult(view.name, _NONE, message=f"window too small: {wx1 - wx0}×"
-                                                            f"{wy1 - wy0} px in the frame")
+                return _unclean(ViewResult(view.name, _NONE, message=f"window too small: "
+                                           f"{wx1 - wx0}×{wy1 - wy0} px in the frame"))
             key = (wx0, wy0, wx1, wy1, vx0, vy0, vx1, vy1)
             geo = self._geometry.get(key)
             if geo is None:
@@ -437,18 +459,22 @@ class FastDetector:
             if res.status is not _EDGE or res.message is not _BEYOND:
                 break
             half *= 2.0
-        return res
+        return res, res.status is _OK and _disk_like(w, h, area)
 
     def _cold_blobs(self, contrast: np.ndarray, binary: np.ndarray, level: float):
         """The blobs of the decimated contrast above ``level``: the free ones (not touching the
-        top edge, not larger than a droplet) as (mass, x, y, w, h), heaviest first, and the
+        top edge, not larger than a droplet) as (mass, x, y, w, h, contour area: 0 for a blob
+        with a hole, which no disk has), heaviest first, and the
         numbers of those at the top edge (the nozzle) and of larger ones."""
         d = self.settings.decimation
         _compare(contrast, level, _GT, dst=binary)
         free, nozzle, large = [], 0, 0
-        biggest = (self.settings.max_diameter_px + 2 * d) / d  # a droplet's blob's side, small px
+        biggest = (self.max_diameter_px + 2 * d) / d  # a droplet's blob's side, small px
         sh, sw = contrast.shape
-        for c in _contours(binary, _EXTERNAL, _SIMPLE)[0]:  # loop over blobs
+        contours, tree = _contours(binary, _CCOMP, _SIMPLE)
+        for i, c in enumerate(contours):  # loop over blobs and their holes
+            if tree[0, i, 3] >= 0:
+                continue  # a hole: a lensing spot, recorded with its blob
             x, y, w, h = _rect(c)
             if y == 0:
                 nozzle += 1
@@ -457,7 +483,8 @@ class FastDetector:
             else:  # its mass: the contrast in its box, one pixel wider for the blurred rim
                 xa, ya = max(x - 1, 0), y - 1
                 mass = _sum(contrast[ya:min(y + h + 1, sh), xa:min(x + w + 1, sw)])[0]
-                free.append((mass, x, y, w, h))
+                holed = tree[0, i, 2] >= 0
+                free.append((mass, x, y, w, h, 0.0 if holed else cv2.contourArea(c)))
         free.sort(reverse=True)
         return free, nozzle, large
 
@@ -475,6 +502,19 @@ class FastDetector:
                 self._buffers.clear()
             self._buffers[key] = bufs
         return bufs
+
+
+def _unclean(res: ViewResult) -> tuple[ViewResult, bool]:
+    return res, False
+
+
+def _disk_like(w: int, h: int, area: float) -> bool:
+    """Whether a decimated blob's box (w × h) and contour area are a disk's: as wide as high
+    and filling the ellipse in its box. A ligament or a touching satellite stretches the box;
+    below 6 px a side the outline is too coarse to tell, and the blob passes."""
+    if min(w, h) < 6:
+        return True
+    return max(w, h) <= 1.15 * min(w, h) + 1 and area >= 0.8 * math.pi / 4 * (w - 1) * (h - 1)
 
 
 @hookimpl

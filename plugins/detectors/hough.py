@@ -15,6 +15,7 @@ and contrast step shared with ``paper``.
 
 from __future__ import annotations
 
+import math
 from typing import Literal, Sequence
 
 import cv2
@@ -24,9 +25,10 @@ from pydantic import Field
 from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, Settings, ViewRect,
                            ViewResult, hookimpl)
 
-from . import blobs
+from . import blobs, sizes
 from .per_view import detect_each_view
 
+MAX_RING_OCCUPIED = 0.2  # of the ring around a droplet that a ligament or satellites may fill
 METHODS = {"gradient": cv2.HOUGH_GRADIENT, "gradient_alt": cv2.HOUGH_GRADIENT_ALT}
 
 
@@ -44,8 +46,17 @@ class HoughDetectorSettings(Settings):
         15.0, gt=0,
         description="Accumulator threshold (param2): votes for 'gradient', perfectness 0–1 for "
                     "'gradient_alt' (use ~0.8 there).")
-    min_radius_px: int = Field(8, ge=1, description="Smallest circle radius searched, pixels.")
-    max_radius_px: int = Field(26, ge=1, description="Largest circle radius searched, pixels.")
+    min_diameter_um: float = Field(
+        30.0, gt=0, description="Smallest circle searched, diameter in µm (at the rig's "
+        "scene.um_per_px).")
+    max_diameter_um: float = Field(
+        130.0, gt=0, description="Largest circle searched, diameter in µm.")
+    min_diameter_px: float | None = Field(
+        None, gt=0, description="The smallest circle's diameter in pixels, instead of "
+        "min_diameter_um.")
+    max_diameter_px: float | None = Field(
+        None, gt=0, description="The largest circle's diameter in pixels, instead of "
+        "max_diameter_um.")
     sigma_px: float = Field(
         1.5, ge=0, le=20, description="Gaussian filter of the contrast image, pixels (0: none).")
     min_contrast_grey: float = Field(
@@ -70,6 +81,8 @@ class HoughDetector:
     def __init__(self, settings: HoughDetectorSettings | None = None,
                  context: RigContext | None = None) -> None:
         self.settings = settings or HoughDetectorSettings()
+        self.min_diameter_px, self.max_diameter_px = sizes.diameter_range_px(self.settings,
+                                                                             context)
 
     def detect(self, image: np.ndarray, views: Sequence[ViewRect],
                polarity: Polarity) -> list[ViewResult]:
@@ -91,23 +104,37 @@ class HoughDetector:
         if top < accept:
             return ViewResult(view.name, DetectStatus.NONE, contrast=top,
                               message=f"nothing reaches the minimum contrast {accept:.1f}")
-        img8 = np.clip(contrast * (255.0 / top), 0, 255).astype(np.uint8)
+        found, labels = blobs.find_blobs(contrast, 0.5 * accept, s.min_satellite_area_px)
+        # A backlit droplet's lensing spot is inside it: filled, it neither draws a circle of its
+        # own nor leaves the droplet's centre without contrast.
+        solid = blobs.fill_holes(labels > 0) & (labels == 0)
+        filled = np.where(solid, top, contrast)
+        img8 = np.clip(filled * (255.0 / top), 0, 255).astype(np.uint8)
         circles = cv2.HoughCircles(img8, METHODS[s.method], s.dp, s.min_dist_px,
                                    param1=s.canny_high, param2=s.accumulator,
-                                   minRadius=s.min_radius_px, maxRadius=s.max_radius_px)
-        found, labels = blobs.find_blobs(contrast, 0.5 * accept, s.min_satellite_area_px)
-        nozzle = {b.label for b in found if "top" in b.touches}
+                                   minRadius=max(1, int(self.min_diameter_px / 2)),
+                                   maxRadius=int(math.ceil(self.max_diameter_px / 2)))
         kept = []
         for cx, cy, r in ([] if circles is None else circles.reshape(-1, 3)):  # loop over circles
             ix, iy = int(round(cx)), int(round(cy))
-            if not (0 <= ix < w and 0 <= iy < h):
+            if not (0 <= ix < w and 0 <= iy < h) or filled[iy, ix] < accept:
                 continue
-            if labels[iy, ix] in nozzle or contrast[iy, ix] < accept:
+            inner, ring = _disk_and_ring(h, w, float(cx), float(cy), float(r))
+            if not inner.any() or not ring.any():
                 continue
-            kept.append((float(cx), float(cy), float(r)))
+            # a droplet stands apart: the ring around it is ground, but for a ligament or a
+            # satellite; a circle on the nozzle, or on a droplet still on it, is not apart
+            level = float(filled[inner].mean())  # the ring is cut where the droplet's edge is
+            if (filled[ring] >= 0.5 * level).mean() > MAX_RING_OCCUPIED:
+                continue
+            kept.append((float(cx), float(cy), float(r), level))
+        if kept:  # the droplets of a view are as dark as each other; vignetting is not
+            darkest = max(k[3] for k in kept)
+            kept = sorted((k[:3] for k in kept if k[3] >= 0.5 * darkest), key=lambda k: -k[2])
+        nozzle = {b.label for b in found if "top" in b.touches}
         if not kept:
             return ViewResult(view.name, DetectStatus.NONE, contrast=top,
-                              message="no circle off the nozzle with enough contrast")
+                              message="no circle apart from the nozzle with enough contrast")
         cx, cy, r = kept[0]
         ix, iy = int(round(cx)), int(round(cy))
         others = [c for c in kept[1:] if np.hypot(c[0] - cx, c[1] - cy) > max(r, c[2])]
@@ -130,6 +157,14 @@ class HoughDetector:
                           u_px=x_off + cx, v_px=y_off + cy, diameter_px=2 * r,
                           circularity=circularity, contrast=peak, satellites=satellites,
                           message="the circle touches the view's border" if edge else "")
+
+
+def _disk_and_ring(h: int, w: int, cx: float, cy: float,
+                   r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Masks of the circle's disk (to 0.8 r) and of the ring 1.15–1.5 r around it."""
+    yy, xx = np.ogrid[:h, :w]
+    d2 = (xx - cx) ** 2 + (yy - cy) ** 2
+    return d2 <= (0.8 * r) ** 2, (d2 >= (1.15 * r) ** 2) & (d2 <= (1.5 * r) ** 2)
 
 
 @hookimpl

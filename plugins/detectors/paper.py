@@ -43,7 +43,7 @@ from pydantic import Field
 from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, Settings, ViewRect,
                            ViewResult, hookimpl)
 
-from . import blobs
+from . import blobs, sizes
 from .per_view import detect_each_view
 
 
@@ -73,13 +73,17 @@ class PaperDetectorSettings(Settings):
     min_contrast_noise: float = Field(
         6.0, ge=0,
         description="…and at least this many times the view's pixel noise (robust sigma).")
-    min_diameter_px: float = Field(
-        12.0, gt=0,
+    min_diameter_um: float = Field(
+        30.0, gt=0,
         description="Smallest equivalent diameter of the cut region that counts as a droplet, "
-                    "pixels; smaller blobs are satellites.")
-    max_diameter_px: float = Field(
-        150.0, gt=0,
-        description="Largest equivalent diameter of a droplet, pixels; larger blobs are ignored.")
+                    "µm (at the rig's scene.um_per_px); smaller blobs are satellites.")
+    max_diameter_um: float = Field(
+        375.0, gt=0,
+        description="Largest equivalent diameter of a droplet, µm; larger blobs are ignored.")
+    min_diameter_px: float | None = Field(
+        None, gt=0, description="The smallest droplet in pixels, instead of min_diameter_um.")
+    max_diameter_px: float | None = Field(
+        None, gt=0, description="The largest droplet in pixels, instead of max_diameter_um.")
     min_circularity: float = Field(
         0.85, ge=0, le=1,
         description="A droplet's cut region must have at least this circularity (4πA/P²; a "
@@ -144,6 +148,7 @@ class _Region:
 
 
 MAX_EXTRA_PEAKS = 16  # local maxima examined per blob beyond its main cut
+DARK_AS = 0.5  # a region cut by the border is a droplet only with this part of one's contrast
 
 
 def _components(mask: np.ndarray) -> list[np.ndarray]:
@@ -162,6 +167,9 @@ class PaperDetector:
     def __init__(self, settings: PaperDetectorSettings | None = None,
                  context: RigContext | None = None) -> None:
         self.settings = settings or PaperDetectorSettings()
+        self.context = context
+        self.min_diameter_px, self.max_diameter_px = sizes.diameter_range_px(self.settings,
+                                                                             context)
 
     def detect(self, image: np.ndarray, views: Sequence[ViewRect],
                polarity: Polarity) -> list[ViewResult]:
@@ -195,8 +203,8 @@ class PaperDetector:
             cut, m = self._cut(contrast, labels, b, accept)
             regions += cut
             merged += m
-        a_min = np.pi * (s.min_diameter_px / 2) ** 2
-        a_max = np.pi * (s.max_diameter_px / 2) ** 2
+        a_min = np.pi * (self.min_diameter_px / 2) ** 2
+        a_max = np.pi * (self.max_diameter_px / 2) ** 2
         regions += self._heads(regions)
         parents = {id(r.parent) for r in regions if r.parent is not None}
         free = [r for r in regions if not r.top and not r.attached and id(r) not in parents]
@@ -205,6 +213,9 @@ class PaperDetector:
                         and (r.circularity >= s.min_circularity if not r.border
                              else self._leaving(r, contrast.shape))),
                        key=lambda r: -r.area_px)
+        inside = [r.peak for r in drops if not r.border]
+        if inside:  # droplets of a view are as dark as each other; vignetting at a border is not
+            drops = [r for r in drops if not r.border or r.peak >= DARK_AS * max(inside)]
         if not drops:
             merges = f", {merged} merged with the nozzle or a blob" if merged else ""
             merges += f", {attached} attached to the nozzle" if attached else ""
@@ -228,12 +239,12 @@ class PaperDetector:
     def _leaving(self, region: _Region, shape: tuple[int, int]) -> bool:
         """Whether a region the view's border cuts is a droplet leaving the view
         (:func:`blobs.cut_disk`), not what vignetting leaves at the border."""
-        s = self.settings
         b = region.blob
         inside = np.zeros(region.mask.shape, bool)
         h, w = shape
         inside[max(0, 1 - b.y0):max(0, h - 1 - b.y0), max(0, 1 - b.x0):max(0, w - 1 - b.x0)] = True
-        return blobs.cut_disk(region.mask, inside, s.min_diameter_px / 2, s.max_diameter_px / 2)
+        return blobs.cut_disk(region.mask, inside, self.min_diameter_px / 2,
+                              self.max_diameter_px / 2)
 
     def _heads(self, regions: list[_Region]) -> list[_Region]:
         """The round droplets in regions that hold more than one: a droplet with its ligament or
@@ -245,7 +256,7 @@ class PaperDetector:
         for r in regions:  # loop over regions
             if r.attached or (r.circularity >= s.min_circularity and not (r.top or r.border)):
                 continue  # a droplet the nozzle's own cut runs into overlaps it: no head
-            head = blobs.droplet_head(r.mask, s.min_diameter_px / 2, s.max_diameter_px / 2,
+            head = blobs.droplet_head(r.mask, self.min_diameter_px / 2, self.max_diameter_px / 2,
                                       from_top=r.top)
             if head is None:
                 continue
@@ -365,7 +376,7 @@ class PaperDetector:
             corrected = np.where(spot, max(peak, float(corrected.max())), corrected)
         tail = np.zeros(region.shape, bool)
         if drop.parent is not None or blobs.shape_of(region)[2] < s.min_circularity:
-            head = blobs.droplet_head(region, s.min_diameter_px / 2, s.max_diameter_px / 2,
+            head = blobs.droplet_head(region, self.min_diameter_px / 2, self.max_diameter_px / 2,
                                       from_top=y0 == 0 and bool(region[0].any()))
             if head is None or blobs.shape_of(head)[2] < s.min_circularity:
                 return _result(view, DetectStatus.SEVERAL, "the droplet cannot be cut apart "

@@ -170,7 +170,8 @@ class FitDetector(PaperDetector):
     def detect_view(self, image, view, polarity):
         # The fit is written in the raw pixels, which paper's pipeline does not hand to its last
         # step; a pass bound to this frame carries them there and leaves the detector stateless.
-        return _FitPass(self.settings, image, polarity).detect_view(image, view, polarity)
+        return _FitPass(self.settings, image, polarity, self.context).detect_view(image, view,
+                                                                                  polarity)
 
 
 class _FitPass(PaperDetector):
@@ -178,8 +179,8 @@ class _FitPass(PaperDetector):
     to the raw frame ``image``."""
 
     def __init__(self, settings: FitDetectorSettings, image: np.ndarray,
-                 polarity: Polarity) -> None:
-        super().__init__(settings)
+                 polarity: Polarity, context=None) -> None:
+        super().__init__(settings, context)
         self._image = image
         self._dark = Polarity(polarity) is Polarity.DARK
         self._excluded: tuple[np.ndarray, tuple[int, int]] | None = None

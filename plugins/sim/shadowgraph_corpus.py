@@ -11,15 +11,23 @@ ligaments, satellites, strong vignetting), and span droplets of 20–140 px.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
-from dropwatch.api import DetectStatus, ViewRect
+from dropwatch.api import Polarity, RigContext, ViewRect
 
 from .shadowgraph import Satellite, Shadowgraph, ShadowgraphTruth, render_shadowgraph
 
 CENTRE_TOLERANCE_PX = 0.5  # of the main droplet's true centre, for an ``ok``
-NOT_MEASURABLE = frozenset({DetectStatus.EDGE, DetectStatus.NONE, DetectStatus.SEVERAL})
+# ... for a detector whose centre is a cell of its accumulator (``hough`` at dp 1: half a pixel
+# on each axis)
+GRID_TOLERANCE_PX = 0.75
+
+
+def tolerance_px(detector: str) -> float:
+    """How near the main droplet's true centre a detector's ``ok`` must be."""
+    return GRID_TOLERANCE_PX if detector == "hough" else CENTRE_TOLERANCE_PX
 
 
 @dataclass(frozen=True)
@@ -29,7 +37,12 @@ class Case:
     view: tuple[int, int, int, int] | None = None  # x, y, w, h; None: the whole frame
     expect_ok: bool = True  # False: the main droplet cannot be measured; any status but ok
     note: str = ""
-    um_per_px: float = 2.5  # the optics' scale the frame was taken at
+    um_per_px: float = 1.0  # the optics' scale the frame was taken at: 60 px are 60 µm
+
+    def context(self) -> RigContext:
+        """What a detector's factory gets for this frame: its views and the optics' scale."""
+        return RigContext(polarity=Polarity.DARK, views=self.views(), config_dir=Path("."),
+                          um_per_px=self.um_per_px)
 
     def views(self) -> tuple[ViewRect, ...]:
         x, y, w, h = self.view or (0, 0, self.scene.width_px, self.scene.height_px)
@@ -49,7 +62,7 @@ REAL = Shadowgraph(width_px=2048, height_px=1536, u_px=1010.3, v_px=720.6, diame
                    jpeg_quality=85, colour=False)
 
 CASES: tuple[Case, ...] = (
-    Case("small 20 px", replace(BASE, diameter_px=20.0, u_px=300.4, v_px=240.7), um_per_px=2.5),
+    Case("small 20 px", replace(BASE, diameter_px=20.0, u_px=300.4, v_px=240.7), um_per_px=2.0),
     Case("40 px, mild vignetting", replace(BASE, diameter_px=40.0, u_px=333.2, v_px=250.1)),
     Case("140 px", replace(BASE, diameter_px=140.0, u_px=322.6, v_px=251.3), um_per_px=0.5),
     Case("no lensing spot", replace(BASE, spot_fraction=0.0, u_px=310.5, v_px=230.25)),
