@@ -23,6 +23,8 @@ first-party plugin and fails when one imports anything else of the core.
 - **Recorded datasets** for cameras and stages that replay them: :func:`load_dataset`,
   :class:`Dataset`, :class:`Row`, :data:`MANIFEST`, :func:`read_image`, and :class:`FrameError`
   for a frame that cannot be read.
+- **Pixels**: :func:`to_luminance`, whatever a camera decodes (colour, a Bayer mosaic, 8 to 16
+  bits) as the 2-D grey image a frame holds, with :data:`BAYER_PATTERNS` and :data:`CHANNELS`.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from __future__ import annotations
 from dropwatch import units
 from dropwatch.hookspecs import Registration, RigContext, Settings, hookimpl
 from dropwatch.monitor.alarm_delivery import RecentEvents
+from dropwatch.pixels import BAYER_PATTERNS, CHANNELS, to_luminance
 from dropwatch.process.controllers import IntegralController, Proposal
 from dropwatch.process.correction_limits import Governor, Step, correction_numbers
 from dropwatch.roles import Alarm, Camera, Detector, Policy, Stage, Strobe
@@ -56,4 +59,6 @@ __all__ = [
     "Simulation", "ErrorSource", "Condition", "TruthKey",
     # recorded datasets
     "MANIFEST", "Dataset", "FrameError", "Row", "load_dataset", "read_image",
+    # pixels
+    "to_luminance", "BAYER_PATTERNS", "CHANNELS",
 ]

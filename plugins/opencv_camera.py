@@ -23,9 +23,10 @@ from typing import Literal
 import cv2
 from pydantic import Field, field_validator
 
-from dropwatch.api import Frame, FrameError, Registration, RigContext, Settings, hookimpl
+from dropwatch.api import (BAYER_PATTERNS, Frame, FrameError, Registration, RigContext, Settings,
+                           hookimpl, to_luminance)
 
-from .opencv_reader import Reader, to_gray
+from .opencv_reader import Reader
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +62,10 @@ class OpenCVCameraSettings(Settings):
     channel: Literal["luminance", "red", "green", "blue"] = Field(
         "luminance", description="How colour frames become grayscale: BT.601 luminance or one "
         "channel.")
+    bayer: Literal[BAYER_PATTERNS] | None = Field(  # type: ignore[valid-type]
+        None, description="The camera gives raw Bayer mosaics with this pattern (the first "
+        "row's first two pixels: RG, BG, GB, GR; use with convert_rgb: false): demosaiced to "
+        "luminance. None: grey or colour frames.")
     convert_rgb: bool = Field(True, description="false: take the decoder's own pixel format "
                               "(GRAY8/GRAY16 video, mono cameras) instead of BGR 8-bit.")
     loop: bool = Field(False, description="Start a file or sequence again at its end.")
@@ -179,7 +184,8 @@ class OpenCVCamera:
 
     def _checked(self, raw, pos: int):
         where = f"{self.name} frame {pos}"
-        image = to_gray(raw, self.settings.channel, where)
+        image = to_luminance(raw, where, channel=self.settings.channel,
+                             bayer=self.settings.bayer)
         h, w = image.shape
         for v in self._context.views:
             if v.x_px + v.w_px > w or v.y_px + v.h_px > h:

@@ -162,7 +162,7 @@ class ReplayCamera:
         index = self._count
         self._count += 1
         path = self.dataset.image_path(row)
-        image = read_image(path)
+        image = read_image(path, bayer=self.dataset.spec.bayer)
         h, w = image.shape
         for v in self._context.views:
             if v.x_px + v.w_px > w or v.y_px + v.h_px > h:

@@ -19,13 +19,13 @@ A, B = (0.0, 0.0, 0.0), (100.0, -50.0, 25.5)
 @pytest.fixture
 def folder(tmp_path):
     """Frames whose pixel value is their row index: two at A (400 µs), one at A (700 µs), one at
-    B with no delay, and one without a position; plus a colour frame."""
+    B with no delay, and one without a position; plus a file that is no image."""
     rows = [Row(0, "0.png", A, 400.0), Row(0, "1.png", A, 400.0), Row(0, "2.png", A, 700.0),
             Row(0, "3.png", B, math.nan), Row(0, "4.png", None, 400.0),
-            Row(0, "colour.png", None, 400.0)]
+            Row(0, "junk.png", None, 400.0)]
     for i, row in enumerate(rows[:5]):
         write_image(tmp_path, row.image, np.full((6, 16), i, np.uint8))
-    write_image(tmp_path, "colour.png", np.zeros((6, 16, 3), np.uint8))
+    (tmp_path / "junk.png").write_bytes(b"no image here")
     write_dataset(tmp_path, rows, polarity=Polarity.DARK, views=VIEWS)
     return tmp_path
 
@@ -50,7 +50,7 @@ def test_never_moved_gives_manifest_order_and_names_bad_files(folder):
     stage, strobe, camera, context = build(folder)
     assert context.shared["replay.dataset"].folder == folder
     assert values(camera, 5) == [0, 1, 2, 3, 4]
-    with pytest.raises(Exception, match="colour.png: colour image"):
+    with pytest.raises(Exception, match="junk.png: corrupt image"):
         camera.grab(1.0)
     assert values(camera, 1) == [0]  # cycles, and the bad frame did not stall the cursor
 

@@ -133,17 +133,16 @@ def test_read_image_accepts_8_and_16_bit_png_and_tiff(tmp_path):
         assert not back.flags.writeable
 
 
-def test_read_image_rejects_truncated_garbage_colour_empty_and_float(tmp_path):
+def test_read_image_rejects_truncated_garbage_empty_and_float(tmp_path):
     write_image(tmp_path, "good.png", np.full((48, 64), 100, np.uint8))
     data = (tmp_path / "good.png").read_bytes()
     (tmp_path / "cut.png").write_bytes(data[: len(data) // 2])
     (tmp_path / "junk.png").write_bytes(b"not an image at all")
     (tmp_path / "empty.png").write_bytes(b"")
-    write_image(tmp_path, "colour.png", np.zeros((48, 64, 3), np.uint8))
     cv2.imwrite(str(tmp_path / "float.tiff"), np.zeros((48, 64), np.float32))
-    for name, expected in (("cut.png", "truncated PNG"), ("junk.png", "cannot decode"),
-                           ("empty.png", "empty file"), ("colour.png", "colour image"),
-                           ("float.tiff", "8- or 16-bit")):
+    for name, expected in (("cut.png", "truncated PNG"),
+                           ("junk.png", "not an image OpenCV can decode (PNG, JPEG, TIFF, BMP"),
+                           ("empty.png", "empty file"), ("float.tiff", "8- or 16-bit")):
         with pytest.raises(FrameError) as info:
             read_image(tmp_path / name)
         assert name in str(info.value) and expected in str(info.value)
