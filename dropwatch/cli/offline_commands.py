@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from rich.console import Console
 
-from dropwatch.cli.common import EXIT_RUNTIME
+from dropwatch.cli.common import EXIT_INPUT, EXIT_RUNTIME
 from dropwatch.cli.console import progress_bar
 from dropwatch.config import Config, ConfigError, load_config, load_yaml, parse_config
 from dropwatch.geometry.calibration import load_calibration, save_calibration
@@ -213,6 +213,18 @@ def _crashed(exc: WorkerCrashed, out: str) -> int:
     return EXIT_RUNTIME
 
 
+def _every_frame_failed(rows: list[dict[str, str]], dataset, out: str) -> int | None:
+    """EXIT_INPUT with one line when no frame of the dataset could be read: a run whose every
+    frame failed is not done. Partial failures are each row's status, counted in the summary."""
+    if not rows or any(r["status"] != measure_dataset.NO_FRAME for r in rows):
+        return None
+    frames = len(dataset.rows)
+    print(f"dropwatch: error: {dataset.folder}: none of its {frames} frames could be read "
+          f"(first: {rows[0].get('message') or 'no frame'}); {out} gives each one's reason",
+          file=sys.stderr)
+    return EXIT_INPUT
+
+
 def detect_command(args: argparse.Namespace) -> int:
     jobs = parse_jobs(args.jobs)
     registry = _registry()
@@ -232,7 +244,7 @@ def detect_command(args: argparse.Namespace) -> int:
     counts = Counter(r["status"] for r in rows)
     _print(f"detected {len(dataset.rows)} frames × {len(dataset.views)} views: "
            + ", ".join(f"{n} {s}" for s, n in counts.most_common()) + f"; wrote {args.out}")
-    return 0
+    return _every_frame_failed(rows, dataset, args.out) or 0
 
 
 def measure_command(args: argparse.Namespace) -> int:
@@ -263,4 +275,4 @@ def measure_command(args: argparse.Namespace) -> int:
         text += (f"; 3-D error vs stage position: mean {errors.mean():.2f} µm, max "
                  f"{errors.max():.2f} µm over {errors.size} frames")
     _print(text + f"; wrote {args.out}")
-    return 0
+    return _every_frame_failed(rows, dataset, args.out) or 0

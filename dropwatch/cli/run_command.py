@@ -12,6 +12,7 @@ from pathlib import Path
 
 from rich.console import Console
 
+from dropwatch.cli.common import EXIT_RUNTIME
 from dropwatch.cli.console import StatusLine, print_summary, progress_bar
 from dropwatch.config import ROLE_SECTIONS, ConfigError, load_config
 from dropwatch.geometry import calibration as cal_mod
@@ -95,6 +96,11 @@ def run_command(args: argparse.Namespace) -> int:
             write_process_report(console, config, record_path, recorder.run_id, args.report)
     finally:
         rig.close()
+    if stats.every_frame_failed:  # partial failures are counted in the summary; none is a run
+        print(f"dropwatch: error: {config.source}: no usable frame in {stats.cycles} cycles "
+              f"({stats.no_frame} of {stats.droplets} frames failed; last: "
+              f"{stats.last_fault or 'no frame'}); {record_path} holds them", file=sys.stderr)
+        return EXIT_RUNTIME
     return 0
 
 

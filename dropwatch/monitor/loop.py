@@ -39,6 +39,8 @@ class RunStats:
     cycles: int = 0
     droplets: int = 0
     located: int = 0
+    no_frame: int = 0  # droplets whose frame the camera could not give (or was not its flash)
+    last_fault: str = ""  # the last camera_fault's message, for the end-of-run line
     events: Counter = field(default_factory=Counter)
     started_s: float = field(default_factory=time.monotonic)
     last: CycleRecord | None = None
@@ -61,9 +63,18 @@ class RunStats:
         self.cycles += 1
         self.droplets += len(record.droplets)
         self.located += sum(d.status is DropletStatus.OK for d in record.droplets)
+        self.no_frame += sum(d.status is DropletStatus.NO_FRAME for d in record.droplets)
+        for e in record.events:
+            if e.kind is EventKind.CAMERA_FAULT:
+                self.last_fault = e.message
         self.events.update(e.kind.value for e in record.events)
         self.total_s.append(record.timing_s["total_s"])
         self.last = record
+
+    @property
+    def every_frame_failed(self) -> bool:
+        """No droplet of the run had a frame: the camera gave nothing usable at all."""
+        return self.droplets > 0 and self.no_frame == self.droplets
 
     @property
     def elapsed_s(self) -> float:

@@ -139,6 +139,24 @@ def test_bad_and_missing_frames_get_a_status_and_the_run_goes_on(recorded, capsy
     assert all(r["status"] == "ok" and r["x_um"] for r in result.values())
 
 
+def test_a_dataset_whose_every_frame_fails_exits_2_with_one_line(recorded, capsys, tmp_path):
+    ds = derive(recorded["grid"], tmp_path / "broken", keep=lambda r: r["kind"] == "monitor")
+    names = [r["image"] for r in read_csv(ds / "manifest.csv")]
+    for name in names:  # each frame cut short, as a flaky link writes them
+        data = (ds / name).read_bytes()
+        (ds / name).unlink()  # hard-linked: never write through to the shared dataset
+        (ds / name).write_bytes(data[: len(data) // 3])
+    for command in (["detect"], ["measure", "--calibration", recorded["cal"]]):
+        out = tmp_path / f"{command[0]}.csv"
+        code, stdout, err = run(capsys, *command, "--dataset", ds, "--out", out)
+        assert code == EXIT_INPUT, command
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("dropwatch: error: ")
+        assert f"none of its {len(names)} frames could be read" in lines[0]
+        assert "truncated PNG" in lines[0] and str(out) in lines[0]
+        assert {r["status"] for r in read_csv(out)} == {"no_frame"}  # and each row says why
+
+
 def test_detect_reports_every_field_per_frame_and_view(recorded, capsys, tmp_path):
     out = tmp_path / "d.csv"
     code, _, _ = run(capsys, "detect", "--dataset", recorded["grid"], "--out", out,

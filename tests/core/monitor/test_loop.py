@@ -156,3 +156,17 @@ def test_a_failing_policy_costs_no_other_process_event(tmp_path):
     assert any(e.kind is EventKind.PLUGIN_FAULT for r in records for e in r.events)
     assert all(r.process is not None for r in records)
     assert all(any(e.kind is EventKind.OUT_OF_TOLERANCE for e in r.events) for r in records)
+
+
+def test_a_run_whose_every_frame_failed_says_so_and_one_good_frame_does_not(tmp_path):
+    monitor, recorder, _ = make_monitor(tmp_path / "a", failures=set(range(1, 7)))
+    stats = monitor.run(3)
+    monitor.dispatcher.close()
+    recorder.close()
+    assert stats.every_frame_failed and stats.no_frame == 6
+    assert "no trigger" in stats.last_fault
+    monitor, recorder, _ = make_monitor(tmp_path / "b", failures={1, 2, 3, 4, 6})
+    stats = monitor.run(3)
+    monitor.dispatcher.close()
+    recorder.close()
+    assert not stats.every_frame_failed and stats.no_frame == 5 and stats.located == 1
