@@ -52,6 +52,12 @@ class Strobe(Protocol):
 
     def close(self) -> None: ...
 
+    # Optional: ``flash_count() -> int | None``. If a strobe has it, the loop calls it after each
+    # grab whose frame carries ``Frame.exposure_count``: the number of flashes the strobe has
+    # made so far (it may restart from 0 after a reconnect), or None when it does not know it
+    # now. It must be cheap (no I/O wait on most calls): the loop sets it beside the camera's
+    # count to tell whether the frame is the flash it should be (``trigger_mismatch``).
+
 
 @runtime_checkable
 class Camera(Protocol):

@@ -134,6 +134,9 @@ class DropletStatus(str, enum.Enum):
     MISSING = "missing"  # neither view saw a droplet
     UNDETECTED = "undetected"  # a view reported none/several/edge/error
     NO_FRAME = "no_frame"  # the camera gave no usable frame
+    # The strobe's and the camera's counts disagree: the frame is not (or may not be) the flash
+    # it was grabbed for, so it is not measured (see dropwatch.monitor.trigger_check).
+    WRONG_FLASH = "wrong_flash"
 
 
 @dataclass(frozen=True)
@@ -182,6 +185,9 @@ class EventKind(str, enum.Enum):
     PROCESS_DRIFT = "process_drift"  # a control chart signals: the process mean has moved
     CORRECTION_LIMIT = "correction_limit"  # a needed correction is beyond the policy's limits
     NOZZLE_FAULT = "nozzle_fault"  # the nozzle misses droplets (clogged): no correction helps
+    # The strobe's flash count and the camera's exposure count moved apart: a frame skipped,
+    # doubled or of another flash. Once per excursion; that frame is not measured.
+    TRIGGER_MISMATCH = "trigger_mismatch"
 
 
 @dataclass(frozen=True)

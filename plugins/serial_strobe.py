@@ -6,6 +6,14 @@ The protocol is ``deploy/strobe/PROTOCOL.md``: one command line (``D 400``, ``W 
 constants below mirror the sketch's ``#define``s; a test compares them so they cannot drift.
 Settings are sent only when they change, and again after every reconnect (opening the port
 resets the board to its defaults).
+
+Its flash count (the optional ``flash_count`` of the Strobe role, set beside the camera's
+exposure count): in fire mode every ``F`` reply carries ``COUNT=``, so the count costs nothing.
+In arm mode the printer's pulse fires the flash after ``A`` was answered, so only ``R`` can tell;
+it is asked every ``count_every_arms`` arms (default 8: one round trip in 8 flashes instead of
+one per flash), and between those the count is unknown (None) and those frames go unchecked. A
+mismatch is still seen (the counts compared span every flash since the last ``R``), within at
+most that many flashes. A reconnect resets the controller's count to 0; the loop re-bases on it.
 """
 
 from __future__ import annotations
@@ -59,6 +67,11 @@ class SerialStrobeSettings(Settings):
     camera_lead_us: int = Field(LEAD_DEFAULT_US, ge=LEAD_MIN_US, le=LEAD_MAX_US,
                                 description="Camera trigger this long before the flash, µs, so "
                                 "the exposure is open when the flash comes.")
+    count_every_arms: int = Field(8, ge=1, description="Arm mode: ask the controller's flash "
+                                  "count (R) once every this many arms, to check frames "
+                                  "against the camera's exposure count; 1: every flash (one "
+                                  "more serial round trip per flash). Fire mode needs none: "
+                                  "each F reply carries the count.")
 
 
 def whole_us(name: str, value: float, lo: int, hi: int) -> int:
@@ -84,6 +97,9 @@ class SerialStrobe:
         self._want = {"L": settings.camera_lead_us}  # what the controller should hold
         self._held: dict[str, int] = {}  # what it confirmed holding since the port opened
         self._late = 0
+        self._count: int | None = None  # COUNT= of the last reply that carried it, this link
+        self._arms_uncounted = 0  # arms since the count was last asked (arm mode)
+        self._armed_last = False  # the last flash was armed: only R can count it
         self.firmware = ""
         self._sync()
 
@@ -102,11 +118,14 @@ class SerialStrobe:
     def arm(self) -> None:
         self._sync()
         self._command(COMMANDS["ARM"], ARMED)
+        self._armed_last = True
+        self._arms_uncounted += 1
 
     def fire(self) -> None:
         self._sync()
         wait_s = self._want.get("D", 0) / 1e6  # the reply comes after the flash
         m = self._command(COMMANDS["FIRE"], FIRED, extra_s=wait_s)
+        self._count, self._armed_last = int(m.group(1)), False
         late = int(m.group(2))
         if late > self._late:
             log.warning("serial strobe %s: %d late flash(es) so far: the camera trigger or the "
@@ -116,7 +135,19 @@ class SerialStrobe:
     def report(self) -> dict[str, int]:
         """The controller's state (``R``): D, W, L, ARMED, COUNT, LATE."""
         m = self._command(COMMANDS["REPORT"], REPORT)
-        return dict(zip(("D", "W", "L", "ARMED", "COUNT", "LATE"), map(int, m.groups())))
+        state = dict(zip(("D", "W", "L", "ARMED", "COUNT", "LATE"), map(int, m.groups())))
+        self._count = state["COUNT"]
+        return state
+
+    def flash_count(self) -> int | None:
+        """Flashes since the controller's last reset; None when not known without asking (arm
+        mode, between the ``R`` asked every ``count_every_arms`` arms)."""
+        if self._armed_last:
+            if self._arms_uncounted < self.s.count_every_arms:
+                return None
+            self.report()
+            self._arms_uncounted = 0
+        return self._count
 
     def close(self) -> None:
         if self._ser is not None:
@@ -166,6 +197,7 @@ class SerialStrobe:
 
     def _drop(self) -> None:
         self._held = {}  # unknown once the link is gone (and reopening resets an Uno)
+        self._count = None  # and the count restarts from 0
         close_quietly(self._ser)
         self._ser = None
 

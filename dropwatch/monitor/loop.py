@@ -3,6 +3,11 @@
 A fault in one frame or one plugin becomes an event and the loop goes on. Every cycle is recorded
 before its events are handed to the dispatcher, whose outbox and delivery threads take them to
 the alarm targets without ever blocking the loop.
+
+When the strobe counts its flashes (the optional ``flash_count``) and the camera its exposures
+(``Frame.exposure_count``), each frame's pair is checked (:mod:`.trigger_check`): a frame that
+is not its flash is recorded as ``wrong_flash``, never measured, and raises one
+``trigger_mismatch`` per excursion.
 """
 
 from __future__ import annotations
@@ -25,11 +30,15 @@ from dropwatch.monitor.locate import detect_views, locate
 from dropwatch.monitor.rig import Rig
 from dropwatch.monitor.tolerance import cycle_events
 from dropwatch.monitor.tracking import Search, Tracker
+from dropwatch.monitor.trigger_check import Counts, Verdict, compare
 from dropwatch.process.nozzle_process import NozzleProcess
 from dropwatch.types import (CycleRecord, DetectStatus, Droplet, DropletStatus, Event, EventKind,
                              Frame, Velocity, ViewResult)
 
 log = logging.getLogger(__name__)
+
+
+UNUSABLE = (DropletStatus.NO_FRAME, DropletStatus.WRONG_FLASH)
 
 
 @dataclass
@@ -63,7 +72,7 @@ class RunStats:
         self.cycles += 1
         self.droplets += len(record.droplets)
         self.located += sum(d.status is DropletStatus.OK for d in record.droplets)
-        self.no_frame += sum(d.status is DropletStatus.NO_FRAME for d in record.droplets)
+        self.no_frame += sum(d.status in UNUSABLE for d in record.droplets)
         for e in record.events:
             if e.kind is EventKind.CAMERA_FAULT:
                 self.last_fault = e.message
@@ -102,6 +111,10 @@ class Monitor:
         self.clock = clock
         self.stats = RunStats()
         self.ended = False  # the camera reported the end of its stream
+        # The strobe's optional flash count; None: no check, and no cost per frame.
+        self._flash_count = getattr(rig.strobe, "flash_count", None)
+        self._counts: Counts | None = None  # the last checked frame's (flashes, exposures)
+        self._mismatch = False  # inside an excursion: its event was raised
 
     def _grab(self, delay_us: float, cycle: int) -> tuple[Frame | None, Event | None]:
         m = self.monitor
@@ -137,6 +150,40 @@ class Monitor:
             self.tracker.update(delay_us, results)
         return results, search
 
+    def _check_trigger(self, frame: Frame, cycle: int) -> tuple[Verdict | None, Event | None]:
+        """The frame's pair checked against the last one's; the event, once per excursion."""
+        if self._flash_count is None or frame.exposure_count is None:
+            return None, None
+        try:
+            flashes = self._flash_count()
+        except Exception as exc:  # no count this time: unchecked, and said once per fault
+            return None, Event(EventKind.PLUGIN_FAULT, cycle=cycle, t_s=self.clock(),
+                               message=f"strobe flash_count failed: {type(exc).__name__}: {exc}",
+                               details={"error": str(exc), "role": "strobe"})
+        verdict = compare(self._counts, flashes, frame.exposure_count)
+        if verdict.counts is not None:
+            self._counts = verdict.counts  # re-based on every pair: one fault, one suspect frame
+        if not verdict.mismatch:
+            self._mismatch = self._mismatch and verdict.counts is None  # agree again: re-armed
+            return verdict, None
+        if self._mismatch:
+            return verdict, None
+        self._mismatch = True
+        return verdict, Event(
+            EventKind.TRIGGER_MISMATCH, cycle=cycle, t_s=self.clock(),
+            message=f"frame at {frame.delay_us:g} µs is not its flash: {verdict.flashes} "
+                    f"flash(es) but {verdict.exposures} exposure(s) since the last frame "
+                    f"({verdict.describe()}); not measured",
+            details={"delay_us": frame.delay_us, "agreement": verdict.agreement.value,
+                     "flashes": verdict.flashes, "exposures": verdict.exposures,
+                     "flash_count": flashes, "exposure_count": frame.exposure_count})
+
+    def _wrong_flash(self, cycle: int, frame: Frame, verdict: Verdict) -> Droplet:
+        why = f"not its flash ({verdict.agreement.value})"
+        views = tuple(ViewResult(v.name, DetectStatus.ERROR, message=why) for v in self.rig.views)
+        return Droplet(cycle=cycle, frame_index=frame.index, t_s=frame.t_s,
+                       delay_us=frame.delay_us, status=DropletStatus.WRONG_FLASH, views=views)
+
     def _no_frame(self, cycle: int, delay_us: float) -> Droplet:
         views = tuple(ViewResult(v.name, DetectStatus.ERROR, message="no frame")
                       for v in self.rig.views)
@@ -157,6 +204,11 @@ class Monitor:
             if frame is None:
                 faults += [fault] if fault else []
                 droplets.append(self._no_frame(cycle, delay_us))
+                continue
+            verdict, event = self._check_trigger(frame, cycle)
+            faults += [event] if event else []
+            if verdict is not None and verdict.mismatch:  # never a position from another flash
+                droplets.append(self._wrong_flash(cycle, frame, verdict))
                 continue
             results, search = self._detect(frame, delay_us)
             tc = self.clock()

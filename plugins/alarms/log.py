@@ -26,7 +26,8 @@ class LogAlarm:
         self._level = LEVELS[settings.level]
 
     def deliver(self, event: Event) -> None:
-        faults = {EventKind.CAMERA_FAULT, EventKind.LINK_LOST, EventKind.PLUGIN_FAULT}
+        faults = {EventKind.CAMERA_FAULT, EventKind.LINK_LOST, EventKind.PLUGIN_FAULT,
+                  EventKind.TRIGGER_MISMATCH}
         if event.kind in faults:
             level = logging.ERROR
         elif event.kind is EventKind.CORRECTION:  # the loop at work, many an hour

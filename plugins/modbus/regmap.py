@@ -28,7 +28,7 @@ ALARM_BITS: tuple[EventKind, ...] = (
     EventKind.OUT_OF_TOLERANCE, EventKind.MISSING_DROPLET, EventKind.DETECTOR_FAILURE,
     EventKind.CAMERA_FAULT, EventKind.LINK_LOST, EventKind.PLUGIN_FAULT,
     EventKind.QUEUE_OVERFLOW, EventKind.CORRECTION, EventKind.PROCESS_DRIFT,
-    EventKind.CORRECTION_LIMIT, EventKind.NOZZLE_FAULT,
+    EventKind.CORRECTION_LIMIT, EventKind.NOZZLE_FAULT, EventKind.TRIGGER_MISMATCH,
 )
 BIT = {kind: 1 << i for i, kind in enumerate(ALARM_BITS)}
 # A correction is news, not an alarm. process_drift is one: a warning (the process mean moved,

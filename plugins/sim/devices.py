@@ -89,6 +89,10 @@ class SimStrobe:
     def fire(self) -> None:
         self.world.jet()
 
+    def flash_count(self) -> int:
+        """Flashes so far: one per jet, as the controller's COUNT."""
+        return self.world.droplets_jetted
+
     def close(self) -> None:
         pass
 
@@ -161,6 +165,7 @@ class SimCamera:
         self.renderer = Renderer(look, context.views,
                                  gains={"real": 1.0, "mirror": s.mirror_reflectance})
         self._index = 0
+        self._exposures = 0  # Frame.exposure_count: the camera's own count, like a frame id
         self._closed = False
 
     def centres_px(self, point_um) -> dict[str, tuple[float, float]]:
@@ -222,6 +227,12 @@ class SimCamera:
             # The sim knows no flash is coming, so it does not sit out the timeout.
             raise TimeoutError("sim camera: no strobe flash to expose (call strobe.arm() or "
                                "fire() before grab)")
+        number = flash.droplet_number
+        if number == self.settings.drop_frame_at_droplet:  # the trigger never reached it
+            raise TimeoutError(f"sim camera: no exposure of droplet {number}'s flash (missed "
+                               "trigger, drop_frame_at_droplet)")
+        # A doubled trigger makes two exposures of one flash; the camera hands over the newer.
+        self._exposures += 2 if number == self.settings.double_frame_at_droplet else 1
         nozzle = self.world.stage.actual_um + self.world.head_offset_um
         droplet = sample_droplet(self.world.flight, nozzle, flash.delay_us,
                                  flash.pulse_width_us, flash.droplet_number,
@@ -231,7 +242,8 @@ class SimCamera:
         image.flags.writeable = False
         truth["stage_commanded_um"] = _t3(self.world.stage.commanded_um)
         frame = Frame(image=image, index=self._index, t_s=time.monotonic(),
-                      delay_us=flash.delay_us, stage_um=None, source="sim", truth=truth)
+                      delay_us=flash.delay_us, stage_um=None, source="sim", truth=truth,
+                      exposure_count=self._exposures)
         self._index += 1
         return frame
 

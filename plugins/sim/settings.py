@@ -141,6 +141,14 @@ class SimCameraSettings(Settings):
                                 "its tip, µm.")
     nozzle_taper_deg: float = Field(5.0, ge=0.0, lt=45.0, description="Half-angle by which the "
                                     "capillary widens above its tip, degrees.")
+    drop_frame_at_droplet: int | None = Field(
+        None, ge=1, description="Droplet number (counted from 1 at start-up) whose flash the "
+        "camera does not expose, as with a missed trigger: that grab times out and the strobe's "
+        "flash count runs one ahead of the camera's exposure count. None: never.")
+    double_frame_at_droplet: int | None = Field(
+        None, ge=1, description="Droplet number whose flash the camera exposes twice, as with a "
+        "double trigger, and hands over the second exposure: its exposure count runs one ahead "
+        "of the strobe's flash count. None: never.")
     distortion_corner_px: float = Field(
         0.0, allow_inf_nan=False, description="Radial lens distortion, px: the radial shift "
         "of a point imaged at the frame corner (+ pincushion, − barrel), in both views (one "

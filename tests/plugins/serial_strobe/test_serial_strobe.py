@@ -190,3 +190,43 @@ def test_the_docs_list_every_setting_with_its_default(repo_root):
     for name, field in plugin.SerialStrobeSettings.model_fields.items():
         shown = "" if field.is_required() else " " + json.dumps(field.get_default())
         assert f"\n  {name}:{shown}\n" in text, name
+
+
+def test_in_fire_mode_the_flash_count_is_the_fire_replys_at_no_extra_cost(make_strobe,
+                                                                        controller):
+    strobe = make_strobe()
+    assert strobe.flash_count() is None  # nothing flashed on this link yet
+    strobe.set_timing(400, 2)
+    for n in (1, 2, 3):
+        strobe.fire()
+        assert strobe.flash_count() == n == controller.count
+    assert bytes(controller.received) == CONNECT + b"D 400\nW 2\nF\nF\nF\n"  # no R sent
+
+
+def test_in_arm_mode_the_count_is_asked_once_every_count_every_arms(make_strobe, controller):
+    strobe = make_strobe(count_every_arms=3)
+    strobe.set_timing(400, 2)
+    counts = []
+    for _ in range(6):
+        strobe.arm()
+        controller.jet()  # the printer's pulse fires the flash after the arm was answered
+        counts.append(strobe.flash_count())
+    assert counts == [None, None, 3, None, None, 6]
+    sent = bytes(controller.received)
+    assert sent.count(b"R\n") == 2 and sent.count(b"A\n") == 6
+
+
+def test_a_reconnect_restarts_the_count_from_the_controllers_reset(make_strobe, controller,
+                                                                   peer):
+    strobe = make_strobe()
+    strobe.fire()
+    strobe.fire()
+    assert strobe.flash_count() == 2
+    controller.mute = True
+    with pytest.raises(TimeoutError):
+        strobe.fire()
+    assert strobe.flash_count() is None  # unknown once the link is gone
+    controller.mute = False
+    controller.count = 0  # opening the port resets an Uno: COUNT=0
+    strobe.fire()
+    assert strobe.flash_count() == 1
