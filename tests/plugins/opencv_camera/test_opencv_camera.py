@@ -253,3 +253,19 @@ def test_a_device_that_stops_delivering_is_a_link_error_and_is_reopened(registry
     assert camera.grab(1.0).image.shape == (H, W)
     assert len(opened) == 2 and device.released
     assert device.sets == [(cv2.CAP_PROP_EXPOSURE, 20.0)] * 2  # set again on the reopened one
+
+
+def test_a_bayer_mosaic_sequence_becomes_the_scenes_luminance(registry, tmp_path):
+    # an RG (RGGB) sensor seeing a uniform colour: R, G and B pixels in their places
+    bgr = np.zeros((H, W, 3), np.uint8)
+    bgr[:] = (30, 120, 210)
+    raw = np.empty((H, W), np.uint8)
+    raw[0::2, 0::2], raw[1::2, 1::2] = 210, 30
+    raw[0::2, 1::2] = raw[1::2, 0::2] = 120
+    cv2.imwrite(str(tmp_path / "raw000.png"), raw)
+    image = build(registry, tmp_path, source="raw%03d.png", bayer="RG").grab(1.0).image
+    expected = int(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)[0, 0])
+    assert image.shape == (H, W) and abs(int(image[H // 2, W // 2]) - expected) <= 1
+    write_video(tmp_path / "c.avi", "FFV1", [bgr])  # decoded as 3-channel BGR: not a mosaic
+    with pytest.raises(FrameError, match=r"c\.avi frame 0: a Bayer mosaic has one channel"):
+        build(registry, tmp_path, source="c.avi", bayer="RG").grab(1.0)
