@@ -38,6 +38,7 @@ DEFAULT_PLUGINS = {
     "velmex": "dropwatch_plugins.velmex",
     "serial_strobe": "dropwatch_plugins.serial_strobe",
     "opencv_camera": "dropwatch_plugins.opencv_camera",
+    "aravis_camera": "dropwatch_plugins.aravis.plugin",
     "modbus": "dropwatch_plugins.modbus.plugin",
     "integral_policy": "dropwatch_plugins.policies.integral",
 }
