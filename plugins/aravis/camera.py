@@ -115,9 +115,11 @@ class Session:
                                    settings.buffers, self.name)
             self.device.connect("control-lost", self._control_lost)
             self.camera.start_acquisition()
-        except BaseException:
+        except BaseException as exc:
             self.stop(lost=True)
-            raise
+            # without the traceback: its frames hold the camera, which would keep control of
+            # the device for as long as the caller keeps the exception
+            raise exc.with_traceback(None)
 
     def _control_lost(self, device) -> None:
         self.lost = "Aravis lost control of the camera (no heartbeat answer)"
@@ -185,6 +187,18 @@ class AravisCamera:
     @property
     def applied(self) -> dict[str, object]:
         return dict(self.setup.applied)
+
+    def read_feature(self, feature: str, timeout_s: float = 3.0) -> str:
+        """A GenICam feature's value as the camera reports it now (read from the device, not
+        a cache), for diagnostics and tests."""
+        session = self._session
+        if session is None:
+            raise ConnectionError(f"{self.name}: camera lost")
+        job = self._worker.submit(lambda j: session.device.get_feature(feature)
+                                  .get_value_as_string())
+        if not job.done.wait(timeout_s):
+            raise TimeoutError(f"{self.name}: {feature} not read within {timeout_s:g} s")
+        return job.result()
 
     def _open(self) -> Session:
         return Session(self._aravis, self._glib, self.settings, tuple(self._context.views))
