@@ -20,7 +20,11 @@ def test_quick_start_is_two_commands_and_ci_runs_both_in_order(repo_root):
     ci = subprocess.run(["bash", str(repo_root / ".ci" / "run"), "--dry-run"], capture_output=True,
                         text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert ci.returncode == 0, ci.stderr
-    assert ci.stdout.splitlines() == [f"+ {c}" for c in commands] + [
+    lines = ci.stdout.splitlines()
+    # between the two: PyGObject from the aravis extra, for the aravis camera's tests
+    assert lines[1].startswith("+ (the aravis extra) python -m pip install") \
+        and "PyGObject>=3.50,<3.51" in lines[1]
+    assert lines[:1] + lines[2:] == [f"+ {c}" for c in commands] + [
         "+ (outside the checkout) dropwatch --version",
         "+ (outside the checkout) dropwatch run --cycles 5"]
 
