@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from aravis_fake import ADDRESS, SERIAL, VIEWS
 
-from dropwatch.api import FrameError, ViewRect
+from dropwatch.api import FrameError
 
 NAME = f"Aravis-Fake-{SERIAL}"
 
@@ -279,4 +279,3 @@ def test_settings_are_checked_before_any_camera_is_opened(registry):
         reg.settings.model_validate({"gain_db": 1.0, "gain_raw": 1})
     with pytest.raises(ValueError, match="pixel_format"):
         reg.settings.model_validate({"pixel_format": "Mono10p"})
-    assert isinstance(VIEWS[0], ViewRect)
