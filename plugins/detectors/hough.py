@@ -138,8 +138,22 @@ class HoughDetector:
         cx, cy, r = kept[0]
         ix, iy = int(round(cx)), int(round(cy))
         others = [c for c in kept[1:] if np.hypot(c[0] - cx, c[1] - cy) > max(r, c[2])]
-        label = int(labels[iy, ix])
-        satellites = sum(1 for b in found if b.label not in nozzle and b.label != label)
+        inner, _ = _disk_and_ring(h, w, cx, cy, r)
+        under = labels[inner]
+        under = under[under > 0]  # the droplet's blob: most of the disk (its spot is a hole)
+        label = int(np.bincount(under).argmax()) if under.size else 0
+        own = next((b for b in found if b.label == label), None)
+        area, dark = (own.area_px, own.peak) if own is not None else (math.inf, 0.0)
+        satellites = sum(1 for b in found if b.label not in nozzle and b.label != label
+                         and b.area_px < area and b.peak >= 0.25 * dark)
+        if own is not None:  # and those touching the droplet: its blob's round pieces outside it
+            yy, xx = np.ogrid[:h, :w]
+            cut = (labels == label) & (filled >= 0.5 * float(filled[inner].mean()))
+            beyond = cut & ((xx - cx) ** 2 + (yy - cy) ** 2 > (r + 3) ** 2)
+            n, lab = cv2.connectedComponents(beyond.astype(np.uint8), connectivity=8)
+            satellites += sum(1 for i in range(1, n)
+                              if (lab == i).sum() >= s.min_satellite_area_px
+                              and blobs.shape_of(lab == i)[2] >= 0.5)  # a ligament is no satellite
         if any(c[2] > s.several_radius_ratio * r for c in others):
             return ViewResult(view.name, DetectStatus.SEVERAL, contrast=top, satellites=satellites,
                               message=f"{1 + len(others)} separate circles")
@@ -148,7 +162,8 @@ class HoughDetector:
         blob = next((b for b in found if b.label == label), None)
         if blob is not None:
             peak = blob.peak
-            region = blobs.region_at((labels == label) & (contrast >= 0.5 * peak), blob.peak_xy)
+            region = blobs.fill_holes(blobs.region_at((labels == label) & (contrast >= 0.5 * peak),
+                                                      blob.peak_xy))
             circularity = blobs.shape_of(region)[2]
             peak = blobs.grey_at(bg, *blob.peak_xy, peak, s.normalize_background)
         m = s.edge_margin_px

@@ -43,7 +43,7 @@ from pydantic import Field
 from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, Settings, ViewRect,
                            ViewResult, hookimpl)
 
-from . import blobs, sizes
+from . import blobs, coarse_search, sizes
 from .per_view import detect_each_view
 
 
@@ -122,6 +122,12 @@ class PaperDetectorSettings(Settings):
         8, ge=1, description="Block size of the background fit, pixels.")
     background_degree: int = Field(
         4, ge=0, le=8, description="Degree of the 2-D polynomial background of each view.")
+    coarse_search_above_px: int = Field(
+        1024, ge=0,
+        description="A view longer than this on a side is searched first reduced to at most "
+                    "this (an integer factor), then measured at full resolution around the "
+                    "droplet found: a large sensor's search costs about a 1024×768 one's "
+                    "(0: always at full resolution).")
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,6 +155,7 @@ class _Region:
 
 MAX_EXTRA_PEAKS = 16  # local maxima examined per blob beyond its main cut
 DARK_AS = 0.5  # a region cut by the border is a droplet only with this part of one's contrast
+LIGAMENT_CIRCULARITY = 0.5  # a piece cut off a droplet less round than this is its ligament
 
 
 def _components(mask: np.ndarray) -> list[np.ndarray]:
@@ -170,12 +177,25 @@ class PaperDetector:
         self.context = context
         self.min_diameter_px, self.max_diameter_px = sizes.diameter_range_px(self.settings,
                                                                              context)
+        self._coarse: tuple[int, PaperDetector] | None = None  # (factor, detector) of the last
 
     def detect(self, image: np.ndarray, views: Sequence[ViewRect],
                polarity: Polarity) -> list[ViewResult]:
         return detect_each_view(self.detect_view, image, views, polarity, "paper")
 
     def detect_view(self, image: np.ndarray, view: ViewRect, polarity: Polarity) -> ViewResult:
+        k = coarse_search.factor(view, self.settings.coarse_search_above_px)
+        if k == 1:
+            return self._detect_view(image, view, polarity)
+        if self._coarse is None or self._coarse[0] != k:
+            cs = coarse_search.coarse_settings(self.settings, PaperDetectorSettings, k,
+                                               self.min_diameter_px, self.max_diameter_px)
+            self._coarse = (k, PaperDetector(cs))
+        return coarse_search.coarse_to_fine(self._coarse[1], self._detect_view, image, view,
+                                            polarity, k)
+
+    def _detect_view(self, image: np.ndarray, view: ViewRect,
+                     polarity: Polarity) -> ViewResult:
         s = self.settings
         arr = np.asarray(image)
         if arr.ndim not in (2, 3) or arr.size == 0:
@@ -225,7 +245,11 @@ class PaperDetector:
                            satellites=len(free))
         drop = drops[0]
         comparable = [r for r in drops[1:] if r.area_px > s.several_area_ratio * drop.area_px]
-        satellites = sum(1 for r in free if r is not drop and r not in comparable)
+        # a satellite is smaller than the droplet; one the border cuts, as dark as a droplet
+        # (what vignetting leaves at the border is neither)
+        satellites = sum(1 for r in free if r is not drop and r not in comparable
+                         and r.area_px < drop.area_px
+                         and (not r.border or r.peak >= DARK_AS * drop.peak))
         if comparable:
             return _result(view, DetectStatus.SEVERAL,
                            f"{1 + len(comparable)} droplet-sized blobs (areas "
@@ -267,14 +291,14 @@ class PaperDetector:
         return heads
 
     def _pieces(self, drop: _Region) -> int:
-        """How many satellite-sized pieces the droplet's head was cut from (a ligament counts
-        as one)."""
+        """How many satellites the droplet's head was cut from (a ligament, long and thin, is
+        none)."""
         grow = cv2.dilate(drop.mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
         rest = drop.parent.mask & ~grow
         if drop.parent.top or drop.parent.attached:
             return 0  # the rest is the nozzle (and its ligament)
         return sum(int(m.sum()) >= self.settings.min_satellite_area_px
-                   for m in _components(rest))
+                   and blobs.shape_of(m)[2] >= LIGAMENT_CIRCULARITY for m in _components(rest))
 
     def _cut(self, contrast: np.ndarray, labels: np.ndarray, blob: blobs.Blob,
              accept: float) -> tuple[list[_Region], int]:

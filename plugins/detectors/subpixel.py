@@ -221,13 +221,13 @@ class _FitPass(PaperDetector):
         near = (labels[box] > 0) & (labels[box] != drop.blob.label)
         for r in others:  # loop over the other regions (a satellite cut out of the same blob)
             near |= r.in_view((h, w))[box]
-        if self._excluded is not None:  # its ligament and lensing spot
-            mask, (oy, ox) = self._excluded
-            full = np.zeros((h, w), bool)
-            full[oy:oy + mask.shape[0], ox:ox + mask.shape[1]] = mask
-            near |= full[box]
         use = (np.hypot(gx - u0, gy - v0) <= reach) & ~_masked_out(
             near, s.neighbour_margin_px + int(np.ceil(2.0 * sigma0)))
+        if self._excluded is not None:  # its ligament and lensing spot: its own, so no margin
+            mask, (oy, ox) = self._excluded  # beyond their blur
+            full = np.zeros((h, w), bool)
+            full[oy:oy + mask.shape[0], ox:ox + mask.shape[1]] = mask
+            use &= ~_masked_out(full[box], int(np.ceil(2.0 * sigma0)) + 1)
         if use.sum() < 12:
             return u0, v0, float("nan"), "too few pixels to fit"
         crop, _, _ = blobs.crop_view(np.asarray(self._image), view)

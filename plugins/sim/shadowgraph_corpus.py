@@ -57,7 +57,7 @@ BASE = Shadowgraph()
 # satellites, vignetting to black at the corner furthest from its centre, JPEG.
 REAL = Shadowgraph(width_px=2048, height_px=1536, u_px=1010.3, v_px=720.6, diameter_px=122.0,
                    plate_px=180.0, meniscus_px=40.0, ligament_px=260.0, ligament_width_px=16.0,
-                   satellites=(Satellite(420.0, 30.0), Satellite(560.0, 18.0, 3.0)),
+                   satellites=(Satellite(380.0, 30.0), Satellite(470.0, 18.0, 4.0)),
                    vignetting=1.15, vignetting_centre=(0.42, 0.45), blur_sigma_px=1.8,
                    jpeg_quality=85, colour=False)
 
