@@ -30,7 +30,8 @@ if __package__ in (None, ""):  # run as a script: import the package from the ch
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from benchmarks import detection, frames, loop, memory, report, triangulation  # noqa: E402
+from benchmarks import (detection, frames, large_frames, loop, memory, report,  # noqa: E402
+                        triangulation)
 from benchmarks.timing import ratio  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -41,6 +42,7 @@ TARGETS = {
     "tracking_vs_hough": (50.0, "tracking detect+locate ≥ 50× faster than HoughCircles"),
     "tracking_vs_memory_floor": (0.2, "tracking within 5× of one plain read of the frame"),
     "loop_droplets_per_s": (5000.0, "full loop ≥ 5,000 droplets/s, one core, all recorded"),
+    **large_frames.TARGETS,
 }
 
 
@@ -109,7 +111,7 @@ def machine() -> dict:
     return info
 
 
-def figures(det: dict, lp: dict, mem: dict) -> dict:
+def figures(det: dict, lp: dict, mem: dict, large: dict) -> dict:
     """The headline figures: every ``a_vs_b`` ratio and the loop's rate."""
     e = det["entries"]
     out = {
@@ -129,6 +131,7 @@ def figures(det: dict, lp: dict, mem: dict) -> dict:
         "paper_plain_vs_hough": ratio(e["paper_plain"], e["hough"]),
         "loop_cycles_per_s": lp["cycles_per_s"],
         "memory_second_half_slope_mb_per_1e5_cycles": mem["second_half_slope_mb_per_1e5_cycles"],
+        **large["ratios"],
     }
     return out
 
@@ -181,6 +184,8 @@ def main(argv=None) -> int:
     try:
         step(f"detection: {len(bench.frames)} frames × {args.rounds} rounds, interleaved")
         det = detection.run(bench, args.rounds, window_px=args.window_px)
+        step("large frames: 2048×1536, cold and tracking")
+        large = large_frames.run(rounds=3 if args.quick else 5, n_frames=2 if args.quick else 4)
         step(f"loop: {args.seconds:g} s")
         lp = loop.run(bench, args.seconds, alarms=not args.no_alarms,
                       window_px=args.loop_window_px)
@@ -194,7 +199,7 @@ def main(argv=None) -> int:
                          real_rate_hz=args.real_rate_hz, window_px=args.loop_window_px)
     finally:
         bench.close()
-    fig = figures(det, lp, mem)
+    fig = figures(det, lp, mem, large)
     tgt = targets(fig, lp, mem, det["detector_under_test"])
     results = {
         **{k: fig[k] for k in TARGETS},
@@ -210,7 +215,8 @@ def main(argv=None) -> int:
                   "render_ms_per_frame": bench.render_ms_per_frame,
                   "frames": len(bench.frames), "delays_us": list(bench.delays_us),
                   "fast_installed": frames.fast_installed(bench.registry)},
-        "detection": det, "loop": lp, "triangulation": tri, "memory": mem,
+        "detection": det, "large_frames": large, "loop": lp, "triangulation": tri,
+        "memory": mem,
         "wall_s": time.perf_counter() - t_all,
     }
     results = _plain(results)

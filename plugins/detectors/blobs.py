@@ -390,28 +390,37 @@ def droplet_head(region: np.ndarray, min_radius_px: float, max_radius_px: float,
     best = None
     rho = 1.5
     neck = LIGAMENT_RATIO if from_top else NECK_RATIO
+    flat_dist, flat_reach = dist.ravel(), reach.ravel()
     while best is None and rho <= max(0.7 * max_radius_px, 1.5):
-        n, lab, stats, _ = cv2.connectedComponentsWithStats((dist >= rho).astype(np.uint8),
-                                                            connectivity=8, ltype=cv2.CV_32S)
-        for i in range(1, n):  # loop over the pieces at this ρ
-            piece = lab == i
-            if from_top and float(reach[piece].min()) <= 1.0:
-                continue  # the nozzle plate
-            r = float(dist[piece].max())
-            if min_radius_px <= r <= max_radius_px and rho <= neck * r + 1e-6 and (
-                    best is None or r > best[0]):
-                y, x = np.unravel_index(int(np.argmax(np.where(piece, dist, 0))), dist.shape)
-                best = (r, int(x), int(y))
+        n, lab = cv2.connectedComponents((dist >= rho).astype(np.uint8), connectivity=8,
+                                         ltype=cv2.CV_32S)
+        flat = lab.ravel()
+        largest = np.zeros(n, np.float32)  # per piece: its largest disk, and (from the top)
+        np.maximum.at(largest, flat, flat_dist)
+        highest = np.full(n, np.inf, np.float32)  # the highest its disks reach
+        if from_top:
+            np.minimum.at(highest, flat, flat_reach)
+        fits = ((largest >= min_radius_px) & (largest <= max_radius_px)
+                & (rho <= neck * largest + 1e-6) & (highest > 1.0))  # above 1: not the plate
+        fits[0] = False
+        if fits.any():
+            i = int(np.argmax(np.where(fits, largest, -1)))
+            y, x = np.unravel_index(int(np.argmax(np.where(lab == i, dist, 0))), dist.shape)
+            best = (float(largest[i]), int(x), int(y))
         rho *= 1.4
     if best is None:
         return None
     r, x, y = best
     yy, xx = np.ogrid[:dist.shape[0], :dist.shape[1]]
-    near = filled & ((yy - y) ** 2 + (xx - x) ** 2 <= (1.3 * r + 2) ** 2)
+    reach = 1.3 * r + 2
+    near = filled & ((yy - y) ** 2 + (xx - x) ** 2 <= reach ** 2)
     k = max(1, int(0.6 * r))
-    opened = cv2.morphologyEx(near.astype(np.uint8), cv2.MORPH_OPEN,
-                              cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1)))
-    head = region_at(opened.astype(bool), (x, y))
+    # opened over the disk's box only (plus the kernel): the region may be a whole nozzle plate
+    ya, yb = max(0, int(y - reach) - k - 1), min(dist.shape[0], int(y + reach) + k + 2)
+    xa, xb = max(0, int(x - reach) - k - 1), min(dist.shape[1], int(x + reach) + k + 2)
+    opened = np.zeros(near.shape, bool)
+    opened[ya:yb, xa:xb] = open_by_disk(near[ya:yb, xa:xb], k)
+    head = region_at(opened, (x, y))
     if not head.any():
         return None
     # A droplet's outline is the region's own; a disk carved out of a wide dark patch (what
@@ -432,6 +441,19 @@ def droplet_head(region: np.ndarray, min_radius_px: float, max_radius_px: float,
     cx, cy, cr = circle
     disk = (yy - cy) ** 2 + (xx - cx) ** 2 <= (cr + 0.5) ** 2
     return region_at(filled & disk, (x, y)) if (filled & disk)[y, x] else head
+
+
+def open_by_disk(mask: np.ndarray, radius_px: float) -> np.ndarray:
+    """The morphological opening of a boolean mask by a disk: the union of the disks of
+    ``radius_px`` that fit in it, from two Euclidean distance transforms (linear time, where a
+    disk-shaped kernel costs its area per pixel)."""
+    m = np.pad(np.asarray(mask, dtype=np.uint8), 1)
+    inside = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    centres = (inside >= radius_px).astype(np.uint8)
+    if not centres.any():
+        return np.zeros(mask.shape, bool)
+    reach = cv2.distanceTransform(1 - centres, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return ((reach <= radius_px) & (m > 0))[1:-1, 1:-1]
 
 
 def fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float] | None:

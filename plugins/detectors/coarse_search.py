@@ -23,6 +23,7 @@ from dropwatch.api import DetectStatus, Polarity, ViewRect, ViewResult
 from . import blobs
 
 MIN_HALF_PX = 64  # least half-width of the full-resolution sub-view
+MIN_SATELLITE_PX = 3  # least satellite in the reduced view: one or two pixels there are noise
 
 
 def factor(view: ViewRect, above_px: int) -> int:
@@ -40,7 +41,8 @@ def coarse_settings(settings, paper_settings: type, k: int, min_diameter_px: flo
     values = {f: getattr(settings, f) for f in paper_settings.model_fields}
     values.update(sigma_px=settings.sigma_px / k, min_diameter_px=min_diameter_px / k,
                   max_diameter_px=max_diameter_px / k,
-                  min_satellite_area_px=max(1, round(settings.min_satellite_area_px / k**2)),
+                  min_satellite_area_px=max(MIN_SATELLITE_PX, round(
+                      settings.min_satellite_area_px / k**2)),
                   max_neighbour_bias_px=1e9, coarse_search_above_px=0)
     return paper_settings.model_validate(values)
 

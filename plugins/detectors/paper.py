@@ -123,10 +123,10 @@ class PaperDetectorSettings(Settings):
     background_degree: int = Field(
         4, ge=0, le=8, description="Degree of the 2-D polynomial background of each view.")
     coarse_search_above_px: int = Field(
-        1024, ge=0,
+        512, ge=0,
         description="A view longer than this on a side is searched first reduced to at most "
                     "this (an integer factor), then measured at full resolution around the "
-                    "droplet found: a large sensor's search costs about a 1024×768 one's "
+                    "droplet found: a large sensor's search costs about a 512×384 one's "
                     "(0: always at full resolution).")
 
 
@@ -155,6 +155,7 @@ class _Region:
 
 MAX_EXTRA_PEAKS = 16  # local maxima examined per blob beyond its main cut
 DARK_AS = 0.5  # a region cut by the border is a droplet only with this part of one's contrast
+FAINTEST_SATELLITE = 0.1  # of the droplet's contrast: a blurred satellite keeps more
 LIGAMENT_CIRCULARITY = 0.5  # a piece cut off a droplet less round than this is its ligament
 
 
@@ -245,10 +246,10 @@ class PaperDetector:
                            satellites=len(free))
         drop = drops[0]
         comparable = [r for r in drops[1:] if r.area_px > s.several_area_ratio * drop.area_px]
-        # a satellite is smaller than the droplet; one the border cuts, as dark as a droplet
-        # (what vignetting leaves at the border is neither)
+        # a satellite is smaller than the droplet, not a faint speck of noise beside it, and if
+        # the border cuts it as dark as a droplet (what vignetting leaves there is neither)
         satellites = sum(1 for r in free if r is not drop and r not in comparable
-                         and r.area_px < drop.area_px
+                         and r.area_px < drop.area_px and r.peak >= FAINTEST_SATELLITE * drop.peak
                          and (not r.border or r.peak >= DARK_AS * drop.peak))
         if comparable:
             return _result(view, DetectStatus.SEVERAL,
@@ -408,8 +409,10 @@ class PaperDetector:
                                contrast=float(peak), satellites=satellites)
             # what joins it, from 3 px beyond its outline (nearer lies the droplet's own edge)
             near_head = cv2.dilate(head.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+            # the ligament adds nothing to the cut, not even next to the droplet, where the
+            # droplet's edge is the circle
+            corrected = np.where(region & ~head, 0.0, corrected)
             region, tail = head, region & ~near_head
-            corrected = np.where(tail, 0.0, corrected)  # the ligament adds nothing to the cut
         self._not_droplet(tail | spot, (y0, x0))
         area, diameter, circularity = blobs.shape_of(region)
         ry, rx = np.nonzero(region)

@@ -9,7 +9,8 @@ import sys
 import pytest
 
 REQUIRED = ("tracking_vs_paper", "tracking_vs_hough", "tracking_vs_memory_floor",
-            "loop_droplets_per_s")
+            "loop_droplets_per_s", "large_paper_cold_vs_paper_full",
+            "large_fast_tracking_vs_hough", "large_fast_tracking_vs_memory_floor")
 
 
 def finite(value) -> bool:
@@ -32,6 +33,10 @@ def test_quick_benchmark_writes_every_figure(repo_root, tmp_path):
         assert finite(entry["median_us"]) and finite(entry["p99_us"]), name
         if name != "memory_floor":  # every method's centroids were checked against the truth
             assert "found" in entry and "max_error_px" in entry, name
+    for name, entry in results["large_frames"]["entries"].items():  # 2048×1536 frames
+        assert finite(entry["median_us"]), name
+        if name != "memory_floor":  # and every method found the droplet in every one
+            assert entry["found"] == 1.0, (name, entry)
     assert results["loop"]["every_droplet_recorded"] is True
     # the loop ran with the process statistics on, and nothing in it failed
     assert results["loop"]["process"] is True and results["loop"]["cycles"] > 300
