@@ -25,7 +25,7 @@ from pydantic import Field
 from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, Settings, ViewRect,
                            ViewResult, hookimpl)
 
-from . import blobs, sizes
+from . import blobs, shapes, sizes
 from .per_view import detect_each_view
 
 MAX_RING_OCCUPIED = 0.2  # of the ring around a droplet that a ligament or satellites may fill
@@ -107,7 +107,7 @@ class HoughDetector:
         found, labels = blobs.find_blobs(contrast, 0.5 * accept, s.min_satellite_area_px)
         # A backlit droplet's lensing spot is inside it: filled, it neither draws a circle of its
         # own nor leaves the droplet's centre without contrast.
-        solid = blobs.fill_holes(labels > 0) & (labels == 0)
+        solid = shapes.fill_holes(labels > 0) & (labels == 0)
         filled = np.where(solid, top, contrast)
         img8 = np.clip(filled * (255.0 / top), 0, 255).astype(np.uint8)
         circles = cv2.HoughCircles(img8, METHODS[s.method], s.dp, s.min_dist_px,
@@ -162,7 +162,7 @@ class HoughDetector:
         blob = next((b for b in found if b.label == label), None)
         if blob is not None:
             peak = blob.peak
-            region = blobs.fill_holes(blobs.region_at((labels == label) & (contrast >= 0.5 * peak),
+            region = shapes.fill_holes(blobs.region_at((labels == label) & (contrast >= 0.5 * peak),
                                                       blob.peak_xy))
             circularity = blobs.shape_of(region)[2]
             peak = blobs.grey_at(bg, *blob.peak_xy, peak, s.normalize_background)

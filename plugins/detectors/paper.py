@@ -43,7 +43,7 @@ from pydantic import Field
 from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, Settings, ViewRect,
                            ViewResult, hookimpl)
 
-from . import blobs, coarse_search, sizes
+from . import blobs, coarse_search, shapes, sizes
 from .per_view import detect_each_view
 
 
@@ -226,7 +226,7 @@ class PaperDetector:
             merged += m
         a_min = np.pi * (self.min_diameter_px / 2) ** 2
         a_max = np.pi * (self.max_diameter_px / 2) ** 2
-        regions += self._heads(regions)
+        regions += self._heads(regions, contrast.shape)
         parents = {id(r.parent) for r in regions if r.parent is not None}
         free = [r for r in regions if not r.top and not r.attached and id(r) not in parents]
         attached = sum(r.attached for r in regions)
@@ -263,28 +263,33 @@ class PaperDetector:
 
     def _leaving(self, region: _Region, shape: tuple[int, int]) -> bool:
         """Whether a region the view's border cuts is a droplet leaving the view
-        (:func:`blobs.cut_disk`), not what vignetting leaves at the border."""
+        (:func:`shapes.cut_disk`), not what vignetting leaves at the border."""
         b = region.blob
         inside = np.zeros(region.mask.shape, bool)
         h, w = shape
         inside[max(0, 1 - b.y0):max(0, h - 1 - b.y0), max(0, 1 - b.x0):max(0, w - 1 - b.x0)] = True
-        return blobs.cut_disk(region.mask, inside, self.min_diameter_px / 2,
+        return shapes.cut_disk(region.mask, inside, self.min_diameter_px / 2,
                               self.max_diameter_px / 2)
 
-    def _heads(self, regions: list[_Region]) -> list[_Region]:
+    def _heads(self, regions: list[_Region], shape: tuple[int, int]) -> list[_Region]:
         """The round droplets in regions that hold more than one: a droplet with its ligament or
         a touching satellite, or one hanging from the nozzle by a ligament
-        (:func:`blobs.droplet_head`). A droplet still on the nozzle, which no thin neck joins
+        (:func:`shapes.droplet_head`). A droplet still on the nozzle, which no thin neck joins
         to it, stays part of the nozzle."""
         s = self.settings
         heads = []
         for r in regions:  # loop over regions
             if r.attached or (r.circularity >= s.min_circularity and not (r.top or r.border)):
                 continue  # a droplet the nozzle's own cut runs into overlaps it: no head
-            head = blobs.droplet_head(r.mask, self.min_diameter_px / 2, self.max_diameter_px / 2,
+            head = shapes.droplet_head(r.mask, self.min_diameter_px / 2, self.max_diameter_px / 2,
                                       from_top=r.top)
             if head is None:
                 continue
+            b, (h, w) = r.blob, shape
+            ys, xs = np.nonzero(head)
+            if (b.y0 + ys.min() == 0 or b.x0 + xs.min() == 0 or b.y0 + ys.max() == h - 1
+                    or b.x0 + xs.max() == w - 1):
+                continue  # cut by the view's border: a droplet leaving it, if any (_leaving)
             area, _, circ = blobs.shape_of(head)
             if circ >= s.min_circularity:
                 heads.append(_Region(r.blob, head, area, circ, r.peak, False, False,
@@ -344,7 +349,7 @@ class PaperDetector:
                 merged += int(was_region)
                 continue
             taken |= mask
-            mask = blobs.fill_holes(mask)  # the lensing spot is inside the droplet
+            mask = shapes.fill_holes(mask)  # the lensing spot is inside the droplet
             area = int(mask.sum())
             if area < s.min_satellite_area_px:
                 continue
@@ -395,13 +400,14 @@ class PaperDetector:
         peak = float(corrected[py, px])
         threshold = s.threshold_fraction * peak
         region = blobs.region_at(corrected >= threshold, (int(px), int(py)))
-        spot = blobs.fill_holes(region) & ~region
+        spot = shapes.fill_holes(region) & ~region
         if spot.any():  # the lensing spot counts as inside: its cut edge is no droplet edge
             region |= spot
             corrected = np.where(spot, max(peak, float(corrected.max())), corrected)
         tail = np.zeros(region.shape, bool)
-        if drop.parent is not None or blobs.shape_of(region)[2] < s.min_circularity:
-            head = blobs.droplet_head(region, self.min_diameter_px / 2, self.max_diameter_px / 2,
+        if not drop.border and (drop.parent is not None
+                                or blobs.shape_of(region)[2] < s.min_circularity):
+            head = shapes.droplet_head(region, self.min_diameter_px / 2, self.max_diameter_px / 2,
                                       from_top=y0 == 0 and bool(region[0].any()))
             if head is None or blobs.shape_of(head)[2] < s.min_circularity:
                 return _result(view, DetectStatus.SEVERAL, "the droplet cannot be cut apart "
