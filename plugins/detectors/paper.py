@@ -281,6 +281,8 @@ class PaperDetector:
         for r in regions:  # loop over regions
             if r.attached or (r.circularity >= s.min_circularity and not (r.top or r.border)):
                 continue  # a droplet the nozzle's own cut runs into overlaps it: no head
+            if r.top and not shapes.may_hang(r.mask, self.min_diameter_px / 2):
+                continue
             head = shapes.droplet_head(r.mask, self.min_diameter_px / 2, self.max_diameter_px / 2,
                                       from_top=r.top)
             if head is None:
@@ -349,16 +351,19 @@ class PaperDetector:
                 merged += int(was_region)
                 continue
             taken |= mask
-            mask = shapes.fill_holes(mask)  # the lensing spot is inside the droplet
             area = int(mask.sum())
             if area < s.min_satellite_area_px:
                 continue
+            _, _, circ = blobs.shape_of(mask)
+            if circ < s.min_circularity:  # a ring? The lensing spot is inside the droplet
+                mask = shapes.fill_holes(mask)
+                area = int(mask.sum())
+                _, _, circ = blobs.shape_of(mask)
             h, w = contrast.shape
             top = blob.y0 == 0 and bool(mask[0].any())
             border = ((blob.x0 == 0 and bool(mask[:, 0].any()))
                       or (blob.x1 == w and bool(mask[:, -1].any()))
                       or (blob.y1 == h and bool(mask[-1].any())))
-            _, _, circ = blobs.shape_of(mask)
             out.append(_Region(blob, mask, float(area), circ, peak, top, border))
         if blob.y0 == 0 and own[0].any():
             row = np.where(own[0], values[0], -np.inf)
@@ -400,13 +405,13 @@ class PaperDetector:
         peak = float(corrected[py, px])
         threshold = s.threshold_fraction * peak
         region = blobs.region_at(corrected >= threshold, (int(px), int(py)))
+        tail = np.zeros(region.shape, bool)
         spot = shapes.fill_holes(region) & ~region
         if spot.any():  # the lensing spot counts as inside: its cut edge is no droplet edge
             region |= spot
             corrected = np.where(spot, max(peak, float(corrected.max())), corrected)
-        tail = np.zeros(region.shape, bool)
-        if not drop.border and (drop.parent is not None
-                                or blobs.shape_of(region)[2] < s.min_circularity):
+        shape = blobs.shape_of(region)
+        if not drop.border and (drop.parent is not None or shape[2] < s.min_circularity):
             head = shapes.droplet_head(region, self.min_diameter_px / 2, self.max_diameter_px / 2,
                                       from_top=y0 == 0 and bool(region[0].any()))
             if head is None or blobs.shape_of(head)[2] < s.min_circularity:
@@ -419,8 +424,9 @@ class PaperDetector:
             # droplet's edge is the circle
             corrected = np.where(region & ~head, 0.0, corrected)
             region, tail = head, region & ~near_head
+            shape = blobs.shape_of(region)
         self._not_droplet(tail | spot, (y0, x0))
-        area, diameter, circularity = blobs.shape_of(region)
+        area, diameter, circularity = shape
         ry, rx = np.nonzero(region)
         peak_grey = blobs.grey_at(bg, x0 + int(px), y0 + int(py), peak, s.normalize_background)
         m = s.edge_margin_px

@@ -25,6 +25,18 @@ LIGAMENT_RATIO = 0.3
 OWN_OUTLINE = 0.75  # least part of a droplet's outline that is the region's outline
 
 
+def may_hang(region: np.ndarray, min_radius_px: float) -> bool:
+    """Whether a region that enters from the view's top edge can hold a droplet hanging from a
+    ligament: some row at least a droplet wide lies below a row thin enough to be its ligament
+    (:data:`LIGAMENT_RATIO` of it). A nozzle's tip narrows to its end and a droplet still on
+    it has no neck, so neither needs :func:`droplet_head`'s search (a cheap test, per row)."""
+    widths = np.asarray(region, dtype=bool).sum(axis=1).astype(np.float64)
+    above = np.minimum.accumulate(np.where(widths > 0, widths, np.inf))
+    thin_above = np.concatenate([[np.inf], above[:-1]])  # the thinnest row above each row
+    wide = widths >= 2 * min_radius_px
+    return bool((wide & (thin_above <= LIGAMENT_RATIO * widths * 1.2 + 1)).any())
+
+
 def droplet_head(region: np.ndarray, min_radius_px: float, max_radius_px: float,
                  from_top: bool = False) -> np.ndarray | None:
     """The round droplet in a region that holds more (a ligament, a touching satellite, the

@@ -84,3 +84,15 @@ def test_the_circle_through_points_is_found_exactly():
     cx, cy, r = shapes.fit_circle(10.3 + 7.5 * np.cos(t), -4.2 + 7.5 * np.sin(t))
     assert (cx, cy, r) == pytest.approx((10.3, -4.2, 7.5), abs=1e-9)
     assert shapes.fit_circle(np.array([0.0, 1.0]), np.array([0.0, 1.0])) is None
+
+
+def test_only_a_region_with_a_neck_above_something_droplet_wide_may_hold_a_hanging_droplet():
+    tip = np.zeros((120, 80), bool)
+    for y in range(120):  # a capillary narrowing to its tip
+        half = 30 - y // 5
+        tip[y, 40 - half:40 + half] = True
+    assert not shapes.may_hang(tip, 6)
+    hung = cv2.rectangle(canvas(), (0, 0), (199, 60), 1, -1)
+    cv2.rectangle(hung, (98, 60), (102, 130), 1, -1)
+    cv2.circle(hung, (100, 155), 25, 1, -1)
+    assert shapes.may_hang(hung.astype(bool), 6)
