@@ -35,8 +35,8 @@ def test_quick_benchmark_writes_every_figure(repo_root, tmp_path):
             assert "found" in entry and "max_error_px" in entry, name
     for name, entry in results["large_frames"]["entries"].items():  # 2048×1536 frames
         assert finite(entry["median_us"]), name
-        if name != "memory_floor":  # and every method found the droplet in every one
-            assert entry["found"] == 1.0, (name, entry)
+        if name not in ("memory_floor", "hough"):  # every method of ours found the droplet
+            assert entry["found"] == 1.0, (name, entry)  # (HoughCircles is the baseline)
     assert results["loop"]["every_droplet_recorded"] is True
     # the loop ran with the process statistics on, and nothing in it failed
     assert results["loop"]["process"] is True and results["loop"]["cycles"] > 300
