@@ -130,7 +130,8 @@ class HoughDetector:
             kept.append((float(cx), float(cy), float(r), level))
         if kept:  # the droplets of a view are as dark as each other; vignetting is not
             darkest = max(k[3] for k in kept)
-            kept = sorted((k[:3] for k in kept if k[3] >= 0.5 * darkest), key=lambda k: -k[2])
+            kept = sorted((k[:3] for k in kept if k[3] >= shapes.DARK_AS * darkest),
+                          key=lambda k: -k[2])
         nozzle = {b.label for b in found if "top" in b.touches}
         if not kept:
             return ViewResult(view.name, DetectStatus.NONE, contrast=top,
@@ -145,15 +146,12 @@ class HoughDetector:
         own = next((b for b in found if b.label == label), None)
         area, dark = (own.area_px, own.peak) if own is not None else (math.inf, 0.0)
         satellites = sum(1 for b in found if b.label not in nozzle and b.label != label
-                         and b.area_px < area and b.peak >= 0.25 * dark)
+                         and b.area_px < area and b.peak >= shapes.FAINTEST_SATELLITE * dark)
         if own is not None:  # and those touching the droplet: its blob's round pieces outside it
             yy, xx = np.ogrid[:h, :w]
             cut = (labels == label) & (filled >= 0.5 * float(filled[inner].mean()))
             beyond = cut & ((xx - cx) ** 2 + (yy - cy) ** 2 > (r + 3) ** 2)
-            n, lab = cv2.connectedComponents(beyond.astype(np.uint8), connectivity=8)
-            satellites += sum(1 for i in range(1, n)
-                              if (lab == i).sum() >= s.min_satellite_area_px
-                              and blobs.shape_of(lab == i)[2] >= 0.5)  # a ligament is no satellite
+            satellites += shapes.satellite_pieces(beyond, s.min_satellite_area_px)
         if any(c[2] > s.several_radius_ratio * r for c in others):
             return ViewResult(view.name, DetectStatus.SEVERAL, contrast=top, satellites=satellites,
                               message=f"{1 + len(others)} separate circles")

@@ -154,9 +154,6 @@ class _Region:
 
 
 MAX_EXTRA_PEAKS = 16  # local maxima examined per blob beyond its main cut
-DARK_AS = 0.5  # a region cut by the border is a droplet only with this part of one's contrast
-FAINTEST_SATELLITE = 0.1  # of the droplet's contrast: a blurred satellite keeps more
-LIGAMENT_CIRCULARITY = 0.5  # a piece cut off a droplet less round than this is its ligament
 
 
 def _components(mask: np.ndarray) -> list[np.ndarray]:
@@ -236,7 +233,7 @@ class PaperDetector:
                        key=lambda r: -r.area_px)
         inside = [r.peak for r in drops if not r.border]
         if inside:  # droplets of a view are as dark as each other; vignetting at a border is not
-            drops = [r for r in drops if not r.border or r.peak >= DARK_AS * max(inside)]
+            drops = [r for r in drops if not r.border or r.peak >= shapes.DARK_AS * max(inside)]
         if not drops:
             merges = f", {merged} merged with the nozzle or a blob" if merged else ""
             merges += f", {attached} attached to the nozzle" if attached else ""
@@ -249,8 +246,8 @@ class PaperDetector:
         # a satellite is smaller than the droplet, not a faint speck of noise beside it, and if
         # the border cuts it as dark as a droplet (what vignetting leaves there is neither)
         satellites = sum(1 for r in free if r is not drop and r not in comparable
-                         and r.area_px < drop.area_px and r.peak >= FAINTEST_SATELLITE * drop.peak
-                         and (not r.border or r.peak >= DARK_AS * drop.peak))
+                         and r.area_px < drop.area_px and r.peak >= shapes.FAINTEST_SATELLITE * drop.peak
+                         and (not r.border or r.peak >= shapes.DARK_AS * drop.peak))
         if comparable:
             return _result(view, DetectStatus.SEVERAL,
                            f"{1 + len(comparable)} droplet-sized blobs (areas "
@@ -305,8 +302,7 @@ class PaperDetector:
         rest = drop.parent.mask & ~grow
         if drop.parent.top or drop.parent.attached:
             return 0  # the rest is the nozzle (and its ligament)
-        return sum(int(m.sum()) >= self.settings.min_satellite_area_px
-                   and blobs.shape_of(m)[2] >= LIGAMENT_CIRCULARITY for m in _components(rest))
+        return shapes.satellite_pieces(rest, self.settings.min_satellite_area_px)
 
     def _cut(self, contrast: np.ndarray, labels: np.ndarray, blob: blobs.Blob,
              accept: float) -> tuple[list[_Region], int]:

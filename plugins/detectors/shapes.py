@@ -7,7 +7,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .blobs import region_at
+from .blobs import region_at, shape_of
 
 
 def fill_holes(region: np.ndarray) -> np.ndarray:
@@ -23,6 +23,9 @@ NECK_RATIO = 0.45  # widest join, as a half-width over the droplet's radius, cut
 # ... and off the nozzle: only a ligament, which is thinner than the nozzle's tip
 LIGAMENT_RATIO = 0.3
 OWN_OUTLINE = 0.75  # least part of a droplet's outline that is the region's outline
+DARK_AS = 0.5  # the droplets of a view are this much as dark as each other; vignetting is not
+FAINTEST_SATELLITE = 0.1  # of the droplet's contrast: a blurred satellite keeps more
+LIGAMENT_CIRCULARITY = 0.5  # a piece cut off a droplet less round than this is its ligament
 
 
 def may_hang(region: np.ndarray, min_radius_px: float) -> bool:
@@ -170,3 +173,13 @@ def cut_disk(region: np.ndarray, inside: np.ndarray, min_radius_px: float,
         return False
     ry, rx = np.nonzero(m)
     return bool(np.mean(np.hypot(rx - cx, ry - cy) <= r + 2) >= 0.95)
+
+
+def satellite_pieces(rest: np.ndarray, min_area_px: int) -> int:
+    """How many satellites lie in ``rest``, what a droplet's region holds beyond the droplet:
+    its pieces of at least ``min_area_px`` that are round enough (a ligament, long and thin, is
+    none)."""
+    n, lab = cv2.connectedComponents(np.asarray(rest, dtype=np.uint8), connectivity=8,
+                                     ltype=cv2.CV_32S)
+    return sum(1 for i in range(1, n) if (lab == i).sum() >= min_area_px
+               and shape_of(lab == i)[2] >= LIGAMENT_CIRCULARITY)
