@@ -26,7 +26,7 @@ from pydantic import Field, field_validator
 from dropwatch.api import (BAYER_PATTERNS, Frame, FrameError, Registration, RigContext, Settings,
                            hookimpl, to_luminance)
 
-from .opencv_reader import Reader
+from .device_thread import Worker
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +97,7 @@ class OpenCVCamera:
             "file", "sequence") else 0  # 0: unknown
         self._pos = 0  # file frame the next read returns
         self._reopen = False
-        self._reader = Reader(self.name)
+        self._reader = Worker(f"opencv-{self.name}")
         self._pending = None  # a read that outlived its grab's timeout
         self._index = 0
         self._closed = False
@@ -141,7 +141,7 @@ class OpenCVCamera:
                 raise TimeoutError(f"{self.name}: an earlier read is still blocked after "
                                    f"{timeout_s:g} s")
             self._pending = None  # its frame is stale: thrown away
-        job = self._reader.submit(self._read)
+        job = self._reader.submit(lambda job: self._read())
         if not job.done.wait(max(0.0, deadline - time.monotonic())):
             self._pending = job
             raise TimeoutError(f"{self.name}: no frame within {timeout_s:g} s")
@@ -198,7 +198,7 @@ class OpenCVCamera:
         if self._closed:
             return
         self._closed = True
-        job = self._reader.submit(lambda: self._cap.release())
+        job = self._reader.submit(lambda job: self._cap.release())
         if not job.done.wait(CLOSE_TIMEOUT_S):
             log.warning("%s: a read is still blocked; the capture is released when it ends",
                         self.name)

@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import threading
 import time
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING
 
 from dropwatch.api import Frame, FrameError, RigContext
 
+from ..device_thread import Job, Worker
 from .buffers import FORMATS, BufferPool, image_of
 from .device import configure, open_camera, pixel_bytes
 
@@ -44,52 +44,6 @@ DELAY_KEY = "strobe.delay_us"  # as the opencv camera: the strobe's current dela
 GRACE_S = 0.1  # a frame wait given t s ends within this past t on the worker
 CLOSE_TIMEOUT_S = 3.0
 BACKOFF_FIRST_S = 0.5
-
-
-class Job:
-    def __init__(self, fn: Callable[["Job"], Any]) -> None:
-        self.fn = fn
-        self.stage = "queued"  # what the worker is doing for it: queued, trigger, frame, probe
-        self.done = threading.Event()
-        self.value: Any = None
-        self.error: BaseException | None = None
-
-    def result(self) -> Any:
-        if self.error is not None:
-            raise self.error
-        return self.value
-
-
-class Worker:
-    """Runs submitted jobs one at a time, in order, on one daemon thread (a camera call that
-    blocks must not keep the interpreter from exiting)."""
-
-    def __init__(self, name: str) -> None:
-        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._run, name=f"aravis-{name}", daemon=True)
-        self._thread.start()
-
-    def submit(self, fn: Callable[[Job], Any]) -> Job:
-        job = Job(fn)
-        self._jobs.put(job)
-        return job
-
-    def run(self, fn: Callable[[Job], Any]) -> Any:
-        job = self.submit(fn)
-        job.done.wait()
-        return job.result()
-
-    def stop(self) -> None:
-        self._jobs.put(None)
-
-    def _run(self) -> None:
-        while (job := self._jobs.get()) is not None:
-            try:
-                job.value = job.fn(job)
-            except BaseException as exc:  # handed to the grab waiting for it
-                job.error = exc
-            finally:
-                job.done.set()
 
 
 class Session:
@@ -162,7 +116,7 @@ class AravisCamera:
                  glib) -> None:
         self.settings, self._context = settings, context
         self._aravis, self._glib = aravis, glib
-        self._worker = Worker(settings.camera_id or "first")
+        self._worker = Worker(f"aravis-{settings.camera_id or 'first'}")
         try:
             self._session: Session | None = self._worker.run(lambda job: self._open())
         except BaseException:
