@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING
 from dropwatch.api import Frame, FrameError, RigContext
 
 from ..device_thread import Job, Worker
+from ..opencv_camera import DELAY_KEY  # the strobe's current delay, µs
 from .buffers import FORMATS, BufferPool, image_of
 from .device import configure, open_camera, pixel_bytes
 
@@ -40,7 +41,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-DELAY_KEY = "strobe.delay_us"  # as the opencv camera: the strobe's current delay, µs
 GRACE_S = 0.1  # a frame wait given t s ends within this past t on the worker
 CLOSE_TIMEOUT_S = 3.0
 BACKOFF_FIRST_S = 0.5

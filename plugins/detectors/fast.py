@@ -71,7 +71,7 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, Settings, ViewRect,
+from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, ViewRect,
                            ViewResult, hookimpl)
 
 from . import fast_window, paper, sizes
@@ -100,7 +100,7 @@ _BEYOND = ("the droplet's blob reaches beyond its search window (larger or more 
            "max_diameter_px, or merged with another blob)")
 
 
-class FastDetectorSettings(Settings):
+class FastDetectorSettings(sizes.PixelSizes):
     window_max_px: int = Field(
         128, ge=16,
         description="A view at most this many pixels wide and high is a tracking window (window "
@@ -124,10 +124,6 @@ class FastDetectorSettings(Settings):
         120.0, gt=0,
         description="Largest diameter of a droplet, µm (with its blur): sets the cold mode's "
                     "ground filter; a larger blob is not a droplet ('none').")
-    min_diameter_px: float | None = Field(
-        None, gt=0, description="The smallest droplet in pixels, instead of min_diameter_um.")
-    max_diameter_px: float | None = Field(
-        None, gt=0, description="The largest droplet in pixels, instead of max_diameter_um.")
     several_weight_ratio: float = Field(
         0.5, gt=0, le=1,
         description="Status 'several' when a second blob's integrated contrast is more than "

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, Settings, ViewRect,
+from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, ViewRect,
                            ViewResult, hookimpl)
 
 from . import blobs, shapes, sizes
@@ -32,7 +32,7 @@ MAX_RING_OCCUPIED = 0.2  # of the ring around a droplet that a ligament or satel
 METHODS = {"gradient": cv2.HOUGH_GRADIENT, "gradient_alt": cv2.HOUGH_GRADIENT_ALT}
 
 
-class HoughDetectorSettings(Settings):
+class HoughDetectorSettings(sizes.PixelSizes):
     method: Literal["gradient", "gradient_alt"] = Field(
         "gradient", description="OpenCV's Hough method: HOUGH_GRADIENT or HOUGH_GRADIENT_ALT.")
     dp: float = Field(
@@ -51,12 +51,6 @@ class HoughDetectorSettings(Settings):
         "scene.um_per_px).")
     max_diameter_um: float = Field(
         130.0, gt=0, description="Largest circle searched, diameter in µm.")
-    min_diameter_px: float | None = Field(
-        None, gt=0, description="The smallest circle's diameter in pixels, instead of "
-        "min_diameter_um.")
-    max_diameter_px: float | None = Field(
-        None, gt=0, description="The largest circle's diameter in pixels, instead of "
-        "max_diameter_um.")
     sigma_px: float = Field(
         1.5, ge=0, le=20, description="Gaussian filter of the contrast image, pixels (0: none).")
     min_contrast_grey: float = Field(

@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 from pydantic import Field
 
-from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, Settings, ViewRect,
+from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, ViewRect,
                            ViewResult, hookimpl)
 
 from . import blobs, coarse_search, shapes, sizes
@@ -58,7 +58,7 @@ def _span(centre: float, radius: float, margin: int, first: int, last: int,
     return lo, hi
 
 
-class PaperDetectorSettings(Settings):
+class PaperDetectorSettings(sizes.PixelSizes):
     sigma_px: float = Field(
         1.5, ge=0, le=20,
         description="Sigma of the Gaussian filter applied to the contrast image, pixels (0: none).")
@@ -80,10 +80,6 @@ class PaperDetectorSettings(Settings):
     max_diameter_um: float = Field(
         375.0, gt=0,
         description="Largest equivalent diameter of a droplet, µm; larger blobs are ignored.")
-    min_diameter_px: float | None = Field(
-        None, gt=0, description="The smallest droplet in pixels, instead of min_diameter_um.")
-    max_diameter_px: float | None = Field(
-        None, gt=0, description="The largest droplet in pixels, instead of max_diameter_um.")
     min_circularity: float = Field(
         0.85, ge=0, le=1,
         description="A droplet's cut region must have at least this circularity (4πA/P²; a "

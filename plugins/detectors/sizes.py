@@ -8,9 +8,20 @@ overrides its ``*_um`` twin for one detector.
 
 from __future__ import annotations
 
-from dropwatch.api import RigContext
+from pydantic import Field
+
+from dropwatch.api import RigContext, Settings
 
 DEFAULT_UM_PER_PX = 2.5  # the paper's rig, and the simulator's default camera
+
+
+class PixelSizes(Settings):
+    """The ``_px`` overrides every detector's ``min_/max_diameter_um`` settings have."""
+
+    min_diameter_px: float | None = Field(
+        None, gt=0, description="The smallest droplet in pixels, instead of min_diameter_um.")
+    max_diameter_px: float | None = Field(
+        None, gt=0, description="The largest droplet in pixels, instead of max_diameter_um.")
 
 
 def um_per_px(context: RigContext | None) -> float:
