@@ -13,9 +13,12 @@ first-party plugin and fails when one imports anything else of the core.
 - **Data types** that cross a hook: frames, view rectangles and results, droplets, events, the
   process state a policy reads and the proposal it returns, the record of a cycle.
 - **Units**: :mod:`units`, every conversion in one place.
+- **Corrections and refusals**: a target that takes corrections declares a
+  :class:`CorrectionSpec` and gets each as a :class:`CorrectionCommand` the core has clamped,
+  numbered and will count only once applied; it may read the printer's offset back as an
+  :class:`OffsetReading`; it raises :class:`TargetRefused` when the printer refused.
 - **Helpers a target needs**: :class:`RecentEvents` (event ids already acted on, since delivery
-  is at least once), :class:`Governor` and :func:`correction_numbers` (the clamps and rate
-  limits every correction target obeys, and a correction event's steps), and
+  is at least once), :func:`correction_numbers` (a correction event's steps), and
   :class:`IntegralController` (the controller policies are built from).
 - **Simulation**: a simulated type declares on its registration a :class:`Simulation`, what
   the evaluation may ask of it in the core's names (:class:`ErrorSource` to switch off,
@@ -34,12 +37,13 @@ from dropwatch.hookspecs import Registration, RigContext, Settings, hookimpl
 from dropwatch.monitor.alarm_delivery import RecentEvents
 from dropwatch.pixels import BAYER_PATTERNS, CHANNELS, to_luminance
 from dropwatch.process.controllers import IntegralController, Proposal
-from dropwatch.process.correction_limits import Governor, Step, correction_numbers
+from dropwatch.process.correction_limits import correction_numbers
 from dropwatch.roles import Alarm, Camera, Detector, Policy, Stage, Strobe
 from dropwatch.simulation import Condition, ErrorSource, Simulation
 from dropwatch.storage.datasets import MANIFEST, Dataset, FrameError, Row, load_dataset, read_image
-from dropwatch.types import (CorrectionProposal, CycleRecord, DetectStatus, Droplet, DropletStatus,
-                             Event, EventKind, Frame, Polarity, ProcessSample, ProcessState,
+from dropwatch.types import (CorrectionCommand, CorrectionProposal, CorrectionSpec, CycleRecord,
+                             DetectStatus, Droplet, DropletStatus, Event, EventKind, Frame,
+                             OffsetReading, Polarity, ProcessSample, ProcessState, TargetRefused,
                              TruthKey, Velocity, ViewRect, ViewResult)
 
 __all__ = [
@@ -53,8 +57,10 @@ __all__ = [
     "ViewResult",
     # units
     "units",
+    # corrections and refusals
+    "CorrectionSpec", "CorrectionCommand", "OffsetReading", "TargetRefused",
     # helpers a target needs
-    "RecentEvents", "Governor", "Step", "correction_numbers", "IntegralController", "Proposal",
+    "RecentEvents", "correction_numbers", "IntegralController", "Proposal",
     # simulation
     "Simulation", "ErrorSource", "Condition", "TruthKey",
     # recorded datasets

@@ -212,6 +212,9 @@ class DeliverySection(_Section):
     backoff_max_s: float = Field(30.0, gt=0, description="Longest retry delay.")
     drain_timeout_s: float = Field(5.0, ge=0, description="On a clean stop, how long to wait for "
                                    "the queues to empty (what is left is kept for the next run).")
+    max_memory: int = Field(1000, ge=1, description="Most events held in memory per target "
+                            "while the outbox cannot be written (disk full, locked); they are "
+                            "delivered, but lost if dropwatch stops before the outbox works.")
 
 
 class PluginSection(BaseModel):

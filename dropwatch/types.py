@@ -188,6 +188,9 @@ class EventKind(str, enum.Enum):
     # The strobe's flash count and the camera's exposure count moved apart: a frame skipped,
     # doubled or of another flash. Once per excursion; that frame is not measured.
     TRIGGER_MISMATCH = "trigger_mismatch"
+    # The record or the outbox cannot be written (disk full, database locked): monitoring and
+    # the alarms go on from memory; details say what is kept and what was lost.
+    STORAGE_FAULT = "storage_fault"
 
 
 @dataclass(frozen=True)
@@ -291,3 +294,92 @@ class CycleRecord:
     events: tuple[Event, ...]
     timing_s: Mapping[str, float]
     process: ProcessSample | None = None  # None: no process section, or nothing to land
+
+
+@dataclass(frozen=True)
+class CorrectionSpec:
+    """How an alarm target takes corrections (its ``correction_spec``; None: it takes none).
+
+    ``mode``: ``absolute`` commands set the offset (``M206``, ``G10``, ``SET_GCODE_OFFSET X=``),
+    so sending one again is harmless; ``relative`` commands add a step (``X_ADJUST=``), so the
+    core sends one again only when it can tell the first did not apply: by ``read_offset``, or
+    because the printer skips a repeated ``seq`` (``dedupes_seq``). ``head`` and ``drive``: which
+    parts the target can send (a part it cannot is never counted). The limits bound each step and
+    the running total about the base, per stage axis (µm) and for the drive (V); a correction
+    closer than ``min_interval_s`` to the previous one waits, it is never dropped.
+    ``base_offset_um``: the printer's offset when the ledger starts, stage axes, used when the
+    target cannot read it back."""
+
+    mode: str  # "absolute" or "relative"
+    head: bool = True
+    drive: bool = False
+    max_step_um: float = 5.0
+    max_offset_um: float = 100.0
+    max_drive_step_V: float = 1.0
+    max_drive_offset_V: float = 5.0
+    min_interval_s: float = 0.0
+    base_offset_um: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    dedupes_seq: bool = False
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("absolute", "relative"):
+            raise ValueError(f"correction mode must be absolute or relative, got {self.mode!r}")
+
+
+@dataclass(frozen=True)
+class CorrectionCommand:
+    """One correction as the core hands it to a target's ``apply_correction``: already clamped
+    to the target's limits, numbered, with the totals it leads to. Stage axes, µm (the target
+    maps them to its printer's axes); drive in volts.
+
+    ``step_um``: this step; ``offset_um``: the absolute offset once it is applied (the base
+    plus every confirmed step plus this one): an absolute command sends this, a relative one the
+    step. ``seq``: the target's correction number, counted across runs (a printer-side macro may
+    skip one it has seen)."""
+
+    seq: int
+    nozzle: str
+    cycle: int
+    event_id: str | None
+    step_um: tuple[float, float, float]
+    offset_um: tuple[float, float, float]
+    d_drive_V: float = 0.0
+    drive_offset_V: float = 0.0
+    clamped: bool = False
+
+    @property
+    def moves_head(self) -> bool:
+        return any(abs(d) > 1e-9 for d in self.step_um)
+
+    @property
+    def changes_drive(self) -> bool:
+        return abs(self.d_drive_V) > 1e-9
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"seq": self.seq, "nozzle": self.nozzle, "cycle": self.cycle,
+                "event_id": self.event_id, "step_um": list(self.step_um),
+                "offset_um": list(self.offset_um), "d_drive_V": self.d_drive_V,
+                "drive_offset_V": self.drive_offset_V, "clamped": self.clamped}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "CorrectionCommand":
+        return cls(int(data["seq"]), str(data["nozzle"]), int(data["cycle"]), data["event_id"],
+                   tuple(map(float, data["step_um"])), tuple(map(float, data["offset_um"])),
+                   float(data["d_drive_V"]), float(data["drive_offset_V"]),
+                   bool(data["clamped"]))
+
+
+@dataclass(frozen=True)
+class OffsetReading:
+    """The printer's offset as a target read it back (``read_offset``): stage axes, µm,
+    absolute (base included), and the reading's resolution (half its last printed digit)."""
+
+    offset_um: tuple[float, float, float]
+    resolution_um: float = 0.0
+
+
+class TargetRefused(Exception):
+    """Raised by a target's ``deliver`` or ``apply_correction`` when the peer answered and
+    refused (``Error:``, ``Unknown command``, a Modbus exception reply): the core parks the
+    event at once, raises a ``plugin_fault``, and counts a refused correction as not applied.
+    A link problem is an ``OSError`` instead, and is retried."""

@@ -2,10 +2,12 @@
 
 As a stage it moves the printer's own axes (``G90`` + ``G1``, then ``M400`` to wait) and reads
 the position back from ``/printer/objects/query``. As an alarm target it runs one configured
-G-code script per event kind, e.g. ``PAUSE`` when a droplet is out of tolerance, and turns
-``correction`` events into ``SET_GCODE_OFFSET … _ADJUST=`` (and, through a macro of the
-printer's, drive-voltage steps), each step clamped and rate-limited. A part of a correction the
-script has no placeholder for is not counted as sent: it is left out, with one warning per run.
+G-code script per event kind, e.g. ``PAUSE`` when a droplet is out of tolerance, and takes the
+corrections the core plans (clamped, numbered, counted once Klipper ran them) as the absolute
+``SET_GCODE_OFFSET X=… Y=…`` (and, through a macro of the printer's, drive-voltage steps). It
+reads Klipper's offset back (``gcode_move.homing_origin``), so the core can check its ledger at
+start and tell whether a relative step whose answer was lost was applied. A script Klipper
+answers with an error is refused (:class:`TargetRefused`); Klipper being down is a link error.
 
 Templates are checked when the config is loaded: only the numeric placeholders of
 :data:`FIELDS` exist, so nothing an event carries as text can reach the printer. Klipper answers
@@ -20,17 +22,17 @@ import difflib
 import logging
 import math
 import os
-import time
-from typing import Callable, Literal
+from typing import Literal
 
 from pydantic import Field, field_validator
 
-from dropwatch.api import (Event, EventKind, Governor, RecentEvents, Registration, RigContext,
-                           Settings, correction_numbers, hookimpl, units)
+from dropwatch.api import (CorrectionCommand, CorrectionSpec, Event, EventKind, OffsetReading,
+                           RecentEvents, Registration, RigContext, Settings, TargetRefused,
+                           hookimpl, units)
 
 from .moonraker_http import MoonrakerClient, MoonrakerError
-from .moonraker_scripts import (DEFAULT_SCRIPTS, DRIVE_FIELDS, FIELDS, OFFSET_FIELDS,
-                                check_template, placeholders, script_commands)
+from .moonraker_scripts import (ABSOLUTE_FIELDS, DEFAULT_SCRIPTS, DRIVE_FIELDS, FIELDS,
+                                OFFSET_FIELDS, check_template, placeholders, script_commands)
 
 log = logging.getLogger(__name__)
 
@@ -75,15 +77,21 @@ class MoonrakerAlarmSettings(MoonrakerSettings):
     scripts: dict[str, str] = Field(
         default_factory=lambda: dict(DEFAULT_SCRIPTS),
         description="G-code script per event kind (default: PAUSE on out_of_tolerance and "
-        "nozzle_fault, SET_GCODE_OFFSET X_ADJUST/Y_ADJUST on correction); kinds not listed, "
+        "nozzle_fault, the absolute SET_GCODE_OFFSET X=… Y=… on correction); kinds not listed, "
         "e.g. process_drift or correction_limit, are ignored. Placeholders: {cycle}, {t_s}; for "
-        "correction also {dx_um} {dy_um} {dz_um} {dx_mm} {dy_mm} {dz_mm} (the head step) and "
-        "{d_drive_V} (the drive-voltage step, V) {drive_offset_V} (the running drive-voltage "
-        "change since start, V), after clamping, with a format spec such as {dx_mm:.4f}. Klipper "
+        "correction also {offset_x_mm} {offset_y_mm} {offset_z_mm} (and _um: the absolute "
+        "offset after the step: the script is absolute, safe to send again) or {dx_mm} {dy_mm} "
+        "{dz_mm} (and _um: the step: relative; a step whose answer was lost is read back from "
+        "gcode_move.homing_origin before it is sent again), {d_drive_V} (the drive-voltage "
+        "step, V), {drive_offset_V} (the running drive-voltage change, V), {seq} (the "
+        "correction's number), after clamping, with a format spec such as {dx_mm:.4f}. Klipper "
         "has no drive-voltage command: use a gcode_macro of the printer, e.g. SET_DRIVE "
         "DELTA={d_drive_V:.3f}.")
     max_step_um: float = Field(10.0, gt=0, description="Each axis of one correction is "
                                "clamped to ±max_step_um, µm.")
+    max_offset_um: float = Field(100.0, gt=0, description="The running offset stays within "
+                                 "±max_offset_um of the printer's offset when the ledger began "
+                                 "(read from gcode_move.homing_origin), µm.")
     max_drive_step_V: float = Field(1.0, gt=0, description="The drive-voltage step of one "
                                     "correction is clamped to ±max_drive_step_V, V.")
     max_drive_offset_V: float = Field(5.0, gt=0, description="The running drive-voltage change "
@@ -91,7 +99,7 @@ class MoonrakerAlarmSettings(MoonrakerSettings):
                                       "start, V; steps beyond it are cut (an overdriven piezo "
                                       "head can be damaged).")
     min_interval_s: float = Field(5.0, ge=0, description="A correction less than this long "
-                                  "after the last one applied is skipped, s.")
+                                  "after the last one applied waits, s (never dropped).")
     check_commands: bool = Field(True, description="Check every command of the scripts "
                                  "against the printer's gcode.commands list at start-up.")
 
@@ -145,25 +153,22 @@ class MoonrakerStage:
 
 
 class MoonrakerAlarm:
-    def __init__(self, settings: MoonrakerAlarmSettings, context: RigContext,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, settings: MoonrakerAlarmSettings, context: RigContext) -> None:
         self.client = settings.client()
-        self.settings = settings
-        # Klipper's X_ADJUST is relative, so no running-offset bound: only the head step is
-        # clamped. The drive voltage's running change is bounded: overdriving can damage a head.
-        self.governor = Governor(max_step_um=settings.max_step_um, max_offset_um=math.inf,
-                                 min_interval_s=settings.min_interval_s,
-                                 base_offset_um=(0.0, 0.0, 0.0), clock=clock,
-                                 max_drive_step_V=settings.max_drive_step_V,
-                                 max_drive_offset_V=settings.max_drive_offset_V)
-        used = placeholders(settings.scripts.get(EventKind.CORRECTION.value, ""))
-        # The parts of a correction its script can carry; a part it cannot is never counted.
-        self._sends = {"head": bool(used & set(OFFSET_FIELDS)),
-                       "drive": bool(used & set(DRIVE_FIELDS))}
-        self._warned: set[str] = set()
-        self._inflight: tuple[str | None, dict] | None = None
+        self.settings = s = settings
+        used = placeholders(s.scripts.get(EventKind.CORRECTION.value, ""))
+        self.correction_spec = None
+        if used & (set(OFFSET_FIELDS) | set(DRIVE_FIELDS)):
+            # Only the parts the script can carry are planned: a part it cannot is never
+            # counted as sent.
+            self.correction_spec = CorrectionSpec(
+                mode="absolute" if used & set(ABSOLUTE_FIELDS) else "relative",
+                head=bool(used & set(OFFSET_FIELDS)), drive=bool(used & set(DRIVE_FIELDS)),
+                max_step_um=s.max_step_um, max_offset_um=s.max_offset_um,
+                max_drive_step_V=s.max_drive_step_V, max_drive_offset_V=s.max_drive_offset_V,
+                min_interval_s=s.min_interval_s, dedupes_seq="seq" in used)
         self._done = RecentEvents(REMEMBERED_EVENTS)
-        self._checked = not settings.check_commands
+        self._checked = not s.check_commands
         if not self._checked:
             try:
                 self._check_commands()
@@ -189,64 +194,52 @@ class MoonrakerAlarm:
         self._checked = True
 
     def deliver(self, event: Event) -> None:
+        if event.kind is EventKind.CORRECTION:
+            return  # corrections come through apply_correction
         template = self.settings.scripts.get(event.kind.value)
         if template is None:
             return
         event_id = event.details.get("event_id")
         if event_id in self._done:
             return  # redelivered after it was accepted: a second run would act twice
-        if not self._checked:
-            self._check_commands()
-        values: dict[str, float] | None = {"cycle": int(event.cycle), "t_s": float(event.t_s)}
-        if event.kind is EventKind.CORRECTION:
-            values = self._correction(event, values)
-        if values is not None:
-            self.client.script(template.format(**values))
-            self._inflight = None
+        self._run(template.format(cycle=int(event.cycle), t_s=float(event.t_s)),
+                  f"{event.kind.value} of cycle {event.cycle}")
         self._done.add(event_id)
 
-    def _correction(self, event: Event, values: dict) -> dict | None:
-        """The clamped correction fields, or None when it is skipped (too soon, or invalid). A
-        retry of the correction in flight gets the values it was first given."""
-        event_id = event.details.get("event_id")
-        if self._inflight is not None and event_id is not None and self._inflight[0] == event_id:
-            self.governor.touch()
-            return self._inflight[1]
-        try:
-            numbers = correction_numbers(event.details)
-        except ValueError as exc:
-            log.error("moonraker alarm: correction of cycle %d dropped: %s", event.cycle, exc)
-            return None
-        proposed = {axis.upper(): numbers[f"d{axis}_um"] for axis in "xyz"}
-        d_drive = numbers["d_drive_V"]
-        if any(proposed.values()) and not self._sends["head"]:
-            self._warn_once("head", event, "the head step (no {dx_mm}/{dy_mm}/… placeholder)")
-            proposed = {}
-        if d_drive and not self._sends["drive"]:
-            self._warn_once("drive", event, f"the drive-voltage step of {d_drive:+.3f} V (no "
-                            "{d_drive_V}/{drive_offset_V} placeholder)")
-            d_drive = 0.0
-        step, why = self.governor.admit(proposed, d_drive_V=d_drive)
-        if step is None:
-            log.info("moonraker alarm: correction of cycle %d skipped: %s", event.cycle, why)
-            return None
-        if step.clamped:
-            log.warning("moonraker alarm: correction of cycle %d clamped to %s µm, %+.3f V "
-                        "(max_step_um, max_drive_step_V, max_drive_offset_V)", event.cycle,
-                        step.d_um, step.d_drive_V)
-        for axis in "xyz":
-            d_um = step.d_um[axis.upper()]
+    def apply_correction(self, command: CorrectionCommand) -> None:
+        values: dict[str, float] = {"cycle": int(command.cycle), "t_s": 0.0, "seq": command.seq,
+                                    "d_drive_V": command.d_drive_V,
+                                    "drive_offset_V": command.drive_offset_V}
+        for axis, d_um, o_um in zip("xyz", command.step_um, command.offset_um):
             values[f"d{axis}_um"], values[f"d{axis}_mm"] = d_um, units.um_to_mm(d_um)
-        values["d_drive_V"], values["drive_offset_V"] = step.d_drive_V, step.drive_offset_V
-        self._inflight = (event_id, values)
-        return values
+            values[f"offset_{axis}_um"], values[f"offset_{axis}_mm"] = o_um, units.um_to_mm(o_um)
+        template = self.settings.scripts[EventKind.CORRECTION.value]
+        self._run(template.format(**values), f"correction {command.seq}")
 
-    def _warn_once(self, part: str, event: Event, what: str) -> None:
-        if part not in self._warned:  # every correction may carry it: say it once per run
-            self._warned.add(part)
-            log.warning("moonraker alarm: correction of cycle %d: %s is not sent, the "
-                        "scripts.correction template has no place for it (logged once)",
-                        event.cycle, what)
+    def read_offset(self) -> OffsetReading:
+        """Klipper's G-code offset (``gcode_move.homing_origin``, mm), which SET_GCODE_OFFSET
+        sets; full float precision."""
+        status = self.client.query({"gcode_move": ["homing_origin"]})
+        origin = status.get("gcode_move", {}).get("homing_origin")
+        try:
+            x, y, z = (units.mm_to_um(float(v)) for v in origin[:3])
+        except (TypeError, ValueError, IndexError):
+            raise MoonrakerError(f"gcode_move.homing_origin is {origin!r}, not a position",
+                                 200, self.client.url) from None
+        return OffsetReading((x, y, z), 0.0)
+
+    def _run(self, script: str, what: str) -> None:
+        if not self._checked:
+            try:
+                self._check_commands()
+            except ValueError as exc:
+                raise TargetRefused(str(exc)) from None
+        try:
+            self.client.script(script)
+        except MoonrakerError as exc:
+            if isinstance(exc, ConnectionError):  # Klipper not connected: a link problem
+                raise
+            raise TargetRefused(f"Klipper refused {script!r} ({what}): {exc.message}") from None
 
     def close(self) -> None:
         pass

@@ -14,9 +14,12 @@ import string
 from dropwatch.api import EventKind
 
 COMMON_FIELDS = {"cycle": 1, "t_s": 1.0}  # name → a sample value of its type, for checking specs
-OFFSET_FIELDS = {f"d{a}_{u}": 1.0 for a in "xyz" for u in ("um", "mm")}  # the head step
+STEP_FIELDS = {f"d{a}_{u}": 1.0 for a in "xyz" for u in ("um", "mm")}  # the head step
+ABSOLUTE_FIELDS = {f"offset_{a}_{u}": 1.0 for a in "xyz" for u in ("um", "mm")}  # offset after it
+OFFSET_FIELDS = {**STEP_FIELDS, **ABSOLUTE_FIELDS}  # every head placeholder
 DRIVE_FIELDS = {"d_drive_V": 1.0, "drive_offset_V": 1.0}  # the drive-voltage step, running change
-CORRECTION_FIELDS = {**OFFSET_FIELDS, **DRIVE_FIELDS}
+# seq: the correction's number across runs, for a macro that skips one it has seen
+CORRECTION_FIELDS = {**OFFSET_FIELDS, **DRIVE_FIELDS, "seq": 1}
 # Every kind, the new ones included, may have a script; only correction has more than the common
 # fields (the others' details are text or lists, which never reach the printer).
 FIELDS = {kind: {**COMMON_FIELDS, **(CORRECTION_FIELDS if kind is EventKind.CORRECTION else {})}
@@ -25,7 +28,7 @@ FIELDS = {kind: {**COMMON_FIELDS, **(CORRECTION_FIELDS if kind is EventKind.CORR
 # pause. process_drift (the corrections handle it) and correction_limit (reported; if the error
 # grows, out_of_tolerance pauses) run nothing unless configured.
 DEFAULT_SCRIPTS = {"out_of_tolerance": "PAUSE", "nozzle_fault": "PAUSE",
-                   "correction": "SET_GCODE_OFFSET X_ADJUST={dx_mm:.4f} Y_ADJUST={dy_mm:.4f}"}
+                   "correction": "SET_GCODE_OFFSET X={offset_x_mm:.4f} Y={offset_y_mm:.4f}"}
 
 
 def check_template(kind: EventKind, template: str) -> None:

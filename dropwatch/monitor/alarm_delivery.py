@@ -1,4 +1,4 @@
-"""Alarm delivery that never blocks the loop and never loses an event.
+"""Alarm delivery that never blocks the loop, never dies, and never loses an event silently.
 
 Every event is appended to a persistent outbox (SQLite) for each target as the loop raises it;
 one thread per target delivers that target's events in order and deletes each only once the
@@ -6,37 +6,49 @@ target has accepted it, retrying with exponential backoff while the link is down
 survive a restart of dropwatch: the next run delivers them first. Each target's outbox is bounded;
 what does not fit is counted and reported as a ``queue_overflow`` event, never dropped silently.
 
-A link error (``OSError``: refused, reset, timed out) is retried until the link is back. Any other
-exception means the target refuses that event (a printer rejecting a script): after
-``max_refusals`` tries the event is parked, so it cannot hold back the ones behind it. An event
-older than ``max_age_s`` (if set) is parked rather than acted on late. Parked events stay in the
-outbox file's ``parked`` table and each is reported as a ``plugin_fault`` event.
+When the outbox cannot be written (its disk full, its database locked by another program), the
+loop's append fails fast and the event goes to a bounded in-memory queue of the target instead
+(``max_memory`` events; they are delivered, but lost if dropwatch dies before), and one
+``storage_fault`` says so, again when the outbox works.
+
+What a target says: accepted (``deliver`` returns), refused (:class:`TargetRefused`: parked at
+once), a link error (``OSError``: refused, reset, timed out: retried until the link is back), or
+a bug (any other exception: ``max_refusals`` tries, then parked). A row the thread cannot read is
+parked. Parked events stay in the outbox file's ``parked`` table, each reported as a
+``plugin_fault``. An event older than ``max_age_s`` (if set) is parked rather than acted on late.
+Corrections to a target that takes them go through its :class:`CorrectionChannel`; only those
+targets count corrections in flight.
 """
 
 from __future__ import annotations
 
 import logging
+import sqlite3
 import threading
 import time
 import uuid
-from collections import Counter, OrderedDict
+from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from queue import SimpleQueue
 from typing import Any
 
-from dropwatch.storage.outbox import Outbox
-from dropwatch.types import CycleRecord, Event, EventKind
+from dropwatch.monitor.correction_delivery import CorrectionChannel, CorrectionResult, Pending
+from dropwatch.storage.correction_ledger import CorrectionLedger
+from dropwatch.storage.outbox import Outbox, Row
+from dropwatch.types import CycleRecord, Event, EventKind, TargetRefused
 
 log = logging.getLogger(__name__)
 
 SELF_NEWS = (EventKind.LINK_LOST, EventKind.QUEUE_OVERFLOW, EventKind.PLUGIN_FAULT)
+LOOP_BUSY_TIMEOUT_S = 0.02  # the loop's wait for a locked outbox before it uses memory
+STORAGE_ERRORS = (sqlite3.Error, OSError)
 
 
 class RecentEvents:
     """The ids of the events a target acted on lately. Delivery is at least once, so a target
-    that must not act twice (offset twice, pause twice) skips an event whose id it holds; the
-    oldest are forgotten past ``size`` (a redelivery comes soon after the first try)."""
+    that must not act twice (pause twice) skips an event whose id it holds; the oldest are
+    forgotten past ``size`` (a redelivery comes soon after the first try)."""
 
     def __init__(self, size: int) -> None:
         self.size = size
@@ -58,7 +70,8 @@ class TargetStats:
     delivered: int = 0
     failures: int = 0  # failed delivery attempts (each retried)
     overflow: int = 0  # events that did not fit in the outbox
-    parked: int = 0  # events the target refused, or that expired
+    parked: int = 0  # events the target refused, or that expired, or could not be read
+    in_memory: int = 0  # events queued in memory because the outbox could not take them
     link_up: bool = True
 
 
@@ -70,99 +83,191 @@ class DeliveryPolicy:
     backoff_initial_s: float = 0.2
     backoff_max_s: float = 30.0
     drain_timeout_s: float = 5.0
+    max_memory: int = 1000
 
 
 class TargetWorker:
-    """Delivers one target's events from the outbox, in order, on a thread of its own."""
+    """Delivers one target's events from the outbox (and memory), in order, on its own thread."""
 
     def __init__(self, name: str, alarm: Any, outbox: Outbox, policy: DeliveryPolicy,
-                 notices: SimpleQueue) -> None:
+                 notices: SimpleQueue, channel: CorrectionChannel | None = None,
+                 results: SimpleQueue | None = None) -> None:
         self.name, self.alarm, self.outbox, self.policy = name, alarm, outbox, policy
+        self.channel = channel
         self.stats = TargetStats()
-        # Corrections queued and corrections done with (delivered or parked), each counted by one
-        # thread only (the loop, this worker), so their difference needs no lock.
-        self.corrections_queued = 0
+        self._memory: deque[Event] = deque()
+        # Corrections queued and done with, each counted by one thread only (the loop, this
+        # worker), so their difference needs no lock. Those an earlier run left count too.
+        self.corrections_queued = outbox.pending(name, EventKind.CORRECTION) if channel else 0
         self.corrections_done = 0
-        self._notices = notices  # events this worker raises itself (link lost, back)
+        self.storage_error: str | None = None  # the outbox's failure as the loop saw it
+        self._notices = notices
+        self._results = results
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"deliver-{name}", daemon=True)
         self._thread.start()
 
+    # -- the loop's side ------------------------------------------------------------------------
+
     def submit(self, event: Event) -> bool:
-        """Called by the loop: persist and wake the thread; False if the outbox is full."""
-        if self.outbox.pending(self.name) >= self.policy.max_pending:
+        """Persist (or, if the outbox fails, keep in memory) and wake the thread; False if the
+        event does not fit."""
+        if not self._memory:  # while memory holds events, new ones follow them there: in order
+            try:
+                if self.outbox.pending(self.name) >= self.policy.max_pending:
+                    self.stats.overflow += 1
+                    return False
+                self.outbox.append(self.name, event)
+                self.storage_error = None
+                self._counted(event)
+                return True
+            except STORAGE_ERRORS as exc:
+                self.storage_error = f"{type(exc).__name__}: {exc}"
+        if len(self._memory) >= self.policy.max_memory:
             self.stats.overflow += 1
             return False
-        self.outbox.append(self.name, event)
-        if event.kind is EventKind.CORRECTION:
+        self._memory.append(event)
+        self.stats.in_memory += 1
+        self._counted(event)
+        return True
+
+    def _counted(self, event: Event) -> None:
+        if event.kind is EventKind.CORRECTION and self.channel is not None:
             self.corrections_queued += 1
         self._wake.set()
-        return True
 
     @property
     def corrections_in_flight(self) -> int:
-        """Corrections this run queued for the target and the target has not taken yet."""
+        """Corrections queued for this target that it has not taken (or refused) yet."""
         return self.corrections_queued - self.corrections_done
+
+    # -- the thread -----------------------------------------------------------------------------
 
     def _run(self) -> None:
         backoff = self.policy.backoff_initial_s
         refusals = 0
         while not self._stop.is_set():
-            item = self.outbox.oldest(self.name)
-            if item is None:
-                self._wake.wait(0.5)
-                self._wake.clear()
-                continue
-            seq, event, queued_s = item
-            age_s = time.time() - queued_s
-            if self.policy.max_age_s is not None and age_s > self.policy.max_age_s:
-                self._park(seq, event, f"expired: queued {age_s:.0f} s ago (max_age_s "
-                                       f"{self.policy.max_age_s:g})")
-                continue
             try:
-                self.alarm.deliver(event)
-            except OSError as exc:  # the link is down: keep the event, retry until it is back
-                self.stats.failures += 1
-                if self.stats.link_up:
-                    self.stats.link_up = False
-                    self._notice(EventKind.LINK_LOST, f"{self.name}: cannot deliver "
-                                 f"{event.kind.value}: {type(exc).__name__}: {exc}; retrying", event)
+                row, from_memory = self._next()
+                if row is None:
+                    self._wake.wait(0.5)
+                    self._wake.clear()
+                    continue
+                outcome = self._one(row, refusals)
+            except Exception as exc:  # the outbox itself failed: never the end of delivery
+                log.error("%s: outbox: %s: %s; retrying", self.name, type(exc).__name__, exc)
                 self._stop.wait(backoff)
                 backoff = min(backoff * 2, self.policy.backoff_max_s)
                 continue
-            except Exception as exc:  # the target refuses this event: a few tries, then park it
-                self.stats.failures += 1
+            if outcome == "done":
+                if from_memory:
+                    self._memory.popleft()
+                backoff, refusals = self.policy.backoff_initial_s, 0
+            elif outcome == "link":
+                self._stop.wait(backoff)
+                backoff = min(backoff * 2, self.policy.backoff_max_s)
+            elif outcome == "refused":
                 refusals += 1
-                if refusals >= self.policy.max_refusals:
-                    refusals = 0
-                    self._park(seq, event, f"refused {self.policy.max_refusals} times: "
-                                           f"{type(exc).__name__}: {exc}")
-                else:
-                    self._stop.wait(backoff)
-                continue
-            self.outbox.remove(seq)
-            self.stats.delivered += 1
-            self._done_with(event)
-            backoff = self.policy.backoff_initial_s
-            refusals = 0
-            if not self.stats.link_up:
-                self.stats.link_up = True
-                log.warning("%s: link back; delivering %d pending events", self.name,
-                            self.outbox.pending(self.name))
+                self._stop.wait(backoff)
+            elif isinstance(outcome, float):  # pending: the rate limit holds a correction
+                self._stop.wait(outcome)
         self.outbox.close()
 
-    def _park(self, seq: int, event: Event, reason: str) -> None:
-        self.outbox.park(seq, reason)
-        self.stats.parked += 1
-        self._done_with(event)
-        self._notice(EventKind.PLUGIN_FAULT, f"{self.name}: {event.kind.value} of cycle "
-                     f"{event.cycle} parked, not delivered: {reason}", event)
+    def _next(self) -> tuple[Row | None, bool]:
+        """The oldest row: the outbox's first (older than anything in memory), else memory's;
+        memory's when the outbox cannot be read (alarms before order)."""
+        try:
+            row = self.outbox.oldest(self.name)
+        except STORAGE_ERRORS:
+            if not self._memory:
+                raise
+            row = None
+        if row is not None:
+            return row, False
+        if self._memory:
+            event = self._memory[0]
+            return Row(-1, event, time.time()), True
+        return None, False
 
-    def _done_with(self, event: Event) -> None:
-        # an event left from an earlier run was not counted as queued by this one
-        if event.kind is EventKind.CORRECTION and self.corrections_in_flight > 0:
+    def _one(self, row: Row, refusals: int):
+        """Deliver one row: 'done', 'link', 'refused' (try again) or seconds to wait."""
+        seq = row.seq if row.seq >= 0 else None
+        event = row.event
+        if event is None:
+            self._park(seq, None, f"outbox row {row.seq} of {self.name}: {row.error}")
+            return "done"
+        age_s = time.time() - row.queued_s
+        if self.policy.max_age_s is not None and age_s > self.policy.max_age_s:
+            self._give_up(seq, event, f"expired: queued {age_s:.0f} s ago (max_age_s "
+                                      f"{self.policy.max_age_s:g})")
+            return "done"
+        try:
+            if event.kind is EventKind.CORRECTION and self.channel is not None:
+                self._took(self.channel.handle(seq, event))
+            else:
+                self.alarm.deliver(event)
+                if seq is not None:
+                    self.outbox.remove(seq)
+                self.stats.delivered += 1
+        except Pending as wait:
+            return float(wait.args[0])
+        except TargetRefused as exc:
+            self.stats.failures += 1
+            self._park(seq, event, f"refused: {exc}")
+            return "done"
+        except OSError as exc:  # the link is down: keep the event, retry until it is back
+            self.stats.failures += 1
+            if self.stats.link_up:
+                self.stats.link_up = False
+                self._notice(EventKind.LINK_LOST, f"{self.name}: cannot deliver "
+                             f"{event.kind.value}: {type(exc).__name__}: {exc}; retrying", event)
+            return "link"
+        except Exception as exc:  # a bug of the target: a few tries, then park it
+            self.stats.failures += 1
+            log.exception("%s: %s of cycle %d failed", self.name, event.kind.value, event.cycle)
+            if refusals + 1 >= self.policy.max_refusals:
+                self._give_up(seq, event, f"failed {self.policy.max_refusals} times: "
+                                          f"{type(exc).__name__}: {exc}")
+                return "done"
+            return "refused"
+        if not self.stats.link_up:
+            self.stats.link_up = True
+            log.warning("%s: link back; delivering %d pending events", self.name,
+                        self.outbox.pending(self.name) + len(self._memory))
+        return "done"
+
+    def _took(self, result: CorrectionResult) -> None:
+        """A correction's outcome: counted, told to the loop, a fault reported."""
+        self.corrections_done += 1
+        if result.applied:
+            self.stats.delivered += 1
+        else:
+            self.stats.parked += result.fault != ""
+        if self._results is not None:
+            self._results.put(result)
+        if result.fault:
+            self._notices.put(Event(EventKind.PLUGIN_FAULT, -1, time.monotonic(), result.fault,
+                                    {"target": self.name, "event_id": result.event_id}))
+
+    def _give_up(self, seq: int | None, event: Event, reason: str) -> None:
+        if event.kind is EventKind.CORRECTION and self.channel is not None:
+            self._took(self.channel.abandon(seq, event, reason))
+        else:
+            self._park(seq, event, reason)
+
+    def _park(self, seq: int | None, event: Event | None, reason: str) -> None:
+        if seq is not None:
+            self.outbox.park(seq, reason)
+        self.stats.parked += 1
+        if event is not None and event.kind is EventKind.CORRECTION and self.channel:
             self.corrections_done += 1
+        what = (f"{event.kind.value} of cycle {event.cycle}" if event is not None
+                else "an unreadable event")
+        self._notices.put(Event(EventKind.PLUGIN_FAULT, event.cycle if event else -1,
+                                time.monotonic(), f"{self.name}: {what} parked, not delivered: "
+                                f"{reason}", {"target": self.name}))
+        log.error("%s: %s parked: %s", self.name, what, reason)
 
     def _notice(self, kind: EventKind, message: str, about: Event) -> None:
         log.error(message)
@@ -170,17 +275,29 @@ class TargetWorker:
                                 {"target": self.name}))
 
     def drained(self) -> bool:
-        return self.outbox.pending(self.name) == 0
+        try:
+            return not self._memory and self.outbox.pending(self.name) == 0
+        except STORAGE_ERRORS:
+            return not self._memory
 
     def stop(self, timeout_s: float) -> None:
         """Give the queue ``timeout_s`` to drain (a clean stop; a link that is down gets that long
-        to come back), then stop; what is left stays in the outbox for the next run."""
+        to come back), then stop; what is left stays in the outbox for the next run (what is
+        in memory is lost, and said)."""
         deadline = time.monotonic() + timeout_s
         while not self.drained() and time.monotonic() < deadline:
             time.sleep(0.01)
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout=max(1.0, timeout_s))
+        if self._memory:
+            log.error("%s: %d events held in memory (the outbox could not take them) were not "
+                      "delivered and are lost", self.name, len(self._memory))
+
+
+def correction_targets(targets: list[tuple[str, Any]]) -> list[str]:
+    """The names of the targets that take corrections."""
+    return [name for name, alarm in targets if getattr(alarm, "correction_spec", None)]
 
 
 @dataclass
@@ -193,19 +310,28 @@ class Dispatcher:
 
     def __post_init__(self) -> None:
         self.outbox = Outbox(self.outbox_path)
+        self.outbox.set_thread_timeout(LOOP_BUSY_TIMEOUT_S)  # the loop's thread: fail fast
+        self.ledger = CorrectionLedger(self.outbox)
         self._notices: SimpleQueue = SimpleQueue()
-        left = {name: self.outbox.pending(name) for name, _ in self.targets}
-        for name, n in left.items():
+        self._results: SimpleQueue = SimpleQueue()
+        for name, _ in self.targets:
+            n = self.outbox.pending(name)
             if n:
                 log.warning("%s: %d events left from an earlier run are delivered first", name, n)
-        self.workers = [TargetWorker(name, alarm, self.outbox, self.policy, self._notices)
-                        for name, alarm in self.targets]
+        self.workers = []
+        for name, alarm in self.targets:
+            spec = getattr(alarm, "correction_spec", None)
+            channel = CorrectionChannel(name, alarm, spec, self.ledger) if spec else None
+            self.workers.append(TargetWorker(name, alarm, self.outbox, self.policy,
+                                             self._notices, channel, self._results))
         self.observe_failures: Counter = Counter()
+        self._storage_error: str | None = None
 
     def submit(self, events: list[Event]) -> list[Event]:
-        """Queue events for every target; returns the overflow events to record (and to submit
-        with the next batch). A target is not sent the news of its own lost link or overflow."""
-        overflow = []
+        """Queue events for every target; returns the events to record (and submit with the
+        next batch) that delivery itself raised: overflow, and a storage_fault when the outbox
+        starts or stops failing. A target is not sent the news of its own lost link."""
+        extra = []
         for event in events:
             tagged = Event(event.kind, event.cycle, event.t_s, event.message,
                            {**event.details, "event_id": uuid.uuid4().hex[:16]})
@@ -214,19 +340,53 @@ class Dispatcher:
                 if worker.name == about:
                     continue
                 if not worker.submit(tagged):
-                    overflow.append(Event(EventKind.QUEUE_OVERFLOW, event.cycle, event.t_s,
-                                          f"{worker.name}: outbox full ({self.policy.max_pending}"
-                                          f" pending); {event.kind.value} not queued",
-                                          {"target": worker.name, "dropped": event.kind.value}))
-        return overflow
+                    extra.append(Event(EventKind.QUEUE_OVERFLOW, event.cycle, event.t_s,
+                                       f"{worker.name}: queue full ({self.policy.max_pending} "
+                                       f"in the outbox, {self.policy.max_memory} in memory); "
+                                       f"{event.kind.value} not queued",
+                                       {"target": worker.name, "dropped": event.kind.value}))
+        if events:
+            extra += self._storage_news(events[-1])
+        return extra
+
+    def _storage_news(self, last: Event) -> list[Event]:
+        error = next((w.storage_error for w in self.workers if w.storage_error), None)
+        if error == self._storage_error or (error and self._storage_error):
+            return []
+        self._storage_error = error
+        held = sum(len(w._memory) for w in self.workers)
+        if error:
+            message = (f"outbox {self.outbox_path} cannot be written ({error}): events are "
+                       f"delivered from memory (up to {self.policy.max_memory} per target, lost "
+                       f"if dropwatch stops before the outbox works again)")
+        else:
+            message = f"outbox {self.outbox_path} writable again ({held} events in memory)"
+        log.error(message)
+        return [Event(EventKind.STORAGE_FAULT, last.cycle, last.t_s, message,
+                      {"store": "outbox", "path": str(self.outbox_path), "error": error or "",
+                       "in_memory": held})]
 
     def corrections_in_flight(self) -> int:
-        """Corrections queued by this run that some target has not taken (delivered or parked)
-        yet: the closed loop waits for none to be left before it proposes the next one."""
+        """Corrections some correction target has not taken (applied or refused) yet: the
+        closed loop proposes no new one while any is left."""
         return sum(w.corrections_in_flight for w in self.workers)
 
+    def correction_totals(self) -> tuple[tuple[float, float, float], float] | None:
+        """The confirmed correction totals of the correction target (µm, V), None without."""
+        for w in self.workers:
+            if w.channel is not None:
+                return w.channel.totals()
+        return None
+
+    def correction_results(self) -> list[CorrectionResult]:
+        """The corrections the targets took since the last call, in order."""
+        out = []
+        while not self._results.empty():
+            out.append(self._results.get())
+        return out
+
     def notices(self) -> list[Event]:
-        """Events the delivery threads raised since the last call (link lost)."""
+        """Events the delivery threads raised since the last call (link lost, parked)."""
         out = []
         while not self._notices.empty():
             out.append(self._notices.get())

@@ -1,8 +1,9 @@
 """The monitoring loop: strobe → grab → detect → locate → velocity → tolerances → record → alarms.
 
-A fault in one frame or one plugin becomes an event and the loop goes on. Every cycle is recorded
-before its events are handed to the dispatcher, whose outbox and delivery threads take them to
-the alarm targets without ever blocking the loop.
+A fault in one frame or one plugin becomes an event and the loop goes on. Every cycle is queued
+for the recorder and its events handed to the dispatcher, whose outbox and delivery threads take
+them to the alarm targets; neither ever makes the loop wait on a disk. A record or outbox that
+cannot be written raises one ``storage_fault`` per excursion, and monitoring goes on.
 
 When the strobe counts its flashes (the optional ``flash_count``) and the camera its exposures
 (``Frame.exposure_count``), each frame's pair is checked (:mod:`.trigger_check`): a frame that
@@ -115,6 +116,11 @@ class Monitor:
         self._flash_count = getattr(rig.strobe, "flash_count", None)
         self._counts: Counts | None = None  # the last checked frame's (flashes, exposures)
         self._mismatch = False  # inside an excursion: its event was raised
+        self._record_error: str | None = None  # the recorder refused a cycle (it is closed)
+        self._record_fault: str | None = None  # the storage_fault raised for the record
+        totals = dispatcher.correction_totals() if dispatcher is not None else None
+        if process is not None and totals is not None:  # the correction in effect, as left
+            process.take_correction(totals[0], totals[1])
 
     def _grab(self, delay_us: float, cycle: int) -> tuple[Frame | None, Event | None]:
         m = self.monitor
@@ -249,19 +255,45 @@ class Monitor:
         return Velocity(*map(float, v))
 
     def _record_and_dispatch(self, record: CycleRecord) -> CycleRecord:
-        extra = self._carry + self.dispatcher.notices()
+        extra = self._carry + self.dispatcher.notices() + self._storage_news(record)
         if extra:
             record = dataclasses.replace(record, events=record.events + tuple(extra))
-        # Recorded before delivery: an alarm target is only ever told what the record holds.
-        # The recorder commits in batches on its own thread; a cycle with events (rare) waits
-        # for its commit, which takes every cycle queued before it along, in order. Cheaper
-        # than committing events apart, and the record never holds an event without its cycle.
-        self.recorder.record(record)
-        if record.events:
-            self.recorder.flush()
-        self._carry = self.dispatcher.submit(list(record.events))  # overflow, if any
+        self._take_corrections()
+        # Never waits on storage: the recorder queues the cycle for its own thread, and the
+        # events go to the targets whether or not the record has committed them yet.
+        try:
+            self.recorder.record(record)
+        except Exception as exc:  # a recorder that cannot take cycles any more: said, once
+            if self._record_error is None:
+                log.error("the record cannot take cycle %d: %s", record.cycle, exc)
+            self._record_error = self._record_error or f"{type(exc).__name__}: {exc}"
+        self._carry = self.dispatcher.submit(list(record.events))  # overflow, storage news
         self.dispatcher.observe(record)
         return record
+
+    def _take_corrections(self) -> None:
+        """Tell the process what the correction target made of each correction."""
+        for result in self.dispatcher.correction_results():
+            if self.process is not None:
+                self.process.take_correction(result.total_um, result.drive_V)
+
+    def _storage_news(self, record: CycleRecord) -> list[Event]:
+        """A storage_fault when the record starts (or stops) failing to be written."""
+        health = getattr(self.recorder, "health", None)
+        error = self._record_error
+        details: dict = {}
+        if health is not None:
+            h = health()
+            error = error or h.error
+            details = {"pending_rows": h.pending_rows, "lost_cycles": h.lost_cycles}
+        if (error is None) == (self._record_fault is None):  # still fine, or still failing
+            return []
+        self._record_fault = error
+        path = getattr(self.recorder, "path", "the record")
+        message = (f"record {path} cannot be written ({error}); monitoring and alarms go on, "
+                   f"cycles wait in memory" if error else f"record {path} written again")
+        return [Event(EventKind.STORAGE_FAULT, record.cycle, record.t_s, message,
+                      {"store": "record", "path": str(path), "error": error or "", **details})]
 
     def run(self, cycles: int | None = None,
             on_cycle: Callable[[CycleRecord, RunStats], None] | None = None,
@@ -278,14 +310,22 @@ class Monitor:
         self.flush()
         return self.stats
 
-    def flush(self) -> None:
-        """Record the delivery events raised after the last cycle (overflow, lost links), and
-        commit everything recorded so far."""
+    def flush(self, flush_timeout_s: float | None = 10.0) -> None:
+        """Record and deliver the events delivery raised after the last cycle (overflow, lost
+        links, parked corrections), and commit what is recorded, waiting ``flush_timeout_s`` at
+        most for a failing disk."""
         extra = self._carry + self.dispatcher.notices()
         self._carry = []
+        self._take_corrections()
         if extra:
-            self.recorder.write_events(extra)  # committed when it returns
             self.stats.events.update(e.kind.value for e in extra)
             self.dispatcher.submit(extra)
-        self.recorder.flush()  # whoever reads the record now sees every cycle so far
+            try:
+                self.recorder.write_events(extra, timeout_s=flush_timeout_s)
+            except Exception as exc:
+                log.error("the record cannot take the last events: %s", exc)
+        try:  # whoever reads the record now sees every cycle so far, if its disk allows
+            self.recorder.flush(flush_timeout_s)
+        except Exception as exc:
+            log.error("the record cannot be flushed: %s", exc)
 

@@ -1,102 +1,73 @@
-"""Clamping and rate limiting of corrections: pure, on an injectable clock, shared by every
-correction target (G-code, Moonraker) so each obeys the same limits. Head steps and offsets are
-in the target's axes, micrometres; the drive-voltage step and its running change are volts.
+"""Clamping of corrections: pure, shared by every correction target through the core, so each
+obeys the same limits. Head steps and totals are stage axes, micrometres; the drive-voltage step
+and its running change are volts.
 
-A correction that arrives less than ``min_interval_s`` after the previous one was sent is
-dropped, not merged: a correction is a proposal from the latest measurement, and the next one
-will be measured after the printer has applied this one, so adding two up would correct twice.
-One correction's head and drive parts are one send for the rate limit.
+A step is cut to ``max_step_um`` per axis and so that the running total stays within
+``max_offset_um`` of the base; the drive part likewise. Rate limiting is not done here: the
+delivery thread makes a correction wait for ``min_interval_s`` (it is never dropped, since the
+process has proposed it and waits for its outcome).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
-AXES = ("X", "Y", "Z")
+from dropwatch.types import CorrectionSpec
+
 CORRECTION_NUMBERS = ("dx_um", "dy_um", "dz_um", "d_drive_V")  # a correction event's steps
 ZERO = 1e-9  # a step smaller than this (µm or V) is no step: float dust from the clamps
 
 
 @dataclass(frozen=True)
-class Step:
-    d_um: dict[str, float]  # this correction, clamped
-    offset_um: dict[str, float]  # the running offset once it is applied
-    clamped: bool  # the step was cut by a step or offset limit (head or drive)
-    d_drive_V: float = 0.0  # this correction's drive-voltage step, clamped
-    drive_offset_V: float = 0.0  # the running drive-voltage change once it is applied
+class Clamped:
+    """A proposed correction after the target's limits: the step to send and whether a limit
+    cut it (``why`` says which)."""
+
+    step_um: tuple[float, float, float]
+    d_drive_V: float
+    clamped: bool
+    why: str = ""
 
     @property
-    def moves_head(self) -> bool:
-        return any(abs(d) > ZERO for d in self.d_um.values())
-
-    @property
-    def changes_drive(self) -> bool:
-        return abs(self.d_drive_V) > ZERO
+    def nothing(self) -> bool:
+        return all(abs(d) <= ZERO for d in self.step_um) and abs(self.d_drive_V) <= ZERO
 
 
 def _clamp(value: float, low: float, high: float) -> float:
     return max(low, min(high, value))
 
 
-class Governor:
-    """``max_drive_step_V`` and ``max_drive_offset_V`` bound the drive part like ``max_step_um``
-    and ``max_offset_um`` bound the head's, around a running change that starts at 0 V; their
-    defaults (no bound) leave a target that sends no drive part as it was."""
-
-    def __init__(self, *, max_step_um: float, max_offset_um: float, min_interval_s: float,
-                 base_offset_um: Sequence[float], clock: Callable[[], float],
-                 max_drive_step_V: float = math.inf,
-                 max_drive_offset_V: float = math.inf) -> None:
-        self.max_step_um, self.max_offset_um = max_step_um, max_offset_um
-        self.max_drive_step_V, self.max_drive_offset_V = max_drive_step_V, max_drive_offset_V
-        self.min_interval_s, self._clock = min_interval_s, clock
-        self._base = dict(zip(AXES, map(float, base_offset_um)))
-        self.offset_um = dict(self._base)
-        self.drive_offset_V = 0.0
-        self.last_sent_s: float | None = None
-
-    def admit(self, d_um: Mapping[str, float],
-              d_drive_V: float = 0.0) -> tuple[Step | None, str]:
-        """The step to send for a proposed correction and the offsets it leads to, or None and
-        why not. An admitted step counts as sent now."""
-        now = self._clock()
-        if self.last_sent_s is not None and now - self.last_sent_s < self.min_interval_s:
-            return None, (f"{now - self.last_sent_s:.1f} s after the previous one "
-                          f"(min_interval_s {self.min_interval_s:g})")
-        step, head_cut = {}, False
-        for axis in AXES:
-            want = float(d_um.get(axis, 0.0))
-            d = _clamp(want, -self.max_step_um, self.max_step_um)
-            d = _clamp(self.offset_um[axis] + d, self._base[axis] - self.max_offset_um,
-                       self._base[axis] + self.max_offset_um) - self.offset_um[axis]
-            head_cut |= abs(d - want) > ZERO
-            step[axis] = d
-        want = float(d_drive_V)
-        drive = _clamp(want, -self.max_drive_step_V, self.max_drive_step_V)
-        drive = _clamp(self.drive_offset_V + drive, -self.max_drive_offset_V,
-                       self.max_drive_offset_V) - self.drive_offset_V
-        drive_cut = abs(drive - want) > ZERO
-        if all(abs(d) <= ZERO for d in step.values()) and abs(drive) <= ZERO:
-            limits = [f"max_offset_um {self.max_offset_um:g}"] * head_cut + \
-                [f"max_drive_offset_V {self.max_drive_offset_V:g}"] * drive_cut
-            return None, (f"nothing left to send after clamping ({', '.join(limits)} reached)"
-                          if limits else "a zero step")
-        self.offset_um = {axis: self.offset_um[axis] + step[axis] for axis in AXES}
-        self.drive_offset_V += drive
-        self.last_sent_s = now
-        return Step(step, dict(self.offset_um), head_cut or drive_cut, drive,
-                    self.drive_offset_V), ""
-
-    def touch(self) -> None:
-        """A retry of the correction in flight is being sent: it counts for the rate limit."""
-        self.last_sent_s = self._clock()
+def clamp_step(spec: CorrectionSpec, total_um: Sequence[float], drive_total_V: float,
+               want_um: Sequence[float], want_drive_V: float) -> Clamped:
+    """The step ``spec`` lets through for the wanted one, given the running totals (stage axes,
+    about the base). A part the target cannot send (``spec.head``/``spec.drive``) is zero."""
+    step, cuts = [], []
+    for axis, total, want in zip("xyz", total_um, want_um):
+        want = float(want) if spec.head else 0.0
+        d = _clamp(want, -spec.max_step_um, spec.max_step_um)
+        d = _clamp(total + d, -spec.max_offset_um, spec.max_offset_um) - total
+        if abs(d - want) > ZERO:
+            cuts.append(f"{axis} to {d:+.3f} µm")
+        step.append(d)
+    want = float(want_drive_V) if spec.drive else 0.0
+    drive = _clamp(want, -spec.max_drive_step_V, spec.max_drive_step_V)
+    drive = _clamp(drive_total_V + drive, -spec.max_drive_offset_V,
+                   spec.max_drive_offset_V) - drive_total_V
+    if abs(drive - want) > ZERO:
+        cuts.append(f"drive to {drive:+.3f} V")
+    why = ""
+    if cuts:
+        why = (f"cut ({', '.join(cuts)}) by max_step_um {spec.max_step_um:g}, max_offset_um "
+               f"{spec.max_offset_um:g}, max_drive_step_V {spec.max_drive_step_V:g}, "
+               f"max_drive_offset_V {spec.max_drive_offset_V:g}")
+    return Clamped((step[0], step[1], step[2]), drive, bool(cuts), why)
 
 
 def correction_numbers(details: Mapping[str, Any]) -> dict[str, float]:
     """A ``correction`` event's steps (:data:`CORRECTION_NUMBERS`, a missing one 0) as floats;
-    ValueError naming the first that is not a finite number, for the target to refuse it."""
+    ValueError naming the first that is not a finite number."""
     numbers = {}
     for key in CORRECTION_NUMBERS:
         raw = details.get(key, 0.0)
@@ -104,4 +75,3 @@ def correction_numbers(details: Mapping[str, Any]) -> dict[str, float]:
             raise ValueError(f"{key} is {raw!r}, not finite")
         numbers[key] = float(raw)
     return numbers
-

@@ -302,7 +302,7 @@ class NozzleProcess:
 
     def _apply(self, proposal: CorrectionProposal | None, state: ProcessState, cycle: int,
                t_s: float) -> list[Event]:
-        """The correction and limit events of a proposal; a step counts as applied from now."""
+        """The correction and limit events of a proposal; the step counts once confirmed."""
         events: list[Event] = []
         if proposal is None:
             self._beyond = False
@@ -318,9 +318,8 @@ class NozzleProcess:
         self._beyond = bool(proposal.beyond)
         if not proposal.any_step:
             return events
-        self.offset_um[0] += proposal.dx_um
-        self.offset_um[1] += proposal.dy_um
-        self.drive_offset_V += proposal.d_drive_V
+        # Not counted here: the offset in effect changes when the target confirms the step
+        # (take_correction), by what it applied, so a refused or clipped step is never counted.
         self._settle_until = cycle + 1 + self.section.settle_cycles
         self._trend = [RunningStats(), RunningStats()]
         events.append(self._event(
@@ -328,10 +327,15 @@ class NozzleProcess:
             f"correct by dx {proposal.dx_um:+.2f} µm, dy {proposal.dy_um:+.2f} µm, drive "
             f"{proposal.d_drive_V:+.3f} V (landing error {state.error_um[0]:+.2f}, "
             f"{state.error_um[1]:+.2f} µm; speed error {state.speed_error_m_s:+.4f} m/s)",
-            dx_um=proposal.dx_um, dy_um=proposal.dy_um, dz_um=0.0, d_drive_V=proposal.d_drive_V,
-            offset_x_um=self.offset_um[0], offset_y_um=self.offset_um[1],
-            drive_offset_V=self.drive_offset_V))
+            dx_um=proposal.dx_um, dy_um=proposal.dy_um, dz_um=0.0, d_drive_V=proposal.d_drive_V))
         return events
+
+    def take_correction(self, total_um, drive_V: float) -> None:
+        """The correction in effect, as the correction target confirmed it (after a step was
+        applied, refused or clipped) or as its ledger restored it at start: head offset totals
+        (stage x, y, µm) and the drive change (V)."""
+        self.offset_um = [float(total_um[0]), float(total_um[1])]
+        self.drive_offset_V = float(drive_V)
 
 
 def for_config(core, policy=None) -> NozzleProcess | None:

@@ -10,7 +10,8 @@ from pydantic import Field, ValidationInfo, field_validator
 from dropwatch.api import EventKind, Settings
 
 from .axes import IDENTITY, check_axes_map
-from .templates import DRIVE_FIELDS, EVENT_FIELDS, OFFSET_FIELDS, PRESETS, check
+from .templates import (ABSOLUTE_FIELDS, DRIVE_FIELDS, EVENT_FIELDS, OFFSET_FIELDS, PRESETS,
+                        RELATIVE_FIELDS, check, placeholders)
 
 Vec3 = tuple[float, float, float]
 
@@ -56,8 +57,8 @@ class GcodeAlarmSettings(GcodeLinkSettings):
 
     flavor: Literal["marlin", "rrf", "klipper", "custom"] = Field(
         "marlin", description="Firmware; picks the offset_template preset: marlin `M206 X… Y…` "
-        "(running offset), rrf `G10 P<tool> X… Y…` (running offset), klipper "
-        "`SET_GCODE_OFFSET X_ADJUST=… Y_ADJUST=…` (step); custom has no preset.")
+        "(absolute offset), rrf `G10 P<tool> X… Y…` (absolute), klipper "
+        "`SET_GCODE_OFFSET X=… Y=…` (absolute); custom has no preset.")
     on_event: dict[str, str] = Field({}, description="G-code template per event kind, e.g. "
                                      "{out_of_tolerance: M25}; placeholders: {cycle}, {tool}. "
                                      "Kinds left out are ignored.")
@@ -66,16 +67,21 @@ class GcodeAlarmSettings(GcodeLinkSettings):
                               "(drive_template); off: corrections are ignored.")
     offset_template: str | None = Field(None, validate_default=True, description="G-code "
                                         "template for a correction (default: the flavor's "
-                                        "preset); placeholders: {dx_mm} {dy_mm} {dz_mm} (the "
-                                        "step), {offset_x_mm} {offset_y_mm} {offset_z_mm} (the "
-                                        "running offset), {tool}, {cycle}.")
+                                        "preset); placeholders: {offset_x_mm} {offset_y_mm} "
+                                        "{offset_z_mm} (the absolute offset: the template is "
+                                        "absolute, safe to send again) or {dx_mm} {dy_mm} "
+                                        "{dz_mm} (the step: relative, never sent twice: a step "
+                                        "whose answer was lost is parked unless the template "
+                                        "has {seq} for a printer macro that skips a repeat), "
+                                        "{seq}, {tool}, {cycle}.")
     tool: int = Field(0, ge=0, description="Tool number for {tool} (RRF G10 P).")
     max_step_um: float = Field(5.0, gt=0, description="Largest correction sent per axis in one "
                                "step, µm; larger ones are cut to it.")
     max_offset_um: float = Field(100.0, gt=0, description="Largest running offset per axis away "
                                  "from base_offset_um, µm; steps beyond it are cut.")
     min_interval_s: float = Field(10.0, ge=0, description="Least time between two corrections "
-                                  "sent, s; a correction arriving sooner is dropped (logged).")
+                                  "sent, s; a correction arriving sooner waits (it is never "
+                                  "dropped; the closed loop proposes none while it waits).")
     base_offset_um: Vec3 = Field((0.0, 0.0, 0.0), description="The printer's offset (X, Y, Z) "
                                  "when dropwatch starts, µm; the running offset starts here.")
     drive_template: str | None = Field(None, description="G-code template for the drive-"
@@ -117,7 +123,16 @@ class GcodeAlarmSettings(GcodeLinkSettings):
                 raise ValueError("flavor custom has no preset: give an offset_template, or set "
                                  "corrections: false")
             return None
-        return check(value, OFFSET_FIELDS)
+        check(value, OFFSET_FIELDS)
+        used = placeholders(value)
+        if used & ABSOLUTE_FIELDS and used & RELATIVE_FIELDS:
+            raise ValueError("use either {offset_*_mm} (absolute) or {d*_mm} (relative "
+                             "steps), not both: a retry of a mixed template is neither safe "
+                             "nor refusable")
+        if not used & (ABSOLUTE_FIELDS | RELATIVE_FIELDS):
+            raise ValueError("has no {offset_x_mm}-style or {dx_mm}-style placeholder: it "
+                             "would send no head offset")
+        return value
 
     @field_validator("drive_template")
     @classmethod
@@ -126,3 +141,8 @@ class GcodeAlarmSettings(GcodeLinkSettings):
 
     def offset_lines_template(self) -> str | None:
         return self.offset_template or PRESETS.get(self.flavor)
+
+    def correction_mode(self) -> str:
+        """absolute when the offset template sends the running offset, else relative."""
+        used = placeholders(self.offset_lines_template() or "")
+        return "absolute" if used & ABSOLUTE_FIELDS else "relative"

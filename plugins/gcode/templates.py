@@ -13,13 +13,15 @@ import string
 from typing import Mapping
 
 EVENT_FIELDS: dict[str, object] = {"cycle": 123456, "tool": 0}
+# {seq}: the correction's number, counted across runs, for a printer-side macro that skips a
+# number it has seen (then a relative template may be sent again safely).
 OFFSET_FIELDS: dict[str, object] = {
-    **EVENT_FIELDS,
+    **EVENT_FIELDS, "seq": 123456,
     **{f"d{axis}_mm": -123.456789 for axis in "xyz"},  # this correction's step
     **{f"offset_{axis}_mm": -123.456789 for axis in "xyz"},  # running offset after the step
 }
 DRIVE_FIELDS: dict[str, object] = {
-    **EVENT_FIELDS,
+    **EVENT_FIELDS, "seq": 123456,
     "d_drive_V": -123.456789,  # this correction's drive-voltage step
     "drive_offset_V": -123.456789,  # running drive-voltage change since start, after the step
 }
@@ -27,13 +29,21 @@ PRESETS = {
     # M206 (home offset) and G10 (tool offset) set an absolute offset: they get the running sum.
     "marlin": "M206 X{offset_x_mm:.4f} Y{offset_y_mm:.4f}",
     "rrf": "G10 P{tool} X{offset_x_mm:.4f} Y{offset_y_mm:.4f}",
-    # SET_GCODE_OFFSET X_ADJUST adds to the offset in effect: it gets the step.
-    "klipper": "SET_GCODE_OFFSET X_ADJUST={dx_mm:.4f} Y_ADJUST={dy_mm:.4f}",
+    # SET_GCODE_OFFSET X= sets Klipper's offset too (X_ADJUST= would add a step, which a
+    # retry after a lost answer could apply twice).
+    "klipper": "SET_GCODE_OFFSET X={offset_x_mm:.4f} Y={offset_y_mm:.4f}",
 }
+ABSOLUTE_FIELDS = {f"offset_{axis}_mm" for axis in "xyz"}
+RELATIVE_FIELDS = {f"d{axis}_mm" for axis in "xyz"}
 # No firmware has a standard drive-voltage command, so drive_template has no preset: it names the
 # printer's own command, e.g. a Klipper macro `SET_DRIVE DELTA={d_drive_V:.3f}` or an RRF macro
 # behind a free M-code (`M1001 D{d_drive_V:.3f}` runs sys/M1001.g with param.D).
 MAX_LINE = 80  # Marlin's MAX_CMD_SIZE is 96 with "N<n> " and "*<cs>"; it drops what overflows
+
+
+def placeholders(template: str) -> set[str]:
+    """The field names a checked template uses."""
+    return {name for _, name, _, _ in string.Formatter().parse(template) if name is not None}
 
 
 def render(template: str, values: Mapping[str, object]) -> list[str]:

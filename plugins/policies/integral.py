@@ -74,6 +74,10 @@ class IntegralPolicy:
 
     def propose(self, state: ProcessState) -> CorrectionProposal:
         s = self.settings
+        # The core owns the correction in effect (confirmed by the printer, restored after a
+        # restart): the integrators start from it, never from their own count of proposals.
+        self.offset.offset = np.array(state.offset_um, dtype=float)
+        self.drive.offset = np.array([state.drive_offset_V], dtype=float)
         beyond, why = [], []
         d_drive = 0.0
         if s.correct_speed and math.isfinite(state.speed_error_m_s):

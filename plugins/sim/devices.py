@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 
-from dropwatch.api import (EventKind, Frame, RecentEvents, RigContext, TruthKey,
-                           correction_numbers, units)
+from dropwatch.api import (CorrectionCommand, CorrectionSpec, Frame, OffsetReading, RigContext,
+                           TruthKey, units)
 
 from . import crlb
 from .flight import DropletSample, FlightModel, position_at, sample_droplet
@@ -18,7 +18,6 @@ from .render import Capillary, Disk, Look, Renderer, ViewContent
 from .settings import SimCameraSettings, SimPrinterSettings, SimStageSettings, SimStrobeSettings
 from .world import world_for
 
-REMEMBERED_EVENTS = 1000
 NOZZLE_AXIS_PROBE_UM = 1000.0  # a point this far up the capillary gives its image direction
 
 
@@ -98,35 +97,34 @@ class SimStrobe:
 
 
 class SimPrinter:
-    """The simulated printer's controller as an alarm/correction target: a ``correction`` event
-    moves the head (the world's head offset) and changes the drive voltage, as a real printer
-    applies a work offset and a driver setting; every other event is accepted and ignored.
-    Delivery is at least once, so an event already applied (same ``event_id``) is skipped."""
+    """The simulated printer's controller as a correction target: a correction moves the head
+    (the world's head offset) by its step and changes the drive voltage, as a real printer
+    applies a relative work-offset step and a driver setting; every other event is accepted
+    and ignored. Its offset can be read back exactly, so the core never applies a step twice
+    (a step in doubt is read back before it is sent again)."""
 
     def __init__(self, settings: SimPrinterSettings, context: RigContext) -> None:
         self.settings = settings
         self.world = world_for(context)
-        self._applied = RecentEvents(REMEMBERED_EVENTS)
         self.corrections = 0
+        self.correction_spec = (CorrectionSpec(mode="relative", head=True, drive=True,
+                                               max_step_um=1e6, max_offset_um=1e6,
+                                               max_drive_step_V=1e6, max_drive_offset_V=1e6)
+                                if settings.apply_corrections else None)
 
     def deliver(self, event) -> None:
-        if event.kind is not EventKind.CORRECTION or not self.settings.apply_corrections:
-            return
-        event_id = event.details.get("event_id")
-        if event_id in self._applied:
-            return
-        try:
-            d = correction_numbers(event.details)
-        except ValueError as exc:  # refused; a retry is refused again, never taken as applied
-            raise ValueError(f"sim printer: correction of cycle {event.cycle}: {exc}") from None
-        self._applied.add(event_id)
-        step = np.array([d["dx_um"], d["dy_um"], d["dz_um"]])
-        d_drive = d["d_drive_V"]
-        self.world.head_offset_um = self.world.head_offset_um + step
-        if d_drive:
+        pass  # the simulated controller only takes corrections
+
+    def apply_correction(self, command: CorrectionCommand) -> None:
+        self.world.head_offset_um = self.world.head_offset_um + np.array(command.step_um)
+        if command.changes_drive:
             self.world.flight = dataclasses.replace(
-                self.world.flight, drive_voltage_V=self.world.flight.drive_voltage_V + d_drive)
+                self.world.flight,
+                drive_voltage_V=self.world.flight.drive_voltage_V + command.d_drive_V)
         self.corrections += 1
+
+    def read_offset(self) -> OffsetReading:
+        return OffsetReading(tuple(map(float, self.world.head_offset_um)), 0.0)
 
     def close(self) -> None:
         pass

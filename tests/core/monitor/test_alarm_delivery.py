@@ -137,7 +137,7 @@ def test_event_dict_round_trip(n):
         assert Event.from_dict(e.to_dict()) == e
 
 
-def test_an_event_the_target_refuses_is_parked_and_does_not_block_the_rest(tmp_path):
+def test_an_event_the_target_keeps_failing_on_is_parked_and_does_not_block_the_rest(tmp_path):
     class Picky(Target):
         def deliver(self, event):
             if event.message == "e1":
@@ -152,7 +152,7 @@ def test_an_event_the_target_refuses_is_parked_and_does_not_block_the_rest(tmp_p
     assert [e.message for e in target.got] == ["e0", "e2", "e3"]
     parked = d.outbox.parked("printer")
     assert [(e.message, r) for e, r in parked] == [
-        ("e1", "refused 2 times: ValueError: Unknown command: PAUS")]
+        ("e1", "failed 2 times: ValueError: Unknown command: PAUS")]
     notices = d.notices()
     assert [n.kind for n in notices] == [EventKind.PLUGIN_FAULT] and "parked" in notices[0].message
 

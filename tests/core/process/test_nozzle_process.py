@@ -403,7 +403,17 @@ def run_with(policy, cycles, rng, x=lambda c: 0.0, y=lambda c: 0.0, plant_offset
         s, e = noisy(process, 1, rng, x=lambda _: x(c) + ox, y=lambda _: y(c) + oy, start=c)
         samples.update(s)
         events += e
+        confirm(process, e)
     return process, samples, events
+
+
+def confirm(process, events):
+    """The correction target's part: it applied each correction and says what is in effect."""
+    for event in of_kind(events, EventKind.CORRECTION):
+        d = event.details
+        process.take_correction((process.offset_um[0] + d["dx_um"],
+                                 process.offset_um[1] + d["dy_um"]),
+                                process.drive_offset_V + d["d_drive_V"])
 
 
 def test_a_proposal_becomes_a_correction_event_and_the_offsets_carry_on():
@@ -415,12 +425,8 @@ def test_a_proposal_becomes_a_correction_event_and_the_offsets_carry_on():
     first, second = corrections
     assert first.cycle == FIRST_CALL == policy.states[0].cycle  # not during the baseline
     assert first.details == {"nozzle": "0", "dx_um": 1.5, "dy_um": -0.5, "dz_um": 0.0,
-                             "d_drive_V": 0.1, "offset_x_um": 1.5, "offset_y_um": -0.5,
-                             "drive_offset_V": 0.1}
+                             "d_drive_V": 0.1}
     assert first.message.startswith("nozzle 0: correct by dx +1.50 µm, dy -0.50 µm")
-    assert second.details["offset_x_um"] == pytest.approx(3.0)
-    assert second.details["offset_y_um"] == pytest.approx(-1.0)
-    assert second.details["drive_offset_V"] == pytest.approx(0.2)
     # the sample of the cycle that proposed it had the old offset; every later one the new
     assert samples[FIRST_CALL].offset_x_um == 0.0
     later = [samples[c] for c in range(FIRST_CALL + 1, second.cycle + 1)]
@@ -592,6 +598,7 @@ class Printer:
         self.k, self.sigma, self.speed_sigma = speed_per_volt_m_s, sigma_um, speed_sigma_m_s
         self.offset = np.zeros(2)
         self.drive_V = 0.0
+        self.peak = np.zeros(3)  # the largest |offset x|, |offset y|, |drive change| applied
 
     def run(self, process, cycles):
         samples, events = {}, []
@@ -604,6 +611,8 @@ class Printer:
             for event in of_kind(e, EventKind.CORRECTION):
                 self.offset += (event.details["dx_um"], event.details["dy_um"])
                 self.drive_V += event.details["d_drive_V"]
+                self.peak = np.maximum(self.peak, [*np.abs(self.offset), abs(self.drive_V)])
+                process.take_correction(tuple(self.offset), self.drive_V)  # confirmed
             samples[c] = s
             events += e
         return samples, events
@@ -634,9 +643,9 @@ def assert_within_limits(settings, events, process, printer):
         assert abs(d["dx_um"]) <= settings.max_step_um + 1e-9
         assert abs(d["dy_um"]) <= settings.max_step_um + 1e-9
         assert abs(d["d_drive_V"]) <= settings.max_step_V + 1e-9
-        assert abs(d["offset_x_um"]) <= settings.max_offset_um + 1e-9
-        assert abs(d["offset_y_um"]) <= settings.max_offset_um + 1e-9
-        assert abs(d["drive_offset_V"]) <= settings.max_offset_V + 1e-9
+    assert printer.peak[0] <= settings.max_offset_um + 1e-9
+    assert printer.peak[1] <= settings.max_offset_um + 1e-9
+    assert printer.peak[2] <= settings.max_offset_V + 1e-9
     # the printer applied exactly what the events said was in effect
     assert tuple(printer.offset) == pytest.approx(tuple(process.offset_um), abs=1e-9)
     assert printer.drive_V == pytest.approx(process.drive_offset_V, abs=1e-9)

@@ -2,7 +2,6 @@
 
 import pytest
 
-from dropwatch.process.correction_limits import Governor
 from dropwatch_plugins.gcode.protocol import (ReplyKind, checksum, classify, frame, parse_position,
                                               reconcile)
 from dropwatch_plugins.gcode.templates import PRESETS, render
@@ -77,55 +76,3 @@ def test_presets_render_exactly():
     assert render(PRESETS["rrf"], values) == ["G10 P1 X0.0105 Y-0.0020"]
     assert render(PRESETS["klipper"], values) == ["SET_GCODE_OFFSET X_ADJUST=0.0030 "
                                                   "Y_ADJUST=-0.0020"]
-
-
-def test_governor_never_exceeds_the_clamp_nor_the_rate_on_a_random_stream():
-    import random
-
-    rng = random.Random(7)
-    now = [0.0]
-    gov = Governor(max_step_um=5.0, max_offset_um=12.0, min_interval_s=10.0,
-                   base_offset_um=(1.0, -2.0, 0.0), clock=lambda: now[0])
-    sent = []
-    for _ in range(2000):
-        now[0] += rng.uniform(0.0, 4.0)
-        step, why = gov.admit({a: rng.uniform(-40, 40) for a in "XYZ"})
-        if step is not None:
-            sent.append((now[0], step))
-        else:
-            assert why
-    assert len(sent) > 100
-    times = [t for t, _ in sent]
-    assert min(b - a for a, b in zip(times, times[1:])) >= 10.0
-    for _, step in sent:
-        assert max(abs(d) for d in step.d_um.values()) <= 5.0 + 1e-9
-        assert abs(step.offset_um["X"] - 1.0) <= 12.0 + 1e-9
-        assert abs(step.offset_um["Y"] + 2.0) <= 12.0 + 1e-9
-        assert abs(step.offset_um["Z"]) <= 12.0 + 1e-9
-
-
-def test_governor_bounds_the_drive_part_like_the_head_and_rate_limits_both_as_one():
-    import random
-
-    rng = random.Random(11)
-    now = [0.0]
-    gov = Governor(max_step_um=5.0, max_offset_um=12.0, min_interval_s=10.0,
-                   base_offset_um=(0.0, 0.0, 0.0), clock=lambda: now[0],
-                   max_drive_step_V=0.5, max_drive_offset_V=2.0)
-    total, times = 0.0, []
-    for _ in range(2000):
-        now[0] += rng.uniform(0.0, 4.0)
-        step, why = gov.admit({"X": rng.uniform(-1, 1)}, d_drive_V=rng.uniform(-3, 3))
-        if step is None:
-            assert why
-            continue
-        times.append(now[0])
-        total += step.d_drive_V
-        assert abs(step.d_drive_V) <= 0.5 + 1e-12
-        assert abs(step.drive_offset_V) <= 2.0 + 1e-12
-        assert step.drive_offset_V == pytest.approx(total)
-        assert gov.drive_offset_V == step.drive_offset_V
-    assert len(times) > 100 and min(b - a for a, b in zip(times, times[1:])) >= 10.0
-    now[0] += 10.0  # a voltage-only step moves nothing else
-    step, _ = gov.admit({}, d_drive_V=-0.25 if gov.drive_offset_V > 0 else 0.25)
-    assert step is not None and not step.moves_head and step.changes_drive

@@ -129,14 +129,25 @@ def test_the_clamp_names_the_speed_it_cannot_correct():
     pol = policy(max_offset_V=0.6, max_step_V=0.5, speed_gain=1.0)
     p = pol.propose(state(speed_error_m_s=-0.05))  # 1 V too little
     assert p.d_drive_V == pytest.approx(0.5) and p.beyond == ()
-    p = pol.propose(state(speed_error_m_s=-0.025))
+    p = pol.propose(state(speed_error_m_s=-0.025, drive_offset_V=0.5))  # the step applied
     assert p.d_drive_V == pytest.approx(0.1)  # up to the 0.6 V clamp
     assert p.beyond == ("speed",) and "0.6 V limit" in p.message
-    p = pol.propose(state(speed_error_m_s=-0.02))
+    p = pol.propose(state(speed_error_m_s=-0.02, drive_offset_V=0.6))
     assert p.d_drive_V == 0.0 and p.beyond == ("speed",)
     # the clamp of the drive lets the offset correct what it can
-    p = pol.propose(state(error_um=(3.0, 0.0), speed_error_m_s=-0.02))
+    p = pol.propose(state(error_um=(3.0, 0.0), speed_error_m_s=-0.02, drive_offset_V=0.6))
     assert p.beyond == ("speed",) and p.dx_um == pytest.approx(-1.5)
+
+
+def test_the_policy_integrates_from_the_correction_in_effect_not_its_own_proposals():
+    # A step the printer refused (or a restart that restored 4 µm) is what the state says is
+    # in effect; the controller must not count what it proposed instead.
+    pol = policy(max_offset_um=5.0, max_step_um=3.0)
+    assert pol.propose(state(error_um=(6.0, 0.0))).dx_um == pytest.approx(-3.0)
+    refused = pol.propose(state(error_um=(6.0, 0.0), offset_um=(0.0, 0.0)))
+    assert refused.dx_um == pytest.approx(-3.0) and refused.beyond == ()  # not -2 to the clamp
+    restored = pol.propose(state(error_um=(6.0, 0.0), offset_um=(-4.0, 0.0)))
+    assert restored.dx_um == pytest.approx(-1.0) and restored.beyond == ("landing x",)
 
 
 def test_back_inside_the_clamp_the_limit_clears():
