@@ -242,8 +242,9 @@ class TargetWorker:
         self.corrections_done += 1
         if result.applied:
             self.stats.delivered += 1
-        else:
-            self.stats.parked += result.fault != ""
+        elif result.fault:  # refused, or parked in doubt: a failed attempt, and parked
+            self.stats.failures += 1
+            self.stats.parked += 1
         if self._results is not None:
             self._results.put(result)
         if result.fault:
@@ -371,8 +372,14 @@ class Dispatcher:
         closed loop proposes no new one while any is left."""
         return sum(w.corrections_in_flight for w in self.workers)
 
+    @property
+    def primary(self) -> str | None:
+        """The correction target whose confirmations the process counts: the first listed
+        (several are for a plant and a printer side by side, as the simulated tests run)."""
+        return next((w.name for w in self.workers if w.channel is not None), None)
+
     def correction_totals(self) -> tuple[tuple[float, float, float], float] | None:
-        """The confirmed correction totals of the correction target (µm, V), None without."""
+        """The primary correction target's confirmed totals (µm, V), None without one."""
         for w in self.workers:
             if w.channel is not None:
                 return w.channel.totals()

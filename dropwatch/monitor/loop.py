@@ -273,8 +273,9 @@ class Monitor:
 
     def _take_corrections(self) -> None:
         """Tell the process what the correction target made of each correction."""
+        primary = self.dispatcher.primary
         for result in self.dispatcher.correction_results():
-            if self.process is not None:
+            if self.process is not None and result.target == primary:
                 self.process.take_correction(result.total_um, result.drive_V)
 
     def _storage_news(self, record: CycleRecord) -> list[Event]:

@@ -57,6 +57,26 @@ def _build(choice: PluginChoice, registry: Registry, context: RigContext) -> Any
     return obj
 
 
+def check_corrections(config: Config, alarms: list[tuple[str, Any]], policy) -> None:
+    """A policy needs a target that takes its corrections, and no target's interval may let a
+    correction expire (``delivery.max_age_s``) while it waits: either would lose steps the
+    process counts on, so each is a one-line error at start."""
+    takers = [(name, alarm.correction_spec) for name, alarm in alarms
+              if getattr(alarm, "correction_spec", None) is not None]
+    where = config.source
+    if policy is not None and not takers:
+        raise RigError(f"{where}: correction ({config.policy.type}) proposes corrections but no "
+                       "alarm target takes them (gcode with corrections: true, moonraker with a "
+                       "correction script, sim, modbus_client with correction registers); add "
+                       "one or remove the correction section")
+    max_age_s = config.core.delivery.max_age_s
+    for name, spec in takers:
+        if max_age_s is not None and spec.min_interval_s >= max_age_s:
+            raise RigError(f"{where}: alarm {name}: min_interval_s {spec.min_interval_s:g} is "
+                           f"not below delivery.max_age_s {max_age_s:g}: a correction waiting "
+                           "for its interval would expire; lower one or raise the other")
+
+
 def build_rig(config: Config, registry: Registry, overrides: dict[str, PluginChoice] | None = None,
               context: RigContext | None = None) -> Rig:
     """Build the config's plugins in role order (stage, strobe, camera, detector, alarms);
@@ -75,6 +95,7 @@ def build_rig(config: Config, registry: Registry, overrides: dict[str, PluginCho
         for choice in config.alarms:
             alarms.append((choice.name, _build(choice, registry, context)))
         policy = _build(config.policy, registry, context) if config.policy else None
+        check_corrections(config, alarms, policy)
         rig = Rig(alarms=alarms, polarity=context.polarity, views=context.views, context=context,
                   policy=policy, **built)
         return rig

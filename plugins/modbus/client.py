@@ -17,7 +17,8 @@ from pydantic import Field, model_validator
 from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ModbusException
 
-from dropwatch.api import Event, EventKind, RigContext, Settings
+from dropwatch.api import (CorrectionCommand, CorrectionSpec, Event, EventKind, RigContext,
+                           Settings, TargetRefused)
 
 from .regmap import ALARM_BITS
 from .words import U16, WordOrder, f32, u32, width
@@ -35,8 +36,12 @@ CORRECTIONS = {"correction_dx_um": "dx_um", "correction_dy_um": "dy_um",
 
 
 class PlcError(ConnectionError):
-    """A failure diagnosed here (no connection, or the PLC answered with an exception); the
-    message names the PLC."""
+    """The PLC cannot be reached (no connection within the timeout); the message names it."""
+
+
+class PlcRefused(TargetRefused):
+    """The PLC answered with a Modbus exception (a wrong address, a register it protects):
+    sending the same request again cannot succeed, so the event is parked, not retried."""
 
 
 class ModbusClientSettings(Settings):
@@ -58,6 +63,14 @@ class ModbusClientSettings(Settings):
                                                    "correction_d_drive_V (V); values not listed "
                                                    "are not written.")
 
+    max_step_um: float = Field(5.0, gt=0, description="Largest correction step written per "
+                               "axis, µm (when correction registers are configured).")
+    max_offset_um: float = Field(100.0, gt=0, description="Largest running correction per "
+                                 "axis, µm.")
+    max_drive_step_V: float = Field(1.0, gt=0, description="Largest drive-voltage step, V.")
+    max_drive_offset_V: float = Field(5.0, gt=0, description="Largest running drive-voltage "
+                                      "change, V.")
+
     @model_validator(mode="after")
     def _no_overlap(self):
         taken: dict[int, str] = {}
@@ -78,13 +91,37 @@ class ModbusClientAlarm:
         # retries=0: one bounded attempt per request; the core's outbox does the retrying.
         self._client = ModbusTcpClient(s.host, port=s.port, timeout=s.timeout_s, retries=0,
                                        name="dropwatch-plc")
+        # A PLC that gets correction registers applies the steps: a correction target whose
+        # sequence register lets the PLC skip a repeat, so a retry is safe.
+        head = any(r in s.registers for r in ("correction_dx_um", "correction_dy_um",
+                                               "correction_dz_um"))
+        drive = "correction_d_drive_V" in s.registers
+        self.correction_spec = None
+        if EventKind.CORRECTION in s.events and (head or drive):
+            self.correction_spec = CorrectionSpec(
+                mode="relative", head=head, drive=drive, max_step_um=s.max_step_um,
+                max_offset_um=s.max_offset_um, max_drive_step_V=s.max_drive_step_V,
+                max_drive_offset_V=s.max_drive_offset_V,
+                dedupes_seq="sequence" in s.registers)
         self._sequence: int | None = None  # what the PLC's sequence register holds
         # (identity, sequence number) of the latest event: its retries and redeliveries reuse it
         self._pending: tuple[object, int] | None = None
 
     def deliver(self, event: Event) -> None:
-        if event.kind not in self.settings.events:
+        if event.kind not in self.settings.events or (
+                event.kind is EventKind.CORRECTION and self.correction_spec is not None):
             return
+        self._write(event)
+
+    def apply_correction(self, command: CorrectionCommand) -> None:
+        """A correction the core planned: its step in the correction registers, the sequence
+        last (the PLC acts on its change; a retry of this command reuses its number)."""
+        details = {"event_id": f"correction-{command.seq}", "dx_um": command.step_um[0],
+                   "dy_um": command.step_um[1], "dz_um": command.step_um[2],
+                   "d_drive_V": command.d_drive_V}
+        self._write(Event(EventKind.CORRECTION, command.cycle, 0.0, "", details))
+
+    def _write(self, event: Event) -> None:
         try:
             self._connect()
             number = self._number(event)
@@ -95,7 +132,7 @@ class ModbusClientAlarm:
                 self._check(self._client.write_registers(address, words,
                                                          device_id=self.settings.unit_id),
                             f"holding registers {address}–{address + len(words) - 1}")
-        except PlcError:
+        except (PlcError, PlcRefused):
             raise
         except (ModbusException, OSError) as exc:  # the link broke mid-request
             self._client.close()  # a half-dead socket must not serve the retry
@@ -113,7 +150,7 @@ class ModbusClientAlarm:
                 reply = self._check(self._client.read_holding_registers(
                     address, count=1, device_id=self.settings.unit_id),
                     f"holding register {address}")
-            except PlcError:
+            except PlcRefused:
                 self._client.close()  # read it again on the next connect
                 raise
             self._sequence = reply.registers[0]
@@ -155,7 +192,7 @@ class ModbusClientAlarm:
 
     def _check(self, reply, what: str):
         if reply.isError():
-            raise PlcError(f"{self._where} refused the access to {what}: Modbus exception "
+            raise PlcRefused(f"{self._where} refused the access to {what}: Modbus exception "
                            f"{getattr(reply, 'exception_code', '?')}")
         return reply
 

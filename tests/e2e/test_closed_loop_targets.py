@@ -52,12 +52,14 @@ def test_corrections_reach_a_marlin_printer_as_its_home_offset(tmp_path):
     assert len(corrections) >= 3  # the drift of ~13 µm needs several 2 µm steps
     m206 = [c for c in marlin.executed if c.startswith("M206")]
     assert len(m206) == len(corrections)  # every correction once, in order
-    # M206 carries the running offset: the printer ends where the loop's offsets add up to
-    for axis in "XY":
-        want_mm = corrections[-1][f"offset_{axis.lower()}_um"] / 1000
-        assert marlin.home_offset[axis] == pytest.approx(want_mm, abs=1e-4)
+    # M206 carries the running offset: the printer ends where the confirmed steps add up to
+    total_um = dispatcher.ledger.load("printer").total_um
+    steps = [float(line.split()[1][1:]) for line in m206]
+    assert steps[-1] == pytest.approx(total_um[0] / 1000, abs=1e-4)
+    for axis, total in zip("XY", total_um):
+        assert marlin.home_offset[axis] == pytest.approx(total / 1000, abs=1e-4)
     # against the drift (+40, −20 µm per 1000 droplets): x pulled back twice as far as y
-    x, y = corrections[-1]["offset_x_um"], corrections[-1]["offset_y_um"]
+    x, y = total_um[0], total_um[1]
     assert x < -5.0 and y > 2.0 and 1.3 < -x / y < 3.0
     # the sim printer applied the same steps: the landing error is held near the target
     assert max(abs(e) for row in last for e in row) < 5.0

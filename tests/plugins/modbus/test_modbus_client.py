@@ -10,7 +10,9 @@ import pytest
 from pydantic import ValidationError
 from pyModbusTCP.server import DataBank, ModbusServer
 
+from dropwatch.types import CorrectionCommand, EventKind, TargetRefused
 from dropwatch_plugins.modbus.client import ModbusClientAlarm, ModbusClientSettings
+from correction_harness import through_core
 
 MAP = {"sequence": 100, "kind": 101, "cycle": 102, "correction_dx_um": 104,
        "correction_dy_um": 106, "correction_dz_um": 108}
@@ -77,6 +79,19 @@ def alarm():
         a.close()
 
 
+def send(a, event):
+    """As the core does: a correction to a PLC that takes them as a planned command (its id the
+    event's, so a redelivery is the same command), anything else to deliver."""
+    if event.kind is EventKind.CORRECTION and a.correction_spec is not None:
+        d = event.details
+        step = (d.get("dx_um", 0.0), d.get("dy_um", 0.0), d.get("dz_um", 0.0))
+        seq = abs(hash(d.get("event_id"))) % 10_000
+        a.apply_correction(CorrectionCommand(seq, "0", event.cycle, d.get("event_id"), step,
+                                             step, d.get("d_drive_V", 0.0)))
+    else:
+        a.deliver(event)
+
+
 def f32(words, word_order):
     hi, lo = words if word_order == "big" else words[::-1]
     return struct.unpack(">f", struct.pack(">HH", hi, lo))[0]
@@ -95,7 +110,7 @@ def test_the_plc_sees_exactly_the_configured_coils_and_registers(plc, alarm, mak
     assert plc.bank.get_coils(0, 4) == [True, False, False, False]
     assert plc.regs(100, 4) == [1, 1] + ([1, 70000 - 65536] if word_order == "big"
                                          else [70000 - 65536, 1])
-    a.deliver(make_event("correction", 70001, event_id="e2", dx_um=1.5, dy_um=-2.25,
+    send(a, make_event("correction", 70001, event_id="e2", dx_um=1.5, dy_um=-2.25,
                          dz_um=0.125))
     regs = plc.regs(100, 10)
     assert regs[0] == 2 and regs[1] == 8  # sequence, kind (correction is bit 7 → 8)
@@ -112,7 +127,7 @@ def test_the_plc_sees_exactly_the_configured_coils_and_registers(plc, alarm, mak
 
 def test_sequence_is_written_last_and_corrections_in_one_request(plc, alarm, make_event):
     a = alarm(plc.port, coils=COILS, registers=MAP)
-    a.deliver(make_event("correction", 9, event_id="c", dx_um=1.0, dy_um=2.0, dz_um=3.0))
+    send(a, make_event("correction", 9, event_id="c", dx_um=1.0, dy_um=2.0, dz_um=3.0))
     assert plc.bank.changes[-1] == ("hr", 100, 1)
     assert {c[1] for c in plc.bank.changes[:-1]} == {101, 103, 104, 106, 108}
 
@@ -176,14 +191,35 @@ def test_a_plc_that_never_answers_fails_within_the_timeout(alarm, make_event):
         assert time.monotonic() - t0 < 2
 
 
-def test_a_refused_write_raises_connection_error_naming_it(free_port, alarm, make_event):
+def test_a_refused_write_is_a_refusal_naming_it_not_a_link_error(free_port, alarm, make_event):
     plc = Plc(free_port, h_regs_size=50)  # the PLC has no register 100
     plc.start()
     try:
-        with pytest.raises(ConnectionError, match="exception 2"):
+        with pytest.raises(TargetRefused, match="exception 2") as refused:
             alarm(plc.port, registers=MAP).deliver(make_event("out_of_tolerance"))
+        assert not isinstance(refused.value, OSError)  # an OSError would be retried forever
     finally:
         plc.stop()
+
+
+def test_through_the_core_an_exception_reply_is_parked_at_once_and_the_rest_delivered(
+        free_port, alarm, make_event, tmp_path):
+    """Issue 14 case 4: a wrong register address is the PLC's refusal, not a lost link: the
+    event is parked with a plugin_fault after one try, and the next events still go."""
+    plc = Plc(free_port, h_regs_size=50)
+    plc.start()
+    try:
+        bad = alarm(plc.port, registers={"sequence": 100})  # beyond the PLC's 50 registers
+        d, _, notices = through_core(tmp_path / "o.sqlite", bad,
+                                     [make_event("out_of_tolerance", i) for i in range(3)],
+                                     name="plc")
+    finally:
+        plc.stop()
+    worker = d.workers[0]
+    assert worker.stats.parked == 3 and worker.stats.failures == 3  # one try each
+    assert worker.stats.link_up and d.outbox.pending("plc") == 0
+    faults = [n for n in notices if n.kind is EventKind.PLUGIN_FAULT]
+    assert len(faults) == 3 and "exception 2" in faults[0].message
 
 
 @pytest.mark.parametrize("registers", [{"cycle": 10, "kind": 11}, {"correction_dx_um": 65535}])
@@ -202,12 +238,12 @@ def test_settings_reject_unknown_names_and_kinds():
 def test_a_correction_writes_its_drive_step_and_the_new_kinds_their_numbers(plc, alarm,
                                                                            make_event):
     a = alarm(plc.port, registers={**MAP, "correction_d_drive_V": 110})
-    a.deliver(make_event("correction", 3, event_id="c1", dx_um=1.0, d_drive_V=-0.25))
+    send(a, make_event("correction", 3, event_id="c1", dx_um=1.0, d_drive_V=-0.25))
     regs = plc.regs(100, 12)
     assert regs[:2] == [1, 8] and f32(regs[10:12], "big") == -0.25
     assert [f32(regs[i:i + 2], "big") for i in (4, 6, 8)] == [1.0, 0.0, 0.0]
     assert plc.bank.changes[-1] == ("hr", 100, 1)  # sequence last, after the drive step
-    a.deliver(make_event("correction", 4, event_id="c2", dx_um=1.0))  # no drive part: 0 V
+    send(a, make_event("correction", 4, event_id="c2", dx_um=1.0))  # no drive part: 0 V
     assert plc.regs(110, 2) == [0, 0]
     plc.bank.set_holding_registers(110, [0x1234, 0x5678])
     for i, kind in enumerate(("process_drift", "correction_limit", "nozzle_fault")):
