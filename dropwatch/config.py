@@ -167,15 +167,19 @@ class ProcessSection(_Section):
                                     "the start of the run.")
     chart: Literal["ewma", "xbar_s"] = Field(
         "ewma", description="Control chart on the subgroup means: ewma (finds small drifts "
-                            "early) or xbar_s (Shewhart X-bar and S, 3 sigma: a false alarm "
-                            "per ~370 subgroups per chart).")
+                            "early) or xbar_s (Shewhart X-bar and S, 3 sigma each: either "
+                            "may signal, so it false-alarms more often than the X-bar chart "
+                            "alone, once per 370 subgroups). `python -m "
+                            "dropwatch.process.run_length` prints both charts' false-alarm "
+                            "rates.")
     ewma_lambda: float = Field(0.2, gt=0, le=1, description="EWMA weight of the newest "
                                "subgroup.")
     ewma_width: float = Field(
         4.0, gt=0, description="EWMA limits, in sigmas of the statistic. With λ 0.2: 4 gives "
-                               "one false alarm per ~18,000 subgroups per chart (3: per ~560, "
+                               "one false alarm per ~19,000 subgroups per chart (3: per ~560, "
                                "too often for a rig running for days), and still finds a "
-                               "shift of two sigmas of the mean in under 10 subgroups.")
+                               "shift of two sigmas of the mean in under 10 subgroups (`python "
+                               "-m dropwatch.process.run_length` computes these).")
     settle_cycles: int = Field(2, ge=0, description="Cycles left out of the statistics after "
                                "a correction is sent, while the printer applies it.")
     clog_cycles: int = Field(3, ge=1, description="Consecutive cycles without a droplet at "

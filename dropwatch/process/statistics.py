@@ -72,8 +72,9 @@ class XbarSLimits:
 class Ewma:
     """The EWMA chart of one quantity: z_t = λ·x_t + (1 − λ)·z_{t−1} from z_0 = ``target``, with
     the exact time-varying limits target ± L·σ·√(λ/(2 − λ)·(1 − (1 − λ)^(2t))) (Montgomery Eq.
-    9.24). λ = 0.1 and L = 2.7 give an in-control average run length of ~500 and find a shift
-    of one σ in ~10 samples."""
+    9.24). λ = 0.1 and L = 2.7 give an in-control average run length of ~370 samples with the
+    asymptotic limits (the tables' figure; ~356 with these exact ones) and find a shift of one σ
+    in ~10 samples (``run_length`` computes both)."""
 
     target: float
     sigma: float

@@ -48,3 +48,36 @@ def test_every_plugin_page_is_in_the_readme(repo_root):
     assert pages and all(f"docs/plugins/{p.name}" in readme for p in pages)
     for link in ("deploy/strobe/strobe.ino", "deploy/strobe/WIRING.md", "deploy/strobe/PROTOCOL.md"):
         assert (repo_root / link).exists() and link in readme
+
+
+def rounded_as_written(value: float, written: str) -> bool:
+    """``value`` rounded to the significant digits of ``written`` is it ("19,400": 3 digits,
+    "0.052": 2)."""
+    digits = len(written.replace(",", "").replace(".", "").strip("0"))
+    return float(f"{value:.{digits}g}") == float(written.replace(",", ""))
+
+
+def test_the_charts_false_alarm_figures_are_the_computed_ones(repo_root):
+    # the `chart` row's figures, as `python -m dropwatch.process.run_length` computes them
+    from scipy.special import ndtr
+
+    from dropwatch.process import nozzle_process, run_length
+
+    row = next(line for line in (repo_root / "README.md").read_text().splitlines()
+               if line.startswith("| | `chart` (`ewma`)"))
+    found = re.search(
+        r"first false alarm of an `ewma` chart comes after (?P<ewma_arl>[\d,.]+) subgroups on "
+        r"average, then (?P<ewma_events>[\d,.]+) per 1000 subgroups; of an `xbar_s` chart "
+        r"\(subgroups of `subgroup_cycles` (?P<n>\d+)\) after (?P<xbar_s_arl>[\d,.]+), not the "
+        r"X-bar chart's (?P<xbar>[\d,.]+), since its S chart signals too, then "
+        r"(?P<xbar_s_events>[\d,.]+) per 1000; a nozzle's (?P<charts>\d+) charts raise "
+        r"(?P=charts) times as many\. `python -m dropwatch.process.run_length", row)
+    assert found, row
+    default = cfg.ProcessSection()
+    assert int(found["n"]) == default.subgroup_cycles
+    assert int(found["charts"]) == len(nozzle_process.QUANTITIES)
+    assert rounded_as_written(1 / (2 * ndtr(-3.0)), found["xbar"])
+    for chart in ("ewma", "xbar_s"):
+        rates = run_length.chart_rates(default, chart)
+        assert rounded_as_written(rates.arl_subgroups, found[f"{chart}_arl"])
+        assert rounded_as_written(rates.events_per_1000, found[f"{chart}_events"])
