@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import sys
 import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
@@ -40,6 +41,7 @@ log = logging.getLogger(__name__)
 
 
 UNUSABLE = (DropletStatus.NO_FRAME, DropletStatus.WRONG_FLASH)
+SWITCH_INTERVAL_S = 0.0005  # the interpreter's thread switch interval while the loop runs
 
 
 @dataclass
@@ -302,12 +304,20 @@ class Monitor:
         """Run ``cycles`` cycles (None: until ``should_stop``, Ctrl-C, or the camera's end of
         stream, which it signals by raising EOFError)."""
         n = 0
-        while (cycles is None or n < cycles) and not should_stop() and not self.ended:
-            record = self._record_and_dispatch(self.cycle(n))
-            self.stats.add(record)
-            if on_cycle:
-                on_cycle(record, self.stats)
-            n += 1
+        # The delivery threads share the interpreter with this loop: a thread waiting for it
+        # gets it after the switch interval at most (5 ms by default), which would be the
+        # alarm's latency whenever the loop computes; at 0.5 ms it is within the 2 ms budget.
+        previous = sys.getswitchinterval()
+        sys.setswitchinterval(min(previous, SWITCH_INTERVAL_S))
+        try:
+            while (cycles is None or n < cycles) and not should_stop() and not self.ended:
+                record = self._record_and_dispatch(self.cycle(n))
+                self.stats.add(record)
+                if on_cycle:
+                    on_cycle(record, self.stats)
+                n += 1
+        finally:
+            sys.setswitchinterval(previous)
         self.flush()
         return self.stats
 
