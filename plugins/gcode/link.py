@@ -24,7 +24,7 @@ from .protocol import ReplyKind, classify, frame
 log = logging.getLogger(__name__)
 
 POLL_S = 0.05  # serial read timeout: how often a wait looks at its deadline
-RESEND_GRACE_S = 0.3  # Marlin follows "Resend:" with "ok" at once; RRF-style "rs" may not
+RESEND_GRACE_S = 0.3  # Marlin sends ok right after "Resend:"; "rs", or a bare line error, may not
 MAX_RESENDS = 5  # per command: more means a bad cable or baudrate, not bad luck
 HISTORY = 32  # sent lines kept for resending
 
@@ -159,6 +159,11 @@ class GcodeLink:
                 log.warning("%s: %s (after %r)", self.port, reply.text, cmd)
             elif reply.kind is ReplyKind.LINE_ERROR:
                 log.info("%s: %s (line %s garbled on the way)", self.port, reply.text, n)
+                if reply.line is not None and resend_from is None:
+                    # Marlin follows with "Resend:" and ok; a firmware that does not (OctoPrint's
+                    # virtual printer after "No Line Number with checksum") gets the line after
+                    # its last one again once the grace is over.
+                    resend_from, resend_at = reply.line + 1, now + RESEND_GRACE_S
             else:
                 response.lines.append(reply.text)
                 log.debug("%s: %s", self.port, reply.text)

@@ -24,11 +24,17 @@ class ReplyKind(str, enum.Enum):
 class Reply:
     kind: ReplyKind
     text: str
-    line: int | None = None  # RESEND: the line number asked for
+    line: int | None = None  # RESEND: the line asked for; LINE_ERROR: the last one taken, if said
 
 
 _OK = re.compile(r"^ok\b", re.IGNORECASE)  # "ok", "ok N12 P15 B3" (ADVANCED_OK), "ok T:20"
 _RESEND = re.compile(r"^(?:resend|rs)\b[:\s]*N?:?\s*(\d+)", re.IGNORECASE)
+_LAST_LINE = re.compile(r"last line:?\s*(\d+)", re.IGNORECASE)
+# Complaints about the line, not the command. Marlin's end in "Last Line: n"; Repetier's
+# ("expected line 5 got 6") and OctoPrint's virtual printer's ("Checksum mismatch") do not: these
+# are the words OctoPrint's host takes as communication errors (octoprint/util/comm.py).
+_LINE_ERROR_WORDS = ("last line", "line number", "linenumber", "checksum", "format error",
+                     "expected line")
 _POSITION_LINE = re.compile(r"^(?:ok\s+)?(?:C:\s*)?X:")  # some old firmwares prefix "ok C:"
 _AXIS_WORD = re.compile(r"(?<![A-Za-z])([XYZ]):\s*(-?\d+(?:\.(\d*))?)")
 
@@ -63,10 +69,11 @@ def classify(line: str) -> Reply:
     if low.startswith(("echo:busy:", "busy:")):
         return Reply(ReplyKind.PAUSED if "paused" in low else ReplyKind.BUSY, text)
     if low.startswith("error:") or text.startswith("!!"):  # Marlin/RRF "Error:", Klipper "!!"
-        # Marlin's checksum and line-number complaints end in "Last Line: n"; they are part of the
-        # resend exchange, not a refusal of the command.
-        kind = ReplyKind.LINE_ERROR if "last line" in low else ReplyKind.ERROR
-        return Reply(kind, text)
+        # Checksum and line-number complaints are part of the resend exchange, not a refusal.
+        if any(word in low for word in _LINE_ERROR_WORDS):
+            last = _LAST_LINE.search(text)
+            return Reply(ReplyKind.LINE_ERROR, text, int(last.group(1)) if last else None)
+        return Reply(ReplyKind.ERROR, text)
     if low.startswith("echo:unknown command"):  # Marlin does not know the command: nothing done
         return Reply(ReplyKind.ERROR, text)
     return Reply(ReplyKind.INFO, text)

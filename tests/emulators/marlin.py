@@ -8,16 +8,25 @@ before the last ``*``. A bad line gets ``Error:<why>, Last Line: n`` / ``Resend:
 Commands: G0/G1 (X Y Z E F, absolute or G91 relative; a move takes distance / feed rate times
 ``time_scale``), G4 (dwell), G28, G90, G91, G92, M0/M1 (wait for :meth:`resume`), M25, M24, M105,
 M110, M114 (Marlin's format, 2 decimals, then ``Count`` in steps), M206 (home offset: M114
-reports native + offset), M117 (LCD message), M400 (ok once moves are done), and the codes in
-``custom`` (a custom build's own M-codes, e.g. a drive-voltage command: run, answered ok). Long
-waits send ``echo:busy: processing`` (``paused for user`` in M0) every ``busy_interval_s``, as
+reports native + offset; with words it sets the offset and reports the position as M114 does,
+without words it prints its replayable line ``  M206 X0.00 Y0.00 Z0.00``, as
+``GcodeSuite::M206``/``M206_report`` in Marlin 2.1's ``gcode/geometry/M206_M428.cpp`` do), M503
+(the settings report of a default Marlin 2.1 build, ``MarlinSettings::report`` in
+``module/settings.cpp``: each section an ``echo:; <heading>:`` line and its ``echo:  <command>``
+line, the home offset among them; ``M503 S0`` prints the commands alone, without ``echo:``),
+M117 (LCD message), M400 (ok once moves are done), and the codes in ``custom`` (a custom build's
+own M-codes, e.g. a drive-voltage command: run, answered ok). Long waits send
+``echo:busy: processing`` (``paused for user`` in M0) every ``busy_interval_s``, as
 HOST_KEEPALIVE_FEATURE does; None turns keepalives off. Anything else:
-``echo:Unknown command: "…"`` and ok.
+``echo:Unknown command: "…"`` and ok (``STR_UNKNOWN_COMMAND`` and the command as received).
 
 Faults: :meth:`corrupt_next` (flip a bit of the next line on the way in), :meth:`stall_next`
-(swallow the next line: no reply ever), :meth:`chatter` (spontaneous lines before the next reply).
+(swallow the next line: no reply ever), :meth:`chatter` (spontaneous lines before the next reply),
+:meth:`refuse` (answer a command with ``Error:…`` and ok, and not run it: a printer that refuses
+a pause or an offset).
 Everything the host sent is in ``received`` (raw, without newline); every command Marlin ran, in
-order and without line number or checksum, is in ``executed``.
+order and without line number or checksum, is in ``executed``; the refused ones are in
+``refused``.
 """
 
 from __future__ import annotations
@@ -36,6 +45,12 @@ def xor(data: bytes) -> int:
     for byte in data:
         value ^= byte
     return value
+
+
+def _f2(value: float) -> str:
+    """A float as Marlin's serial print gives it: two decimals, and no "-" on a zero (Arduino's
+    printFloat tests ``< 0``, which -0.0 is not)."""
+    return f"{value + 0.0:.2f}"
 
 
 def _strtol(text: bytes) -> int:
@@ -60,6 +75,8 @@ class Marlin:
         self.busy_sent = 0
         self.paused = False
         self.custom: set[str] = set()  # extra codes this build knows, e.g. {"M1001"}
+        self.refused: list[str] = []
+        self._refuse: dict[str, tuple[str, int | None]] = {}
         self._send: Callable[[bytes], None] | None = None
         self._rx = bytearray()
         self._out: list[str] = []
@@ -80,6 +97,15 @@ class Marlin:
 
     def chatter(self, *lines: str) -> None:
         self._chatter.extend(lines)
+
+    def refuse(self, code: str, error: str = "Printer halted. kill() called!",
+               times: int | None = None) -> None:
+        """Answer ``code`` (e.g. ``"M25"``) with ``Error:<error>`` and ``ok`` instead of running
+        it: ``times`` times, or until ``refuse(code, None)``."""
+        if error is None:
+            self._refuse.pop(code.upper(), None)
+        else:
+            self._refuse[code.upper()] = (error, times)
 
     def resume(self) -> None:
         """The operator presses the knob: M0 ends."""
@@ -145,9 +171,17 @@ class Marlin:
 
     # -- the interpreter ---------------------------------------------------------------------
     def _execute(self, text: str) -> list[str]:
-        self.executed.append(text)
         code, _, rest = text.partition(" ")
         code = code.upper()
+        if code in self._refuse:
+            error, times = self._refuse[code]
+            if times is not None and times <= 1:
+                del self._refuse[code]
+            elif times is not None:
+                self._refuse[code] = (error, times - 1)
+            self.refused.append(text)
+            return [f"Error:{error}", "ok"]
+        self.executed.append(text)
         words = {k: float(v) for k, v in WORD.findall(rest.upper()) if v not in ("", "-", ".")}
         if code in ("G0", "G1"):
             self._move(words)
@@ -163,10 +197,7 @@ class Marlin:
                 if axis in self.native:
                     self.native[axis] = v - self.home_offset.get(axis, 0.0)
         elif code == "M114":
-            logical = {a: self.logical(a) for a in "XYZ"}
-            counts = " ".join(f"{a}:{round(self.native[a] * self.steps_per_mm)}" for a in "XYZ")
-            return [f"X:{logical['X']:.2f} Y:{logical['Y']:.2f} Z:{logical['Z']:.2f} "
-                    f"E:{self.native['E']:.2f} Count {counts}", "ok"]
+            return [self._position(), "ok"]
         elif code == "M400":
             self._block(lambda: time.monotonic() >= self.moves_done_at)
         elif code in ("M0", "M1"):
@@ -175,9 +206,14 @@ class Marlin:
             self._block(self._resume.is_set, "paused for user")
             self.paused = False
         elif code == "M206":
+            if not words:  # M206_report(forReplay=true): no heading, no "echo:"
+                return [self._m206_line(), "ok"]
             for axis, v in words.items():
                 if axis in self.home_offset:
                     self.home_offset[axis] = v
+            return [self._position(), "ok"]  # report_current_position()
+        elif code == "M503":
+            return [*self._settings_report(for_replay=words.get("S", 1.0) == 0), "ok"]
         elif code == "M105":
             return ["ok T:25.00 /0.00 B:24.00 /0.00 @:0 B@:0"]
         elif code not in ("M110", "M25", "M24", "M82", "M83", "M117") and code not in self.custom:
@@ -185,6 +221,40 @@ class Marlin:
         if code == "M110" and "N" in words:
             self.last_n = int(words["N"])
         return ["ok"]
+
+    def _position(self) -> str:
+        """M114's line (report_logical_position, then the stepper counts)."""
+        logical = {a: self.logical(a) for a in "XYZ"}
+        counts = " ".join(f"{a}:{round(self.native[a] * self.steps_per_mm)}" for a in "XYZ")
+        return (f"X:{_f2(logical['X'])} Y:{_f2(logical['Y'])} Z:{_f2(logical['Z'])} "
+                f"E:{_f2(self.native['E'])} Count {counts}")
+
+    def _m206_line(self) -> str:
+        o = self.home_offset
+        return f"  M206 X{_f2(o['X'])} Y{_f2(o['Y'])} Z{_f2(o['Z'])}"
+
+    def _settings_report(self, for_replay: bool) -> list[str]:
+        """M503 as MarlinSettings::report prints it for a default Configuration.h (no EEPROM
+        needed, no leveling, no probe, PIDTEMP on): sections in Marlin's order, two decimals."""
+        s = _f2(self.steps_per_mm)
+        sections = [
+            ("Linear Units", "  G21 ; (mm)"),
+            ("Temperature Units", "  M149 C ; Units in Celsius"),
+            ("Filament settings (Disabled)", "  M200 S0 D1.75"),
+            ("Steps per unit", f"  M92 X{s} Y{s} Z{s} E500.00"),
+            ("Max feedrates (units/s)", "  M203 X300.00 Y300.00 Z5.00 E25.00"),
+            ("Max Acceleration (units/s2)", "  M201 X3000.00 Y3000.00 Z100.00 E10000.00"),
+            ("Acceleration (units/s2) (P<print-accel> R<retract-accel> T<travel-accel>)",
+             "  M204 P3000.00 R3000.00 T3000.00"),
+            ("Advanced (B<min_segment_time_us> S<min_feedrate> T<min_travel_feedrate> "
+             "J<junc_dev>)", "  M205 B20000.00 S0.00 T0.00 J0.01"),
+            ("Home offset", self._m206_line()),
+            ("Hotend PID", "  M301 P22.20 I1.08 D114.00"),
+        ]
+        if for_replay:  # report_heading and report_echo_start print nothing for a replay
+            return [line for _, line in sections]
+        return [text for heading, line in sections for text in (f"echo:; {heading}:",
+                                                                f"echo:{line}")]
 
     def _move(self, words: dict[str, float]) -> None:
         if "F" in words:

@@ -62,3 +62,14 @@ def test_a_resend_of_an_unknown_line_is_a_connection_error(run):
     link = run(fw)
     with pytest.raises(ConnectionError, match="resend line 7"):
         link.command("M25", timeout_s=2.0)
+
+
+def test_a_line_error_with_no_resend_request_resends_after_its_last_line(run):
+    # OctoPrint's virtual printer's "missing_lineno": the complaint alone, no Resend, no ok.
+    fw = Scripted("ok\n", "ok\n", "Error: No Line Number with checksum, Last Line: 1\n")
+    link = run(fw)
+    link.command("M25", timeout_s=2.0)
+    response = link.command("M24", timeout_s=2.0)
+    assert fw.received == [b"N0 M110 N0*125", b"N1 M25*21", b"N2 M24*23", b"N2 M24*23"]
+    assert response.errors == [] and response.lines == ["ok"]
+    link.close()

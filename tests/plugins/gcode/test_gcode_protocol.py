@@ -26,8 +26,13 @@ def test_checksums_match_published_and_hand_computed_values():
     ("echo:busy: processing", ReplyKind.BUSY, None),
     ("echo:busy: paused for user", ReplyKind.PAUSED, None),
     ("echo:busy: paused for input", ReplyKind.PAUSED, None),
-    ("Error:checksum mismatch, Last Line: 5", ReplyKind.LINE_ERROR, None),
-    ("Error:Line Number is not Last Line Number+1, Last Line: 5", ReplyKind.LINE_ERROR, None),
+    ("Error:checksum mismatch, Last Line: 5", ReplyKind.LINE_ERROR, 5),
+    ("Error:Line Number is not Last Line Number+1, Last Line: 5", ReplyKind.LINE_ERROR, 5),
+    # OctoPrint's virtual printer and Repetier word them without "Last Line"
+    ("Error: Checksum mismatch", ReplyKind.LINE_ERROR, None),
+    ("Error: Missing checksum", ReplyKind.LINE_ERROR, None),
+    ("Error: No Line Number with checksum, Last Line: 9", ReplyKind.LINE_ERROR, 9),
+    ("Error:expected line 5 got 6", ReplyKind.LINE_ERROR, None),
     ("Error:Printer halted. kill() called!", ReplyKind.ERROR, None),
     ("Error: G10: tool 3 not found", ReplyKind.ERROR, None),
     ("!! Must home axis first: 10.000 0.000 0.000 [0.000]", ReplyKind.ERROR, None),  # Klipper
