@@ -126,21 +126,31 @@ def dropwatch_alarms() -> Iterable[Registration]:
 
     The core calls ``deliver(event)`` for every event of the run, in order, from one delivery
     thread per target that is not the loop's, so a slow target never slows monitoring.
-    ``deliver`` must return only once the target has accepted the event, and raise (an
-    ``OSError``, ``TimeoutError`` or ``ConnectionError`` for a link problem) when it has not; the
-    core then keeps the event in its persistent outbox and calls ``deliver`` again with the same
-    event, with backoff, until it succeeds, so ``deliver`` must (re)connect by itself and bound
-    every wait with its own timeout. Delivery is at least once: a target that must not act twice
-    on one event uses ``event.details["event_id"]`` (set by the core) to tell. A target ignores
-    the event kinds it is not configured for by returning without error. Corrections are events of
-    kind ``correction`` with ``details`` ``dx_um``, ``dy_um``, ``dz_um`` (the head-offset step,
-    stage axes), ``d_drive_V`` (the drive-voltage step), ``offset_x_um``, ``offset_y_um`` and
-    ``drive_offset_V`` (the running totals as the core counts them) and ``nozzle``; a target
-    that cannot apply a part says so in its log and applies the rest. The closed loop proposes
-    no further correction until every target has taken (or parked) the last one, so a target
-    must not hold a correction back silently: a step it drops is still counted. A target that shows
-    measurements (a Modbus server) also implements ``observe(record)``: called once per recorded
-    cycle on the loop's thread, it must return at once.
+    ``deliver`` returns only once the target has accepted the event; it raises
+    :class:`~dropwatch.types.TargetRefused` when the peer answered and refused (``Error:``, an
+    exception reply: parked at once, reported as a ``plugin_fault``), and an ``OSError``
+    (``TimeoutError``, ``ConnectionError``) for a link problem: the core keeps the event in its
+    persistent outbox and calls again with the same event, with backoff, so ``deliver`` must
+    (re)connect by itself and bound every wait on the peer as a whole (connect, send, the full
+    reply). Delivery is at least once: a target that must not act twice on one event uses
+    ``event.details["event_id"]`` (set by the core) to tell. A target ignores the event kinds it
+    is not configured for by returning without error.
+
+    A target that takes corrections says so with a ``correction_spec``
+    (:class:`~dropwatch.types.CorrectionSpec`: absolute or relative commands, which parts it can
+    send, its limits and interval, its base) and implements ``apply_correction(command)``: the
+    core plans each correction (clamps it around the confirmed total, numbers it, makes it wait
+    for the interval, writes it to its ledger) and hands it over as a
+    :class:`~dropwatch.types.CorrectionCommand`; it counts as applied only when
+    ``apply_correction`` returns, refused on ``TargetRefused``, and is retried on an ``OSError``
+    — as the same command, which an absolute target may simply send again. A target that can
+    read the printer's offset back implements ``read_offset() -> OffsetReading | None``: the
+    core checks its ledger with it at first contact and, for relative commands, tells whether
+    a step whose answer was lost was applied. Corrections never reach ``deliver`` of such a
+    target; a target without ``correction_spec`` gets them there as news (a log) and the loop
+    never waits for it. A target that shows measurements (a Modbus server) also implements
+    ``observe(record)``: called once per recorded cycle on the loop's thread, it must return at
+    once.
     """
 
 

@@ -95,6 +95,10 @@ class Alarm(Protocol):
 
     def close(self) -> None: ...
 
+    # Optional, to take corrections: ``correction_spec: CorrectionSpec`` (None: takes none),
+    # ``apply_correction(command: CorrectionCommand) -> None`` and, where the printer can say
+    # it, ``read_offset() -> OffsetReading | None`` (see ``hookspecs.dropwatch_alarms``).
+    #
     # Optional: ``observe(record: CycleRecord) -> None``. If an alarm object has it, the loop
     # calls it once per recorded cycle, on the loop's own thread, with every measurement of the
     # cycle (a Modbus server shows them to a PLC). It must return at once (no I/O waits); an

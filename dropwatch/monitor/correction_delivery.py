@@ -132,6 +132,8 @@ class CorrectionChannel:
         if self._contacted:
             return ""
         reading: OffsetReading | None = self._read() if self._read is not None else None
+        if reading is None:
+            self._read = None  # this printer cannot report its offset: never asked again
         news = ""
         if self.state is None:
             base = reading.offset_um if reading is not None else self.spec.base_offset_um

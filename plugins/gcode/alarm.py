@@ -7,16 +7,18 @@ A printer that answers a line with ``Error:`` or ``Unknown command`` has refused
 is reported refused (:class:`TargetRefused`), never counted as done. Delivery is at least once
 (the core retries what raised): a redelivered event that was already acknowledged is skipped by
 its ``event_id``; a retried correction is the same command (same numbers) and the preset
-templates are absolute, so sending it again is harmless.
+templates are absolute, so sending it again is harmless. Marlin and RRF report their offset
+(:mod:`.offset_readback`): the core checks its ledger against it when it first reaches them.
 """
 
 from __future__ import annotations
 
 import logging
 
-from dropwatch.api import (CorrectionCommand, CorrectionSpec, Event, EventKind, RecentEvents,
-                           RigContext, TargetRefused, units)
+from dropwatch.api import (CorrectionCommand, CorrectionSpec, Event, EventKind, OffsetReading,
+                           RecentEvents, RigContext, TargetRefused, units)
 
+from . import offset_readback
 from .axes import AxisMap
 from .link import acquire, release
 from .settings import GcodeAlarmSettings
@@ -72,6 +74,15 @@ class GcodeAlarm:
         if command.changes_drive and self._drive_template is not None:
             lines += render(self._drive_template, values)
         self._send(f"correction {command.seq}", command.cycle, lines, check_paused=False)
+
+    def read_offset(self) -> OffsetReading | None:
+        """The printer's offset read back (Marlin ``M503``'s M206 line, RRF ``G10 P<tool>``),
+        in stage axes; None where the firmware cannot report it over serial (Klipper)."""
+        s = self.settings
+        report = offset_readback.read_offset(self._link, s.flavor, s.tool, s.timeout_s)
+        if report is None or set(report.offset_um) != set("XYZ"):
+            return None  # not readable here, or partly (a delta's Z alone): not a reading
+        return OffsetReading(self._axes.to_stage(report.offset_um), report.resolution_um)
 
     def close(self) -> None:
         release(self._link)

@@ -76,15 +76,31 @@ def ledger(tmp_path):
     return row
 
 
+@pytest.fixture(scope="module")
+def calibration(tmp_path_factory):
+    """One calibration for every kill (a calibration depends on the camera and views only)."""
+    tmp = tmp_path_factory.mktemp("calibrate")
+    marlin = Marlin(busy_interval_s=None)
+    peer = PtyPeer(marlin, link=tmp / "ttyPRINTER")
+    marlin.attach(peer.send)
+    path = tmp / "cal.yaml"
+    try:
+        proc = dropwatch(config(tmp, peer.port), 0, path)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        peer.close()
+    assert proc.returncode == 0 and path.exists(), err
+    return path
+
+
 @pytest.mark.parametrize("where", ["correction.before_send", "answer_lost",
                                    "correction.after_apply", "correction.before_remove"])
-def test_a_kill_at_any_step_of_a_correction_leaves_the_printer_where_they_add_up(tmp_path,
-                                                                                 where):
+def test_a_kill_at_any_step_of_a_correction_leaves_the_printer_where_they_add_up(
+        tmp_path, where, calibration):
     marlin = KillingMarlin()
     peer = PtyPeer(marlin, link=tmp_path / "ttyPRINTER")
     marlin.attach(peer.send)
     cfg = config(tmp_path, peer.port)
-    calibration = tmp_path / "cal.yaml"
     try:
         failpoint = None if where == "answer_lost" else f"{where}@{KILLED_AT}"
         first = dropwatch(cfg, 400, calibration, failpoint)
