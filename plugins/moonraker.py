@@ -162,7 +162,9 @@ class MoonrakerAlarm:
             # Only the parts the script can carry are planned: a part it cannot is never
             # counted as sent.
             self.correction_spec = CorrectionSpec(
-                mode="absolute" if used & set(ABSOLUTE_FIELDS) else "relative",
+                # a {d_drive_V} step is relative even beside an absolute offset
+                mode="absolute" if used & set(ABSOLUTE_FIELDS) and "d_drive_V" not in used
+                else "relative",
                 head=bool(used & set(OFFSET_FIELDS)), drive=bool(used & set(DRIVE_FIELDS)),
                 max_step_um=s.max_step_um, max_offset_um=s.max_offset_um,
                 max_drive_step_V=s.max_drive_step_V, max_drive_offset_V=s.max_drive_offset_V,

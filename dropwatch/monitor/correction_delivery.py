@@ -15,7 +15,8 @@ The delivery thread of a target that takes corrections (``correction_spec``) han
 4. resolves a command in doubt (a retry, or one a crash left) before anything else: an
    absolute command, or one the printer deduplicates by ``seq``, is sent again unchanged; a
    relative one is read back (applied: confirmed without sending; not applied: sent again),
-   and without a readback it is parked, never sent twice.
+   and without a readback (or for a drive-only step, which the offset cannot show) it is
+   parked, never sent twice.
 
 Every outcome is a :class:`CorrectionResult` for the loop: the totals the printer now holds
 because of dropwatch, which the process takes as the correction in effect.
@@ -72,6 +73,7 @@ class CorrectionChannel:
         self._contacted = False
         self._last_sent_s: float | None = None
         self._read = getattr(target, "read_offset", None)
+        self._warned: set[str] = set()  # the parts of corrections this target never sends
 
     # -- what the loop asks at start ------------------------------------------------------------
 
@@ -97,6 +99,7 @@ class CorrectionChannel:
             numbers = correction_numbers(event.details)
         except ValueError as exc:
             return self._settle(row, event, f"refused: {exc}", news)
+        self._warn_left_out(event.cycle, numbers)
         nozzle = str(event.details.get("nozzle", state.nozzle))
         plan = clamp_step(self.spec, state.total_um, state.drive_V,
                           (numbers["dx_um"], numbers["dy_um"], numbers["dz_um"]),
@@ -157,6 +160,11 @@ class CorrectionChannel:
             return self._settle(row, None, "in doubt: it was sent but not confirmed, and this "
                                 "target cannot read the offset back nor skip a repeat; not "
                                 "sent again (check the printer's offset)", news, command)
+        if not command.moves_head:  # the offset read back cannot tell a drive step applied
+            return self._settle(row, None, "in doubt: a drive-voltage step was sent but not "
+                                "confirmed, and the offset read back cannot tell whether it "
+                                "applied; not sent again (check the drive voltage)", news,
+                                command)
         reading = self._read()
         if reading is None:
             raise ConnectionError(f"{self.name}: cannot read the offset back to resolve "
@@ -206,6 +214,17 @@ class CorrectionChannel:
     def _contact_if_needed(self) -> None:
         if self.state is None:  # abandoned before any contact: a ledger from the setting
             self.state = LedgerState(base_um=tuple(map(float, self.spec.base_offset_um)))
+
+    def _warn_left_out(self, cycle: int, numbers) -> None:
+        """Say once per run that a part of the corrections is never sent (the target cannot)."""
+        for part, takes, wanted in (
+                ("head", self.spec.head, any(numbers[k] for k in ("dx_um", "dy_um", "dz_um"))),
+                ("drive-voltage", self.spec.drive, numbers["d_drive_V"])):
+            if wanted and not takes and part not in self._warned:
+                self._warned.add(part)
+                log.warning("%s: the %s part of cycle %d's correction is not sent: this target "
+                            "has no command for it (see its settings); logged once", self.name,
+                            part, cycle)
 
     def _hold_for_interval(self) -> None:
         if self._last_sent_s is None or self.spec.min_interval_s <= 0:

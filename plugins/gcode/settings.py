@@ -91,8 +91,10 @@ class GcodeAlarmSettings(GcodeLinkSettings):
                                        "so there is no preset: e.g. a Klipper macro `SET_DRIVE "
                                        "DELTA={d_drive_V:.3f}`, or an RRF macro behind a free "
                                        "M-code `M1001 D{d_drive_V:.3f}`. Placeholders: "
-                                       "{d_drive_V} (the step, V), {drive_offset_V} (the running "
-                                       "change since start, V), {tool}, {cycle}.")
+                                       "{d_drive_V} (the step, V: relative, so a correction whose "
+                                       "answer was lost is parked, not sent twice, unless a "
+                                       "template has {seq}), {drive_offset_V} (the running "
+                                       "change since start, V), {seq}, {tool}, {cycle}.")
     max_drive_step_V: float = Field(1.0, gt=0, description="Largest drive-voltage step sent in "
                                     "one correction, V; larger ones are cut to it.")
     max_drive_offset_V: float = Field(5.0, gt=0, description="Largest running drive-voltage "
@@ -143,6 +145,8 @@ class GcodeAlarmSettings(GcodeLinkSettings):
         return self.offset_template or PRESETS.get(self.flavor)
 
     def correction_mode(self) -> str:
-        """absolute when the offset template sends the running offset, else relative."""
+        """absolute when sending a correction again is harmless: the offset template sends the
+        running offset and the drive template no {d_drive_V} step; else relative."""
         used = placeholders(self.offset_lines_template() or "")
-        return "absolute" if used & ABSOLUTE_FIELDS else "relative"
+        steps_drive = "d_drive_V" in placeholders(self.drive_template or "")
+        return "absolute" if used & ABSOLUTE_FIELDS and not steps_drive else "relative"

@@ -29,6 +29,7 @@ ALARM_BITS: tuple[EventKind, ...] = (
     EventKind.CAMERA_FAULT, EventKind.LINK_LOST, EventKind.PLUGIN_FAULT,
     EventKind.QUEUE_OVERFLOW, EventKind.CORRECTION, EventKind.PROCESS_DRIFT,
     EventKind.CORRECTION_LIMIT, EventKind.NOZZLE_FAULT, EventKind.TRIGGER_MISMATCH,
+    EventKind.STORAGE_FAULT,
 )
 BIT = {kind: 1 << i for i, kind in enumerate(ALARM_BITS)}
 # A correction is news, not an alarm. process_drift is one: a warning (the process mean moved,

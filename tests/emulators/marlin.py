@@ -15,9 +15,12 @@ HOST_KEEPALIVE_FEATURE does; None turns keepalives off. Anything else:
 ``echo:Unknown command: "…"`` and ok.
 
 Faults: :meth:`corrupt_next` (flip a bit of the next line on the way in), :meth:`stall_next`
-(swallow the next line: no reply ever), :meth:`chatter` (spontaneous lines before the next reply).
+(swallow the next line: no reply ever), :meth:`chatter` (spontaneous lines before the next reply),
+``errors`` (command prefix → the line a command starting with it is answered with, then ``ok``,
+instead of being run: ``Error:Printer halted. kill() called!``).
 Everything the host sent is in ``received`` (raw, without newline); every command Marlin ran, in
-order and without line number or checksum, is in ``executed``.
+order and without line number or checksum, is in ``executed``, and when it arrived
+(``time.monotonic()``) in ``executed_at``.
 """
 
 from __future__ import annotations
@@ -60,6 +63,8 @@ class Marlin:
         self.busy_sent = 0
         self.paused = False
         self.custom: set[str] = set()  # extra codes this build knows, e.g. {"M1001"}
+        self.errors: dict[str, str] = {}  # command prefix → the line that refuses it
+        self.executed_at: list[float] = []
         self._send: Callable[[bytes], None] | None = None
         self._rx = bytearray()
         self._out: list[str] = []
@@ -146,6 +151,10 @@ class Marlin:
     # -- the interpreter ---------------------------------------------------------------------
     def _execute(self, text: str) -> list[str]:
         self.executed.append(text)
+        self.executed_at.append(time.monotonic())
+        refusal = next((r for p, r in self.errors.items() if text.startswith(p)), None)
+        if refusal is not None:
+            return [refusal, "ok"]
         code, _, rest = text.partition(" ")
         code = code.upper()
         words = {k: float(v) for k, v in WORD.findall(rest.upper()) if v not in ("", "-", ".")}

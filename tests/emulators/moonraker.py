@@ -8,7 +8,9 @@ first error; an *unknown* command is not an error, only a ``// Unknown command:"
 line; G1 positions are G-code positions plus the offset (``toolhead.position`` includes it,
 ``gcode_move.gcode_position`` does not); moves outside the axis limits or before homing fail
 with Klipper's messages. Every script is recorded; ``fail`` makes a command raise a given error;
-``stop``/``start`` take the peer down and up again on the same port.
+``lose_answers`` runs the next scripts and then drops the connection before answering (Klipper
+applied them, the client cannot know); ``stop``/``start`` take the peer down and up again on
+the same port.
 """
 
 from __future__ import annotations
@@ -144,6 +146,7 @@ class MoonrakerPeer:
         self.klipper = klipper or Klipper()
         self.api_key = api_key
         self.klippy_connected = True
+        self.lose_answers = 0  # scripts run whose answer is then lost (the connection dropped)
         self.scripts: list[str] = []
         self.requests: list[tuple[str, str, dict]] = []  # method, path, headers
         self.lock = threading.Lock()
@@ -212,6 +215,10 @@ class _Handler(BaseHTTPRequestHandler):
                 peer.klipper.run(args["script"])
             except CommandError as exc:
                 return self._error(400, str(exc))
+            if peer.lose_answers:
+                peer.lose_answers -= 1
+                self.close_connection = True  # no answer at all: the client sees a reset
+                return
         self._reply(200, {"result": "ok"})
 
     def _query(self, peer: MoonrakerPeer, args: dict):

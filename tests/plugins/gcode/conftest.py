@@ -28,41 +28,52 @@ def peer(marlin, tmp_path):
 
 
 @pytest.fixture
+def stall_line(marlin):
+    """stall_line(text): the first line holding ``text`` is swallowed, never answered: to the
+    host, as if its ok were lost (it cannot tell which)."""
+
+    def arm(text):
+        line, armed = marlin._line, [text.encode()]
+
+        def maybe_stall(raw):
+            if armed and armed[0] in raw:
+                armed.clear()
+                marlin.stall_next()
+            return line(raw)
+
+        marlin._line = maybe_stall
+
+    return arm
+
+
+@pytest.fixture
+def outbox(tmp_path):
+    """The outbox file of a run through the core (two runs on it are a restart)."""
+    return tmp_path / "outbox.sqlite"
+
+
+@pytest.fixture
 def context():
     return RigContext(polarity=Polarity.DARK, views=VIEWS, config_dir=Path("."))
 
 
 @pytest.fixture
 def build(registry, peer, context):
-    """build(role, clock=None, **settings) → a gcode stage or alarm on the emulator's port,
-    closed after the test."""
+    """build(role, **settings) → a gcode stage or alarm on the emulator's port, closed after
+    the test."""
     built = []
 
-    def make(role, clock=None, **overrides):
+    def make(role, **overrides):
         reg = registry.get(role, "gcode")
         assert reg is not None, f"no gcode {role} registered"
         settings = reg.settings(**{"port": peer.port, **FAST, **overrides})
-        obj = reg.factory(settings, context, clock=clock) if clock else reg.factory(settings,
-                                                                                     context)
+        obj = reg.factory(settings, context)
         built.append(obj)
         return obj
 
     yield make
     for obj in built:
         obj.close()
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.t = 1000.0
-
-    def __call__(self) -> float:
-        return self.t
-
-
-@pytest.fixture
-def clock():
-    return FakeClock()
 
 
 @pytest.fixture

@@ -1,21 +1,32 @@
-"""The gcode alarm and correction target against the Marlin emulator, through a real pty."""
+"""The gcode alarm and correction target against the Marlin emulator, through a real pty;
+corrections go through the core (its outbox, ledger and delivery thread), as in a run."""
 
-import logging
+import threading
 import time
 
 import pytest
 
+from correction_harness import correction, through_core
+from dropwatch.types import Event, EventKind
 from emulators.marlin import Marlin
 from emulators.pty_peer import PtyPeer
 
 PAUSE = {"on_event": {"out_of_tolerance": "M25"}}
-OFFSETS = {"corrections": True, "max_step_um": 5.0, "max_offset_um": 12.0, "min_interval_s": 10.0}
+OFFSETS = {"corrections": True, "max_step_um": 5.0, "max_offset_um": 12.0, "min_interval_s": 0.0}
 
 
-def m206_x(marlin):
-    """X of every M206 Marlin ran, µm."""
-    return [round(float(c.split()[1][1:]) * 1000, 6) for c in marlin.executed
-            if c.startswith("M206")]
+def m206(marlin):
+    """Every M206 Marlin ran."""
+    return [c for c in marlin.executed if c.startswith("M206")]
+
+
+def m206_times(marlin):
+    """When Marlin got each M206 it ran (monotonic s)."""
+    return [t for c, t in zip(marlin.executed, marlin.executed_at) if c.startswith("M206")]
+
+
+def news(kind, cycle=1):
+    return Event(kind, cycle, float(cycle), kind.value, {})
 
 
 def test_pause_template_is_sent_on_out_of_tolerance_and_other_kinds_are_ignored(build, marlin,
@@ -34,70 +45,100 @@ def test_only_numbers_reach_the_printer(build, marlin, ev):
     assert marlin.executed == ["M110 N0", "M117 cycle 42", "M25"]
 
 
-def test_marlin_offset_is_the_running_sum_clamped_and_rate_limited(build, marlin, ev, clock):
-    alarm = build("alarm", clock=clock, **OFFSETS)
-    sent_at = []
-    for _ in range(41):  # a 50 µm correction proposed every second for 40 s
-        n = len(marlin.executed)
-        alarm.deliver(ev("correction", dx_um=50.0, dy_um=-1.0))
-        if len(marlin.executed) > n:
-            sent_at.append(clock.t)
-        clock.t += 1.0
-    assert sent_at == [1000.0, 1010.0, 1020.0, 1030.0, 1040.0]  # one per min_interval_s
-    assert m206_x(marlin) == [5.0, 10.0, 12.0, 12.0, 12.0]  # max_step_um, then max_offset_um
-    sent = [c for c in marlin.executed if c.startswith("M206")]
-    assert sent[0] == "M206 X0.0050 Y-0.0010" and sent[-1] == "M206 X0.0120 Y-0.0050"
-    assert marlin.home_offset == pytest.approx({"X": 0.012, "Y": -0.005, "Z": 0.0})
-    clock.t += 10.0
-    alarm.deliver(ev("correction", dx_um=50.0))  # X at its limit, nothing else: not sent
-    assert len(m206_x(marlin)) == 5
-    alarm.deliver(ev("correction", dx_um=-50.0))  # back down is allowed, one step at a time
-    assert m206_x(marlin)[-1] == 7.0
+def test_marlin_offset_is_the_running_sum_clamped_by_the_core(build, marlin, outbox):
+    alarm = build("alarm", **OFFSETS)
+    events = [correction(c, dx_um=50.0, dy_um=-1.0) for c in range(1, 6)]
+    events += [correction(6, dx_um=50.0), correction(7, dx_um=-50.0)]
+    dispatcher, results, _ = through_core(outbox, alarm, events)
+    # max_step_um, then max_offset_um; X at its limit and nothing else: not sent; back down
+    # one step at a time
+    assert m206(marlin) == ["M206 X0.0050 Y-0.0010", "M206 X0.0100 Y-0.0020",
+                            "M206 X0.0120 Y-0.0030", "M206 X0.0120 Y-0.0040",
+                            "M206 X0.0120 Y-0.0050", "M206 X0.0070 Y-0.0050"]
+    assert [r.applied for r in results] == [True] * 5 + [False, True]
+    assert marlin.home_offset == pytest.approx({"X": 0.007, "Y": -0.005, "Z": 0.0})
+    assert dispatcher.ledger.load("printer").total_um == pytest.approx((7.0, -5.0, 0.0))
 
 
-def test_a_correction_arriving_too_soon_is_dropped_not_merged(build, marlin, ev, clock, caplog):
-    alarm = build("alarm", clock=clock, **OFFSETS)
-    alarm.deliver(ev("correction", dx_um=2.0))
-    clock.t += 3.0
-    with caplog.at_level(logging.INFO):
-        alarm.deliver(ev("correction", dx_um=4.0))
-    assert "not sent: 3.0 s after the previous one" in caplog.text
-    clock.t += 7.0
-    alarm.deliver(ev("correction", dx_um=1.0))
-    assert m206_x(marlin) == [2.0, 3.0]  # the 4 µm one is gone, not added to the next
+def test_a_correction_arriving_too_soon_waits_and_is_applied_whole(build, marlin, outbox):
+    # It used to be dropped; the process now waits for its outcome, so it is held, not lost.
+    alarm = build("alarm", **{**OFFSETS, "min_interval_s": 0.3})
+    _, results, _ = through_core(outbox, alarm, [correction(1, dx_um=2.0),
+                                                 correction(2, dx_um=4.0)])
+    assert m206(marlin) == ["M206 X0.0020 Y0.0000", "M206 X0.0060 Y0.0000"]  # whole, not merged
+    first, second = m206_times(marlin)
+    assert second - first >= 0.3
+    assert [r.applied for r in results] == [True, True]
 
 
-def test_a_retried_correction_is_resent_as_first_rendered_and_an_acked_one_never(build, marlin,
-                                                                               ev, clock):
-    alarm = build("alarm", clock=clock, timeout_s=0.3, **OFFSETS)
-    first = ev("correction", dx_um=4.0)
-    alarm.deliver(first)
-    clock.t += 10.0
-    second = ev("correction", dx_um=4.0)
-    marlin.stall_next()
-    with pytest.raises(TimeoutError, match="M206 X0.0080"):
-        alarm.deliver(second)
-    clock.t += 9.0  # the core's backoff: a retry of the same event is not a new correction
-    alarm.deliver(second)
-    clock.t += 10.0
-    alarm.deliver(second)  # delivered twice by the core: acknowledged already, not sent again
-    alarm.deliver(first)
-    assert [c for c in marlin.executed if c.startswith("M206")] == ["M206 X0.0040 Y0.0000",
-                                                                   "M206 X0.0080 Y0.0000"]
-    assert alarm.governor.offset_um["X"] == pytest.approx(8.0)
+def test_a_retried_correction_is_resent_unchanged_and_an_applied_one_never(build, marlin,
+                                                                          outbox, stall_line):
+    alarm = build("alarm", timeout_s=0.3, **OFFSETS)
+    stall_line("M206 X0.0080")  # the second correction's ok never comes: in doubt
+    dispatcher, results, notices = through_core(outbox, alarm, [correction(1, dx_um=4.0),
+                                                                correction(2, dx_um=4.0)])
+    # M206 is absolute, so the retry is the same line: harmless had the first one arrived
+    wire = [r.split(b" ", 1)[1].split(b"*")[0] for r in marlin.received if b"M206" in r]
+    assert wire == [b"M206 X0.0040 Y0.0000", b"M206 X0.0080 Y0.0000", b"M206 X0.0080 Y0.0000"]
+    assert [r.applied for r in results] == [True, True]
+    assert [n.kind for n in notices] == [EventKind.LINK_LOST]
+    through_core(outbox, alarm, [])  # the next run: what was confirmed is never sent again
+    assert len(m206(marlin)) == 2
+    assert dispatcher.ledger.load("printer").total_um[0] == pytest.approx(8.0)
 
 
-def test_a_retry_counts_as_a_send_for_the_rate_limit(build, marlin, ev, clock):
-    alarm = build("alarm", clock=clock, timeout_s=0.3, **OFFSETS)
-    first = ev("correction", dx_um=4.0)
-    marlin.stall_next()
-    with pytest.raises(TimeoutError):
-        alarm.deliver(first)
-    clock.t += 9.0
-    alarm.deliver(first)  # reaches the printer now
-    clock.t += 2.0  # 11 s after the first attempt, but 2 s after the printer got it
-    alarm.deliver(ev("correction", dx_um=4.0))
-    assert m206_x(marlin) == [4.0]
+def test_a_retry_counts_as_a_send_for_the_rate_limit(build, marlin, outbox, stall_line):
+    alarm = build("alarm", timeout_s=0.3, **{**OFFSETS, "min_interval_s": 0.3})
+    stall_line("M206 X0.0040")  # the first attempt times out (0.3 s); the retry arrives
+    through_core(outbox, alarm, [correction(1, dx_um=4.0), correction(2, dx_um=1.0)])
+    assert m206(marlin) == ["M206 X0.0040 Y0.0000", "M206 X0.0050 Y0.0000"]
+    retry, second = m206_times(marlin)
+    assert second - retry >= 0.3  # the interval counts from the retry, not the first attempt
+
+
+def test_after_a_restart_the_marlin_offset_goes_on_from_the_ledger(build, marlin, outbox):
+    # M206 is absolute: starting again from base_offset_um would jump the head back 5 µm.
+    first = build("alarm", **OFFSETS)
+    through_core(outbox, first, [correction(1, dx_um=3.0), correction(2, dx_um=2.0)])
+    first.close()
+    second = build("alarm", **OFFSETS)  # dropwatch restarted; the printer kept its offset
+    dispatcher, results, _ = through_core(outbox, second, [correction(3, dx_um=1.0)])
+    assert m206(marlin) == ["M206 X0.0030 Y0.0000", "M206 X0.0050 Y0.0000",
+                            "M206 X0.0060 Y0.0000"]
+    assert marlin.home_offset["X"] == pytest.approx(0.006) and results[0].applied
+    assert dispatcher.ledger.load("printer").total_um[0] == pytest.approx(6.0)
+
+
+@pytest.mark.parametrize("answer", ["Error:Printer halted. kill() called!",
+                                    'echo:Unknown command: "M206 X0.0030 Y0.0000"'])
+def test_a_correction_the_printer_refuses_is_parked_and_not_counted(build, marlin, outbox,
+                                                                    answer):
+    alarm = build("alarm", **OFFSETS)
+    marlin.errors["M206 X0.0030"] = answer
+    dispatcher, results, notices = through_core(outbox, alarm, [correction(1, dx_um=3.0),
+                                                                correction(2, dx_um=1.0)])
+    # refused at once (not retried), and the next is planned from the unchanged total
+    assert m206(marlin) == ["M206 X0.0030 Y0.0000", "M206 X0.0010 Y0.0000"]
+    assert [r.applied for r in results] == [False, True]
+    [fault] = notices
+    assert fault.kind is EventKind.PLUGIN_FAULT
+    assert "'M206 X0.0030 Y0.0000'" in fault.message and answer in fault.message
+    assert dispatcher.ledger.load("printer").total_um == pytest.approx((1.0, 0.0, 0.0))
+    [(_, reason)] = dispatcher.outbox.parked("printer")
+    assert reason.startswith("refused")
+
+
+def test_a_pause_the_printer_refuses_is_parked_not_counted_delivered(build, marlin, outbox):
+    alarm = build("alarm", **PAUSE)
+    marlin.errors["M25"] = "Error:Printer halted. kill() called!"  # then ok, as Marlin does
+    dispatcher, _, notices = through_core(outbox, alarm, [news(EventKind.OUT_OF_TOLERANCE)])
+    assert marlin.executed == ["M110 N0", "M25"]  # once: a refusal is not retried
+    stats = dispatcher.workers[0].stats
+    assert (stats.delivered, stats.parked) == (0, 1)
+    [fault] = notices
+    assert fault.kind is EventKind.PLUGIN_FAULT
+    assert "'M25'" in fault.message and "Printer halted. kill() called!" in fault.message
+    assert len(dispatcher.outbox.parked("printer")) == 1
 
 
 def test_an_event_acknowledged_once_is_not_acted_on_again(build, marlin, ev):
@@ -109,15 +150,20 @@ def test_an_event_acknowledged_once_is_not_acted_on_again(build, marlin, ev):
     assert marlin.executed.count("M25") == 2
 
 
-def test_klipper_and_rrf_presets_are_sent_verbatim(build, marlin, ev, clock, caplog):
-    klipper = build("alarm", clock=clock, flavor="klipper", **OFFSETS)
-    klipper.deliver(ev("correction", dx_um=3.0, dy_um=-2.0))
+def test_klipper_and_rrf_presets_are_sent_verbatim(build, marlin, outbox):
+    klipper = build("alarm", flavor="klipper", **OFFSETS)
+    _, k_results, k_notices = through_core(outbox, klipper, [correction(dx_um=3.0, dy_um=-2.0)],
+                                           name="klipper")
     klipper.close()
-    rrf = build("alarm", clock=clock, flavor="rrf", tool=1, **OFFSETS)
-    rrf.deliver(ev("correction", dx_um=3.0, dy_um=-2.0))
+    rrf = build("alarm", flavor="rrf", tool=1, **OFFSETS)
+    _, r_results, r_notices = through_core(outbox, rrf, [correction(dx_um=3.0, dy_um=-2.0)],
+                                           name="rrf")
     assert [c for c in marlin.executed if c != "M110 N0"] == [
-        "SET_GCODE_OFFSET X_ADJUST=0.0030 Y_ADJUST=-0.0020", "G10 P1 X0.0030 Y-0.0020"]
-    assert "refused" in caplog.text  # Marlin does not know them: logged, not retried forever
+        "SET_GCODE_OFFSET X=0.0030 Y=-0.0020", "G10 P1 X0.0030 Y-0.0020"]
+    # Marlin does not know them: refused at once (parked, said), not retried forever
+    assert [r.applied for r in k_results + r_results] == [False, False]
+    assert [n.kind for n in k_notices + r_notices] == [EventKind.PLUGIN_FAULT] * 2
+    assert all("Unknown command" in n.message for n in k_notices + r_notices)
 
 
 def test_busy_keepalives_extend_the_wait_for_ok(build, marlin, ev):
@@ -134,19 +180,31 @@ def test_without_keepalives_a_long_command_times_out(build, marlin, ev):
         alarm.deliver(ev("out_of_tolerance"))
 
 
-def test_a_pause_for_the_user_is_sent_once_not_once_per_queued_event(build, marlin, ev, clock):
-    alarm = build("alarm", clock=clock, corrections=True,
+def test_a_pause_for_the_user_is_sent_once_not_once_per_queued_event(build, marlin, outbox):
+    alarm = build("alarm", corrections=True, min_interval_s=0.0,
                   on_event={"missing_droplet": "M0 Droplets missing"})
-    alarm.deliver(ev("missing_droplet"))  # returns on Marlin's "paused for user"
-    assert marlin.paused
-    alarm.deliver(ev("missing_droplet"))  # still paused: not stacked up behind the first
-    with pytest.raises(TimeoutError, match="waits for the user"):
-        alarm.deliver(ev("correction", dx_um=1.0))  # kept by the core until the user resumes
-    marlin.resume()
-    deadline = time.monotonic() + 2.0
-    while alarm._link.paused_by() is not None and time.monotonic() < deadline:
-        time.sleep(0.01)  # until M0's late ok has come in
-    alarm.deliver(ev("missing_droplet"))
+    resumed = []
+
+    def operator():  # presses the knob a while after the printer stopped
+        deadline = time.monotonic() + 5.0
+        while not marlin.paused and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.2)
+        resumed.append(time.monotonic())
+        marlin.resume()
+
+    knob = threading.Thread(target=operator, daemon=True)
+    knob.start()
+    missing = news(EventKind.MISSING_DROPLET)
+    _, results, notices = through_core(outbox, alarm, [missing, missing,
+                                                       correction(2, dx_um=1.0)])
+    knob.join()
+    # the second pause is not stacked behind the first; the correction waits for the user
+    assert [c for c in marlin.executed if c.startswith("M0")] == ["M0 Droplets missing"]
+    [m206_at] = m206_times(marlin)
+    assert m206_at >= resumed[0] and results[0].applied
+    assert EventKind.LINK_LOST in [n.kind for n in notices]
+    through_core(outbox, alarm, [missing])  # resumed: a new pause is sent again
     assert [c for c in marlin.executed if c.startswith("M0")] == ["M0 Droplets missing"] * 2
     marlin.resume()
 

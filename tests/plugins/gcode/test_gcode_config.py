@@ -56,6 +56,9 @@ def test_an_unknown_placeholder_is_a_one_line_config_error(registry):
     ("M206 X{dx_mm} ; offset", "';' a comment"),
     ("N5 M206 X{dx_mm}", "carries its own line number"),
     ("M206 X{dx_mm", "write a literal brace"),
+    # a retry of a half-absolute, half-relative template is safe for neither half
+    ("M206 X{offset_x_mm:.4f} Y{dy_mm:.4f}", "use either {offset_*_mm} (absolute) or {d*_mm}"),
+    ("M117 correction {seq}", "would send no head offset"),
 ])
 def test_offset_templates_are_checked_at_load(registry, template, why):
     msg = error_of(registry, config_with(corrections=True, offset_template=template))
@@ -93,7 +96,7 @@ def test_the_drive_settings_default_to_no_template_and_documented_limits(registr
 
 @pytest.mark.parametrize("template, why", [
     ("SET_DRIVE DELTA={d_drive_mV:.3f}", "unknown placeholder {d_drive_mV}; allowed "
-     "placeholders: cycle, d_drive_V, drive_offset_V, tool"),
+     "placeholders: cycle, d_drive_V, drive_offset_V, seq, tool"),
     ("M206 X{dx_mm:.4f}", "unknown placeholder {dx_mm}"),  # the drive line has no head values
     ("SET_DRIVE DELTA={d_drive_V:.3f} ; volts", "';' a comment"),
     ("SET_DRIVE DELTA={d_drive_V:*>9.3f}", "'*' starts the checksum"),
@@ -110,3 +113,12 @@ def test_the_process_event_kinds_may_have_templates(registry):
              "nozzle_fault": "M25"}
     config = parse_config(config_with(on_event=kinds), registry, "rig.yaml")
     assert config.alarms[1].settings.on_event == kinds
+
+
+@pytest.mark.parametrize("drive, mode", [(None, "absolute"), ("M1001 O{drive_offset_V:.3f}",
+                                                              "absolute"),
+                                         ("M1001 D{d_drive_V:.3f}", "relative")])
+def test_a_drive_step_makes_the_corrections_relative(drive, mode):
+    # The core resends only absolute commands; a resent D step could apply twice.
+    settings = GcodeAlarmSettings(port="/dev/ttyACM0", corrections=True, drive_template=drive)
+    assert settings.correction_mode() == mode

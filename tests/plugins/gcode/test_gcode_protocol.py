@@ -74,5 +74,5 @@ def test_presets_render_exactly():
               "offset_x_mm": 0.0105, "offset_y_mm": -0.002, "offset_z_mm": 0.0}
     assert render(PRESETS["marlin"], values) == ["M206 X0.0105 Y-0.0020"]
     assert render(PRESETS["rrf"], values) == ["G10 P1 X0.0105 Y-0.0020"]
-    assert render(PRESETS["klipper"], values) == ["SET_GCODE_OFFSET X_ADJUST=0.0030 "
-                                                  "Y_ADJUST=-0.0020"]
+    # every preset is absolute, so a retry after a lost ok cannot step twice
+    assert render(PRESETS["klipper"], values) == ["SET_GCODE_OFFSET X=0.0105 Y=-0.0020"]

@@ -244,6 +244,16 @@ def test_every_event_kind_has_its_own_bit():
     assert len(set(regmap.ALARM_BITS)) == len(regmap.ALARM_BITS)
 
 
+def test_a_storage_fault_is_an_alarm_on_bit_12_counted_at_57(start, plc, make_event):
+    # Appended after trigger_mismatch (bit 11), so a PLC program's existing bits do not move.
+    server = start(heartbeat_s=60)
+    server.deliver(make_event("trigger_mismatch", event_id="t"))
+    server.deliver(make_event("storage_fault", event_id="s", store="outbox"))
+    regs = holding(plc(server.port))
+    assert regs[1] == 1 << 11 | 1 << 12 and regs[0] & regmap.Status.ALARM
+    assert [decode(regs, a, U32, "big") for a in (55, 57, 59)] == [1, 1, 0]
+
+
 def test_both_types_are_registered_through_the_entry_point():
     registry = build_registry(make_plugin_manager())
     assert {"modbus_server", "modbus_client"} <= set(registry.names("alarm"))

@@ -13,7 +13,8 @@ from pydantic import ValidationError
 from dropwatch import RigContext
 from dropwatch.config import ConfigError, parse_config
 from dropwatch.plugin_host import build_registry, make_plugin_manager
-from dropwatch.types import Event, EventKind, Polarity
+from correction_harness import correction, through_core
+from dropwatch.types import Event, EventKind, Polarity, TargetRefused
 from dropwatch_plugins.moonraker import MoonrakerAlarm
 from dropwatch_plugins.moonraker_http import KlippyUnavailable, MoonrakerError
 
@@ -38,17 +39,14 @@ def build(registry, role, **settings):
     return reg.factory(reg.settings.model_validate(settings), CONTEXT)
 
 
+@pytest.fixture
+def outbox(tmp_path):
+    return tmp_path / "outbox.sqlite"
+
+
 def event(kind, n=0, **details):
     return Event(kind, cycle=n, t_s=float(n), message="test",
                  details={"event_id": f"{kind.value}-{n}", **details})
-
-
-class Clock:
-    def __init__(self):
-        self.t = 100.0
-
-    def __call__(self):
-        return self.t
 
 
 # --- stage ---------------------------------------------------------------------------------
@@ -113,35 +111,91 @@ def test_configured_kinds_run_their_script_and_the_others_are_ignored(registry, 
 
 
 def test_a_redelivered_event_runs_once(registry, peer):
-    alarm = build(registry, "alarm", url=peer.url, min_interval_s=0)
-    e = event(EventKind.CORRECTION, 1, dx_um=2.0, dy_um=0.0, dz_um=0.0)
-    alarm.deliver(e)
-    alarm.deliver(e)
-    assert peer.scripts == ["SET_GCODE_OFFSET X_ADJUST=0.0020 Y_ADJUST=0.0000"]
-
-
-def test_correction_is_clamped_per_axis_and_rate_limited(registry, peer):
-    reg = registry.get("alarm", "moonraker")
-    clock = Clock()
-    alarm = MoonrakerAlarm(reg.settings(url=peer.url, max_step_um=5.0, min_interval_s=2.0,
-                                        scripts={"correction": "SET_GCODE_OFFSET X_ADJUST="
-                                                 "{dx_mm:.4f} Y_ADJUST={dy_mm:.4f} Z_ADJUST="
-                                                 "{dz_mm:.4f}"}), CONTEXT, clock=clock)
-    alarm.deliver(event(EventKind.CORRECTION, 1, dx_um=12.0, dy_um=-3.0, dz_um=-40.0))
-    clock.t += 1.9
-    alarm.deliver(event(EventKind.CORRECTION, 2, dx_um=1.0, dy_um=1.0, dz_um=1.0))  # too soon
-    clock.t += 0.1
-    alarm.deliver(event(EventKind.CORRECTION, 3, dx_um=-1.0, dy_um=0.0, dz_um=0.5))
-    assert peer.scripts == ["SET_GCODE_OFFSET X_ADJUST=0.0050 Y_ADJUST=-0.0030 Z_ADJUST=-0.0050",
-                            "SET_GCODE_OFFSET X_ADJUST=-0.0010 Y_ADJUST=0.0000 Z_ADJUST=0.0005"]
-    assert peer.klipper.homing_origin[:3] == pytest.approx([0.004, -0.003, -0.0045])
-
-
-def test_an_invalid_correction_is_dropped_not_retried_forever(registry, peer):
     alarm = build(registry, "alarm", url=peer.url)
-    alarm.deliver(event(EventKind.CORRECTION, 1, dx_um=float("nan"), dy_um=0.0))
-    alarm.deliver(event(EventKind.CORRECTION, 2, dx_um="5", dy_um=0.0))
-    assert peer.scripts == []
+    e = event(EventKind.OUT_OF_TOLERANCE, 1)
+    alarm.deliver(e)
+    alarm.deliver(e)  # the core delivers at least once
+    assert peer.scripts == ["PAUSE"]
+
+
+RELATIVE = "SET_GCODE_OFFSET X_ADJUST={dx_mm:.4f} Y_ADJUST={dy_mm:.4f} Z_ADJUST={dz_mm:.4f}"
+
+
+def test_the_default_correction_sets_the_absolute_offset_from_the_one_read_at_start(
+        registry, peer, outbox):
+    peer.klipper.homing_origin[:3] = [0.010, 0.0, 0.0]  # an offset the printer already had
+    alarm = build(registry, "alarm", url=peer.url, min_interval_s=0)
+    dispatcher, results, _ = through_core(outbox, alarm, [correction(1, dx_um=2.0, dy_um=-1.0)])
+    assert peer.scripts == ["SET_GCODE_OFFSET X=0.0120 Y=-0.0010"] and results[0].applied
+    state = dispatcher.ledger.load("printer")
+    assert state.base_um == pytest.approx((10.0, 0.0, 0.0))
+    assert state.total_um == pytest.approx((2.0, -1.0, 0.0))
+
+
+def test_correction_is_clamped_per_axis_and_about_the_offset_read_at_start(registry, peer,
+                                                                           outbox):
+    peer.klipper.homing_origin[:3] = [0.010, 0.0, 0.0]
+    alarm = build(registry, "alarm", url=peer.url, max_step_um=5.0, max_offset_um=8.0,
+                  min_interval_s=0, scripts={"correction": RELATIVE})
+    through_core(outbox, alarm, [correction(1, dx_um=12.0, dy_um=-3.0, dz_um=-40.0),
+                                 correction(2, dx_um=12.0),  # cut to 8 µm from the base
+                                 correction(3, dx_um=-1.0, dz_um=0.5)])
+    assert peer.scripts == ["SET_GCODE_OFFSET X_ADJUST=0.0050 Y_ADJUST=-0.0030 Z_ADJUST=-0.0050",
+                            "SET_GCODE_OFFSET X_ADJUST=0.0030 Y_ADJUST=0.0000 Z_ADJUST=0.0000",
+                            "SET_GCODE_OFFSET X_ADJUST=-0.0010 Y_ADJUST=0.0000 Z_ADJUST=0.0005"]
+    assert peer.klipper.homing_origin[:3] == pytest.approx([0.017, -0.003, -0.0045])
+
+
+def test_a_correction_too_soon_waits_for_min_interval_s(registry, peer, outbox):
+    # It used to be skipped; the process waits for its outcome, so it is held, not lost.
+    sent_at, set_offset = [], peer.klipper.commands["SET_GCODE_OFFSET"]
+
+    def timed(params):
+        sent_at.append(time.monotonic())
+        set_offset(params)
+
+    peer.klipper.commands["SET_GCODE_OFFSET"] = timed
+    alarm = build(registry, "alarm", url=peer.url, min_interval_s=0.3)
+    _, results, _ = through_core(outbox, alarm, [correction(1, dx_um=1.0),
+                                                 correction(2, dx_um=1.0)])
+    assert peer.scripts == ["SET_GCODE_OFFSET X=0.0010 Y=0.0000",
+                            "SET_GCODE_OFFSET X=0.0020 Y=0.0000"]
+    assert sent_at[1] - sent_at[0] >= 0.3 and [r.applied for r in results] == [True, True]
+
+
+def test_a_relative_step_whose_answer_was_lost_is_read_back_not_applied_twice(registry, peer,
+                                                                              outbox):
+    alarm = build(registry, "alarm", url=peer.url, min_interval_s=0,
+                  scripts={"correction": "SET_GCODE_OFFSET X_ADJUST={dx_mm:.4f}"})
+    peer.lose_answers = 1  # Klipper applies it, then the connection drops: no answer
+    dispatcher, results, notices = through_core(outbox, alarm, [correction(1, dx_um=2.0)])
+    assert peer.scripts == ["SET_GCODE_OFFSET X_ADJUST=0.0020"]
+    assert peer.klipper.homing_origin == [0.002, 0.0, 0.0, 0.0]  # one step, not two
+    [result] = results
+    assert result.applied and "read back" in result.message
+    assert dispatcher.ledger.load("printer").total_um == pytest.approx((2.0, 0.0, 0.0))
+    assert [n.kind for n in notices] == [EventKind.LINK_LOST]
+
+
+def test_a_correction_klipper_refuses_is_parked_and_not_counted(registry, peer, outbox):
+    alarm = build(registry, "alarm", url=peer.url, min_interval_s=0)
+    peer.klipper.fail["SET_GCODE_OFFSET"] = "Offset locked while printing"
+    dispatcher, results, notices = through_core(outbox, alarm, [correction(1, dx_um=3.0)])
+    assert peer.scripts == ["SET_GCODE_OFFSET X=0.0030 Y=0.0000"]  # once: not retried
+    assert not results[0].applied and peer.klipper.homing_origin[:3] == [0.0, 0.0, 0.0]
+    [fault] = notices
+    assert fault.kind is EventKind.PLUGIN_FAULT
+    assert "SET_GCODE_OFFSET X=0.0030" in fault.message and "Offset locked" in fault.message
+    assert dispatcher.ledger.load("printer").total_um == (0.0, 0.0, 0.0)
+
+
+def test_an_invalid_correction_is_parked_not_retried_forever(registry, peer, outbox):
+    alarm = build(registry, "alarm", url=peer.url)
+    dispatcher, results, notices = through_core(outbox, alarm, [
+        correction(1, dx_um=float("nan")), correction(2, dx_um="5")])
+    assert peer.scripts == [] and [r.applied for r in results] == [False, False]
+    assert [n.kind for n in notices] == [EventKind.PLUGIN_FAULT] * 2
+    assert len(dispatcher.outbox.parked("printer")) == 2
 
 
 @pytest.mark.parametrize("scripts, problem", [
@@ -188,7 +242,7 @@ def test_printer_down_at_start_up_is_checked_before_the_first_event(registry, pe
     peer.stop()
     alarm = build(registry, "alarm", url=peer.url, scripts={"out_of_tolerance": "PAUS"})
     peer.start()
-    with pytest.raises(ValueError, match="PAUS is not a G-code command"):
+    with pytest.raises(TargetRefused, match="PAUS is not a G-code command"):  # parked at once
         alarm.deliver(event(EventKind.OUT_OF_TOLERANCE))
     assert peer.scripts == []
 
@@ -196,12 +250,11 @@ def test_printer_down_at_start_up_is_checked_before_the_first_event(registry, pe
 # --- alarm: errors and the link --------------------------------------------------------------
 
 
-def test_a_refused_script_raises_moonrakers_message(registry, peer):
+def test_a_refused_script_is_refused_with_moonrakers_message(registry, peer):
     alarm = build(registry, "alarm", url=peer.url)
     peer.klipper.fail["PAUSE"] = "Print is not running"
-    with pytest.raises(MoonrakerError, match="^Print is not running") as exc:
-        alarm.deliver(event(EventKind.OUT_OF_TOLERANCE))
-    assert exc.value.message == "Print is not running" and exc.value.code == 400
+    with pytest.raises(TargetRefused, match="'PAUSE'.*: Print is not running$"):
+        alarm.deliver(event(EventKind.OUT_OF_TOLERANCE))  # the core parks it, never retries
 
 
 def test_refused_connection_then_restart_on_the_same_port(registry, peer):
@@ -263,7 +316,7 @@ def test_through_the_core_outbox_a_printer_that_was_down_gets_each_event_once(re
         time.sleep(0.005)
     peer.start()
     dispatcher.close()  # drains: both delivered once the printer is back
-    assert peer.scripts == ["PAUSE", "SET_GCODE_OFFSET X_ADJUST=0.0030 Y_ADJUST=-0.0010"]
+    assert peer.scripts == ["PAUSE", "SET_GCODE_OFFSET X=0.0030 Y=-0.0010"]
     assert [e.kind for e in dispatcher.notices()] == [EventKind.LINK_LOST]
 
 
@@ -281,51 +334,61 @@ def drive_macro(peer):
     return deltas
 
 
-def drive_alarm(registry, peer, clock=None, **settings):
+def drive_alarm(registry, peer, **settings):
     reg = registry.get("alarm", "moonraker")
     return MoonrakerAlarm(reg.settings(url=peer.url, scripts={"correction": DRIVE_SCRIPT},
-                                       **settings), CONTEXT, clock=clock or Clock())
+                                       **settings), CONTEXT)
 
 
-def test_the_drive_placeholders_are_rendered_clamped_and_counted_by_this_target(
-        registry, peer, drive_macro):
+def test_the_drive_placeholders_are_rendered_clamped_and_counted_by_the_core(
+        registry, peer, drive_macro, outbox):
     alarm = drive_alarm(registry, peer, min_interval_s=0, max_drive_step_V=0.5,
                         max_drive_offset_V=0.8)
-    alarm.deliver(event(EventKind.CORRECTION, 1, dx_um=2.0, d_drive_V=0.25, drive_offset_V=7.0))
-    alarm.deliver(event(EventKind.CORRECTION, 2, d_drive_V=3.0))  # cut to 0.5, then to 0.8 total
-    assert peer.scripts == [
+    dispatcher, _, _ = through_core(outbox, alarm, [
+        correction(1, dx_um=2.0, d_drive_V=0.25, drive_offset_V=7.0),
+        correction(2, d_drive_V=3.0),  # cut to 0.5, then to 0.8 in all
+        correction(3, d_drive_V=1.0)])
+    assert peer.scripts[:2] == [
         "SET_GCODE_OFFSET X_ADJUST=0.0020 Y_ADJUST=0.0000\nSET_DRIVE DELTA=0.250 TOTAL=0.250",
         "SET_GCODE_OFFSET X_ADJUST=0.0000 Y_ADJUST=0.0000\nSET_DRIVE DELTA=0.500 TOTAL=0.750"]
-    alarm.deliver(event(EventKind.CORRECTION, 3, d_drive_V=1.0))
     assert drive_macro == [0.25, 0.5, 0.05]
+    assert dispatcher.ledger.load("printer").drive_V == pytest.approx(0.8)
 
 
-def test_a_retried_drive_correction_runs_as_first_rendered_and_is_counted_once(registry, peer,
-                                                                               drive_macro):
+def test_a_drive_correction_whose_answer_was_lost_runs_once_and_is_counted_once(
+        registry, peer, drive_macro, outbox):
     alarm = drive_alarm(registry, peer, min_interval_s=0)
-    e = event(EventKind.CORRECTION, 1, dx_um=1.0, d_drive_V=0.2)
-    peer.stop()
-    with pytest.raises(ConnectionError):
-        alarm.deliver(e)
-    peer.start()
-    alarm.deliver(e)
-    alarm.deliver(e)  # a redelivery after it was accepted: not run again
-    alarm.deliver(event(EventKind.CORRECTION, 2, d_drive_V=0.1))
+    peer.lose_answers = 1  # run by Klipper; its head step, read back, shows it was
+    through_core(outbox, alarm, [correction(1, dx_um=1.0, d_drive_V=0.2),
+                                 correction(2, d_drive_V=0.1)])
     assert drive_macro == [0.2, 0.1]
     assert peer.scripts[-1].endswith("SET_DRIVE DELTA=0.100 TOTAL=0.300")
 
 
+@pytest.mark.parametrize("script, dx_um, applied", [
+    # an absolute offset beside it does not make the DELTA step safe to run again
+    ("SET_GCODE_OFFSET X={offset_x_mm:.4f}\nSET_DRIVE DELTA={d_drive_V:.3f}", 1.0, True),
+    (DRIVE_SCRIPT, 0.0, False),  # no head step: the offset read back cannot tell; parked
+])
+def test_a_drive_step_whose_answer_was_lost_is_never_run_twice(registry, peer, drive_macro,
+                                                               outbox, script, dx_um, applied):
+    alarm = build(registry, "alarm", url=peer.url, min_interval_s=0,
+                  scripts={"correction": script})
+    peer.lose_answers = 1
+    _, results, _ = through_core(outbox, alarm, [correction(1, dx_um=dx_um, d_drive_V=0.2)])
+    assert drive_macro == [0.2] and results[0].applied is applied
+
+
 def test_a_script_without_drive_placeholders_leaves_the_drive_part_out_and_warns_once(
-        registry, peer, caplog):
-    clock = Clock()
-    reg = registry.get("alarm", "moonraker")
-    alarm = MoonrakerAlarm(reg.settings(url=peer.url, min_interval_s=5.0), CONTEXT, clock=clock)
-    alarm.deliver(event(EventKind.CORRECTION, 1, d_drive_V=0.3))  # nothing it can carry
-    clock.t += 1.0  # not too soon: the left-out step was not counted as sent
-    alarm.deliver(event(EventKind.CORRECTION, 2, dx_um=1.0, d_drive_V=0.3))
-    assert peer.scripts == ["SET_GCODE_OFFSET X_ADJUST=0.0010 Y_ADJUST=0.0000"]
-    assert alarm.governor.drive_offset_V == 0.0
-    assert caplog.text.count("drive-voltage step of +0.300 V") == 1
+        registry, peer, outbox, caplog):
+    alarm = build(registry, "alarm", url=peer.url, min_interval_s=5.0)
+    # The first has nothing the script can carry: not sent, so the second does not wait 5 s.
+    dispatcher, results, _ = through_core(outbox, alarm, [
+        correction(1, d_drive_V=0.3), correction(2, dx_um=1.0, d_drive_V=0.3)])
+    assert peer.scripts == ["SET_GCODE_OFFSET X=0.0010 Y=0.0000"]
+    assert [r.applied for r in results] == [False, True]
+    assert dispatcher.ledger.load("printer").drive_V == 0.0
+    assert caplog.text.count("drive-voltage part") == 1
 
 
 @pytest.mark.parametrize("scripts, problem", [
