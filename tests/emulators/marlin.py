@@ -23,10 +23,12 @@ HOST_KEEPALIVE_FEATURE does; None turns keepalives off. Anything else:
 Faults: :meth:`corrupt_next` (flip a bit of the next line on the way in), :meth:`stall_next`
 (swallow the next line: no reply ever), :meth:`chatter` (spontaneous lines before the next reply),
 :meth:`refuse` (answer a command with ``Error:…`` and ok, and not run it: a printer that refuses
-a pause or an offset).
+a pause or an offset), ``errors`` (command prefix → the line a command starting with it is
+answered with, then ``ok``, instead of being run: ``Error:Printer halted. kill() called!``).
 Everything the host sent is in ``received`` (raw, without newline); every command Marlin ran, in
-order and without line number or checksum, is in ``executed``; the refused ones are in
-``refused``.
+order and without line number or checksum, is in ``executed`` (with those ``errors`` answered,
+not those ``refuse`` refused, which are in ``refused``), and when it arrived
+(``time.monotonic()``) in ``executed_at``.
 """
 
 from __future__ import annotations
@@ -77,6 +79,8 @@ class Marlin:
         self.custom: set[str] = set()  # extra codes this build knows, e.g. {"M1001"}
         self.refused: list[str] = []
         self._refuse: dict[str, tuple[str, int | None]] = {}
+        self.errors: dict[str, str] = {}  # command prefix → the line that refuses it
+        self.executed_at: list[float] = []
         self._send: Callable[[bytes], None] | None = None
         self._rx = bytearray()
         self._out: list[str] = []
@@ -171,6 +175,11 @@ class Marlin:
 
     # -- the interpreter ---------------------------------------------------------------------
     def _execute(self, text: str) -> list[str]:
+        refusal = next((r for p, r in self.errors.items() if text.startswith(p)), None)
+        if refusal is not None:
+            self.executed.append(text)
+            self.executed_at.append(time.monotonic())
+            return [refusal, "ok"]
         code, _, rest = text.partition(" ")
         code = code.upper()
         if code in self._refuse:
@@ -182,6 +191,7 @@ class Marlin:
             self.refused.append(text)
             return [f"Error:{error}", "ok"]
         self.executed.append(text)
+        self.executed_at.append(time.monotonic())
         words = {k: float(v) for k, v in WORD.findall(rest.upper()) if v not in ("", "-", ".")}
         if code in ("G0", "G1"):
             self._move(words)
