@@ -158,8 +158,10 @@ def test_klipper_and_rrf_presets_are_sent_verbatim(build, marlin, outbox):
     rrf = build("alarm", flavor="rrf", tool=1, **OFFSETS)
     _, r_results, r_notices = through_core(outbox, rrf, [correction(dx_um=3.0, dy_um=-2.0)],
                                            name="rrf")
+    # RRF is asked for its tool offset first (G10 P1, the readback); Klipper over serial cannot
+    # report it
     assert [c for c in marlin.executed if c != "M110 N0"] == [
-        "SET_GCODE_OFFSET X=0.0030 Y=-0.0020", "G10 P1 X0.0030 Y-0.0020"]
+        "SET_GCODE_OFFSET X=0.0030 Y=-0.0020", "G10 P1", "G10 P1 X0.0030 Y-0.0020"]
     # Marlin does not know them: refused at once (parked, said), not retried forever
     assert [r.applied for r in k_results + r_results] == [False, False]
     assert [n.kind for n in k_notices + r_notices] == [EventKind.PLUGIN_FAULT] * 2
