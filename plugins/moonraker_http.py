@@ -3,7 +3,10 @@
 One connection per request: a Moonraker that restarted is simply reached again by the next call,
 with no stale keep-alive socket to notice first. ``http.client`` rather than ``urllib`` because
 urllib honours ``http_proxy`` from the environment, and printer traffic must not go through a
-proxy. Every wait is bounded by a timeout (per socket operation).
+proxy. ``timeout_s`` bounds each request as a whole, from connect to the reply's last byte: a
+watchdog shuts the socket down when it passes, so a peer that trickles its answer a byte at a
+time cannot stall the caller (a per-read timeout would restart with every byte). Name lookup is
+the system resolver's and has its own timeout.
 
 Failures come out as the exceptions the core's delivery thread sorts on: ``ConnectionError`` /
 ``TimeoutError`` when the printer could not be reached or did not answer in time (the core retries
@@ -16,6 +19,9 @@ from __future__ import annotations
 
 import http.client
 import json
+import socket
+import threading
+import time
 import urllib.parse
 from typing import Any, Mapping, Sequence
 
@@ -89,8 +95,13 @@ class MoonrakerClient:
 
     def _exchange(self, method: str, path: str, body: Any, timeout: float,
                   where: str) -> tuple[int, bytes]:
+        deadline = time.monotonic() + timeout
         cls = http.client.HTTPSConnection if self._https else http.client.HTTPConnection
         conn = cls(self._host, self._port, timeout=timeout)
+        watchdog = _Watchdog(timeout)
+        # http.client's hook for making the socket (private, but long-standing): one deadline
+        # for connecting, whatever the number of addresses the host name has
+        conn._create_connection = lambda address, *_: watchdog.watch(_connect(address, deadline))
         headers = {"Accept": "application/json"}
         data = None
         if body is not None:
@@ -99,14 +110,87 @@ class MoonrakerClient:
         if self._api_key:
             headers["X-Api-Key"] = self._api_key
         try:
+            conn.connect()
+            # The socket the reply is read from: TLS's, once connected; held here because
+            # http.client lets go of conn.sock when the reply says "Connection: close".
+            watchdog.watch(conn.sock)
+            watchdog.check()  # it may have passed while no socket was there to shut down
             conn.request(method, self._prefix + path, body=data, headers=headers)
             response = conn.getresponse()
-            return response.status, response.read()
-        except TimeoutError as exc:  # socket.timeout is TimeoutError since Python 3.10
-            raise TimeoutError(f"{where}: no answer within {timeout:g} s") from exc
-        except ConnectionError as exc:
-            raise type(exc)(f"{where}: {exc.strerror or exc}") from exc
-        except (OSError, http.client.HTTPException) as exc:  # DNS, TLS, a garbled answer
+            reply = response.status, response.read()
+            watchdog.check()  # a reply cut short by the watchdog (read to EOF) is no reply
+            return reply
+        except (OSError, http.client.HTTPException) as exc:
+            if watchdog.expired or isinstance(exc, TimeoutError):
+                raise TimeoutError(f"{where}: no answer within {timeout:g} s (the whole "
+                                   "request: connect, send and reply)") from exc
+            if isinstance(exc, ConnectionError):
+                raise type(exc)(f"{where}: {exc.strerror or exc}") from exc
+            # DNS, TLS, a garbled answer
             raise ConnectionError(f"{where}: {type(exc).__name__}: {exc}") from exc
         finally:
+            watchdog.cancel()
             conn.close()
+
+
+class _Watchdog:
+    """Shuts the watched socket down ``timeout`` seconds from now: a blocked read, write or TLS
+    handshake then returns at once, whatever the peer does (connecting has its own deadline)."""
+
+    def __init__(self, timeout: float) -> None:
+        self._lock = threading.Lock()
+        self._sock: socket.socket | None = None
+        self._cancelled = False
+        self.expired = False
+        self._timer = threading.Timer(timeout, self._expire)
+        self._timer.daemon = True
+        self._timer.start()
+
+    def watch(self, sock: socket.socket) -> socket.socket:
+        with self._lock:
+            self._sock = sock
+        return sock
+
+    def _expire(self) -> None:
+        with self._lock:
+            if self._cancelled:
+                return
+            self.expired = True
+            sock = self._sock
+        if sock is not None:
+            try:  # socket.socket's shutdown: an SSLSocket's drops its TLS state under the reader
+                socket.socket.shutdown(sock, socket.SHUT_RDWR)
+            except OSError:  # closed, or detached into the TLS socket
+                pass
+
+    def check(self) -> None:
+        with self._lock:
+            if self.expired:
+                raise TimeoutError("deadline passed")
+
+    def cancel(self) -> None:
+        with self._lock:
+            self._cancelled = True
+        self._timer.cancel()
+
+
+def _connect(address: tuple[str, int], deadline: float) -> socket.socket:
+    """``socket.create_connection`` with one deadline for all the addresses it tries (its own
+    gives each address the whole timeout)."""
+    host, port = address
+    error: OSError | None = None
+    for family, kind, proto, _, addr in socket.getaddrinfo(host, port, 0, socket.SOCK_STREAM):
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise TimeoutError(f"connect to {host}:{port} timed out")
+        sock = socket.socket(family, kind, proto)
+        try:
+            sock.settimeout(remaining)
+            sock.connect(addr)
+        except OSError as exc:
+            sock.close()
+            error = exc
+            continue
+        sock.settimeout(max(deadline - time.monotonic(), 1e-3))  # no read outlasts the deadline
+        return sock
+    raise error or OSError(f"{host}: no address to connect to")
