@@ -196,6 +196,12 @@ class ProcessSection(_Section):
 class RecordSection(_Section):
     path: str = Field("dropwatch-run.sqlite", description="SQLite file every measurement is "
                                                           "appended to (relative to the cwd).")
+    max_pending_rows: int = Field(200_000, ge=1, description="Rows kept in memory while the "
+                                  "record cannot be written; past it new cycles are dropped, "
+                                  "and counted.")
+    close_timeout_s: float = Field(5.0, ge=0, description="At the end of a run, how long to "
+                                   "retry a record that cannot be written before what is left "
+                                   "is reported lost.")
 
 
 class DeliverySection(_Section):

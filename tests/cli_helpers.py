@@ -1,11 +1,13 @@
 """Helpers for tests that drive the command line or check config errors."""
 
 import csv
+from pathlib import Path
 
 import pytest
+import yaml
 
 from dropwatch.cli.main import main
-from dropwatch.config import ConfigError, parse_config
+from dropwatch.config import ConfigError, load_yaml, parse_config
 
 
 def run(capsys, *argv) -> tuple[int, str, str]:
@@ -27,3 +29,16 @@ def config_error(registry, data, source: str = "rig.yaml") -> str:
     text = str(info.value)
     assert "\n" not in text
     return text
+
+
+def sim_run_config(folder: Path, **record) -> Path:
+    """``folder/rig.yaml``: the embedded simulated rig, calibrating on one frame a point (fast;
+    a calibration of the embedded rig fits it too), its record and outbox in ``folder``;
+    ``record``: more settings of its record section."""
+    data, _ = load_yaml(None)
+    data["calibration"]["frames_per_point"] = 1
+    data["record"] = {"path": str(folder / "run.sqlite"), **record}
+    data["delivery"] = {"outbox_path": str(folder / "outbox.sqlite")}
+    path = folder / "rig.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path

@@ -64,7 +64,8 @@ class StatusLine:
 
 
 def print_summary(console: Console, stats: RunStats, record_path, dispatcher=None,
-                  process=None) -> None:
+                  process=None, record_note: str = "") -> None:
+    """The end-of-run table; ``record_note``: what the record lacks, if anything."""
     table = Table(title="dropwatch run summary", show_header=False)
     table.add_row("cycles", str(stats.cycles))
     table.add_row("droplets located", f"{stats.located} of {stats.droplets}")
@@ -94,7 +95,7 @@ def print_summary(console: Console, stats: RunStats, record_path, dispatcher=Non
                       f"{w.delivered} delivered, {pending} pending, {w.failures} failed attempts"
                       + (f", {w.overflow} overflowed" if w.overflow else "")
                       + ("" if w.link_up else ", link down"))
-    table.add_row("record", str(record_path))
+    table.add_row("record", f"{record_path}: {record_note}" if record_note else str(record_path))
     console.print(status_text(stats), highlight=False, soft_wrap=True)
     console.print(table)
 

@@ -22,7 +22,11 @@ from dropwatch.monitor.loop import Monitor
 from dropwatch.monitor.rig import build_rig
 from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.process.nozzle_process import for_config as process_for_config
-from dropwatch.storage.recorder import Recorder
+from dropwatch.storage.faults import StorageHealth
+from dropwatch.storage.owner_lock import claim
+from dropwatch.storage.recorder import Recorder, RecorderError
+
+INTERRUPTED_CLOSE_S = 1.0  # closing the record after a Ctrl-C: what a working disk needs
 
 
 def add_parsers(sub) -> None:
@@ -52,35 +56,51 @@ def run_command(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     registry = build_registry(make_plugin_manager())
     config = load_config(args.config, registry)
-    record_path = Path(args.record or config.core.record.path)
+    section = config.core
+    record_path = Path(args.record or section.record.path)
     if args.cycles is not None and args.cycles < 0:
         raise SystemExit("dropwatch: error: --cycles must be >= 0")
-    if args.report and config.core.process is None:  # before calibrating, not after the run
+    if args.report and section.process is None:  # before calibrating, not after the run
         raise ConfigError(f"--report needs a process section in {config.source}")
+    cal_path = args.calibration or args.save_calibration or \
+        str(record_path.with_suffix(".calibration.yaml"))
+    # Storage before the rig: a record or outbox that cannot be used (or that another dropwatch
+    # owns) is a one-line error now, not after calibrating. The record's lock is taken first,
+    # so a second dropwatch on the same files is told about the record.
+    with contextlib.ExitStack() as owned:
+        owned.enter_context(claim(record_path, "record"))
+        owned.enter_context(claim(section.delivery.outbox_path, "outbox"))
+        recorder = Recorder(record_path, config_source=config.source, rig_name=section.rig.name,
+                            calibration=cal_path,
+                            max_pending_rows=section.record.max_pending_rows)
+        # Closed by the run itself; this is for an error before it (nothing queued: at once).
+        owned.callback(recorder.close, section.record.close_timeout_s)
+        return _calibrate_and_monitor(args, console, config, registry, recorder, cal_path)
+
+
+def _calibrate_and_monitor(args, console: Console, config, registry, recorder: Recorder,
+                           cal_path: str) -> int:
+    section = config.core
+    record_path = recorder.path
     rig = build_rig(config, registry)
     try:
         if args.calibration:
             calibration = cal_mod.load_calibration(args.calibration)
-            cal_mod.check_rig(calibration, config.core.rig.name, config.rig_fingerprint(),
+            cal_mod.check_rig(calibration, section.rig.name, config.rig_fingerprint(),
                               args.calibration)
-            cal_path = args.calibration
         else:
             with progress_bar(console, "calibrating") as advance:
                 calibration = calibrate_rig(rig, config, progress=advance)
-            cal_path = args.save_calibration or str(record_path.with_suffix(".calibration.yaml"))
             cal_mod.save_calibration(calibration, cal_path)
             console.print(f"calibrated: {calibration.summary()}; saved to {cal_path}")
-        section = config.core
         # Parked the way calibration approached its points, so backlash is taken up alike.
         visit(rig, section.monitor.stage_um or section.calibration.centre_um,
               section.calibration.approach_um, section.calibration.settle_timeout_s)
-        recorder = Recorder(record_path, config_source=config.source,
-                            rig_name=config.core.rig.name, calibration=str(cal_path))
-        d = config.core.delivery
+        d = section.delivery
         dispatcher = Dispatcher(rig.alarms, d.outbox_path,
                                 DeliveryPolicy(**d.model_dump(exclude={"outbox_path"})))
-        monitor = Monitor(rig, calibration, config.core.monitor, recorder, dispatcher,
-                          process=process_for_config(config.core, rig.policy))
+        monitor = Monitor(rig, calibration, section.monitor, recorder, dispatcher,
+                          process=process_for_config(section, rig.policy))
         status = StatusLine(console)
         try:
             with status, stop_on_first_interrupt() as stop:
@@ -88,10 +108,10 @@ def run_command(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:  # the second Ctrl-C: stop now, mid-cycle
             stats = monitor.stats
         finally:
-            dispatcher.close()  # drains the queues for up to drain_timeout_s
-            monitor.flush()
-            recorder.close()
-        print_summary(console, stats, record_path, dispatcher, monitor.process)
+            finish(console, dispatcher, monitor, recorder, section.record.close_timeout_s)
+        loss = record_loss(recorder.health(), stats.cycles)
+        print_summary(console, stats, record_path, dispatcher, monitor.process,
+                      record_note=loss or "")
         if args.report:
             write_process_report(console, config, record_path, recorder.run_id, args.report)
     finally:
@@ -101,7 +121,46 @@ def run_command(args: argparse.Namespace) -> int:
               f"({stats.no_frame} of {stats.droplets} frames failed; last: "
               f"{stats.last_fault or 'no frame'}); {record_path} holds them", file=sys.stderr)
         return EXIT_RUNTIME
+    if loss:  # as with frames: some cycles lost is a warning, all of them a failed run
+        nothing = 0 < stats.cycles <= recorder.lost_cycles
+        print(f"dropwatch: {'error' if nothing else 'warning'}: record {record_path}: {loss}",
+              file=sys.stderr)
+        return EXIT_RUNTIME if nothing else 0
     return 0
+
+
+def finish(console: Console, dispatcher: Dispatcher, monitor: Monitor, recorder: Recorder,
+           close_timeout_s: float) -> None:
+    """The end of a run, bounded: the alarm queues drained (for up to their drain_timeout_s),
+    the record committed (a failing one retried for up to ``close_timeout_s``, then what is
+    left is counted as lost). A Ctrl-C here cuts the waiting short, never the closing."""
+    interrupted = False
+    for step in (dispatcher.close, monitor.flush):  # flush: never waits on a failing disk
+        try:
+            step()
+        except KeyboardInterrupt:
+            interrupted = True
+        except RecorderError:  # its writer thread died (logged): the loss is counted below
+            pass
+    timeout_s = min(close_timeout_s, INTERRUPTED_CLOSE_S) if interrupted else close_timeout_s
+    health = recorder.health()
+    if health.failing and health.pending_rows:
+        console.print(f"record {recorder.path} cannot be written ({health.error}): retrying "
+                      f"for up to {timeout_s:g} s to save {health.pending_rows} rows; Ctrl-C "
+                      "gives up", highlight=False, soft_wrap=True)
+    try:
+        recorder.close(timeout_s)
+    except KeyboardInterrupt:
+        pass  # it gave up at once and logged what it left; the summary says it too
+
+
+def record_loss(health: StorageHealth, cycles: int) -> str | None:
+    """What the run's record lacks, in one phrase (None: nothing)."""
+    if not health.lost_rows:
+        return None
+    why = health.error or "not committed when the run ended"
+    return (f"{health.lost_cycles} of {cycles} cycles ({health.lost_rows} rows, "
+            f"{health.lost_events} events) could not be written ({why})")
 
 
 def write_process_report(console: Console, config, record_path: Path, run_id: int,

@@ -1,4 +1,5 @@
-"""The recorder: batched on a writer thread, in cycle order, nothing lost on a stop or a failure."""
+"""The recorder: batched on a writer thread, in cycle order, nothing lost on a stop or a passing
+failure; nobody waits on a failing disk, and what it cannot keep is dropped whole and counted."""
 
 import logging
 import math
@@ -197,7 +198,7 @@ def test_a_failing_write_loses_nothing_and_the_rows_arrive_after_recovery(tmp_pa
     for c in range(10):
         recorder.record(cycle_record(c))
     with caplog.at_level(logging.WARNING, logger="dropwatch.storage.recorder"):
-        assert recorder.flush() is True  # through two failed attempts
+        assert recorder.flush(while_failing=True) is True  # through two failed attempts
         for c in range(10, 20):  # and on as usual afterwards
             recorder.record(cycle_record(c))
         recorder.close()
@@ -223,42 +224,148 @@ def test_while_the_disk_fails_the_loop_goes_on_queueing_and_it_is_logged_once(tm
         for c in range(10, 30):  # record() does not wait for the failing writer
             recorder.record(cycle_record(c, events=[event(c)] if c == 20 else ()))
         assert counts(path) == (0, 0, 0) and recorder.pending_rows == 30 * 3 + 1
+        health = recorder.health()
+        assert health.failing and health.error == "OperationalError: database is locked"
+        assert (health.pending_rows, health.lost_rows) == (91, 0)
+        assert "cannot be written (OperationalError: database is locked); 91 rows waiting" \
+            == health.describe()
         broken.broken = False
-        assert recorder.flush() is True
+        assert recorder.flush(while_failing=True) is True
     assert counts(path) == (30, 60, 1)
     assert read(path, "SELECT cycle FROM cycles ORDER BY rowid") == [(c,) for c in range(30)]
     errors = [r for r in caplog.records if r.levelno == logging.ERROR]
     assert len(errors) == 1 and recorder.failures == broken.attempts >= 5
+    assert not recorder.health().failing and recorder.health().describe() == ""
     recorder.close()
 
 
-def test_past_max_pending_rows_record_waits_for_the_writer_and_drops_nothing(tmp_path):
-    path = tmp_path / "run.sqlite"
-    recorder = Recorder(path, max_delay_s=0.001, max_pending_rows=30)
-    gated = recorder._db = GatedDb(recorder._db)
+def test_flush_does_not_wait_on_a_failing_disk(tmp_path):
+    recorder = Recorder(tmp_path / "run.sqlite", max_delay_s=NEVER, backoff_initial_s=0.01)
+    broken = recorder._db = BrokenDb(recorder._db)
     recorder.record(cycle_record(0))
-    gated.waiting.wait(30)  # the writer holds cycle 0 and is stuck at the door
-    done = []
-
-    def loop():
-        for c in range(1, 40):
-            recorder.record(cycle_record(c))
-            done.append(c)
-
-    producer = threading.Thread(target=loop, daemon=True)
-    producer.start()
-    # Cycles 1..9 fit beside cycle 0 (3 rows each, 30 in all); cycle 10 waits.
-    wait_until(lambda: recorder._blocked == 1, "record() held back by max_pending_rows")
-    assert done == list(range(1, 10)) and producer.is_alive()
-    assert recorder.pending_rows == 30 and counts(path) == (0, 0, 0)
-    gated.gate.set()
-    producer.join(30)
-    assert not producer.is_alive() and done == list(range(1, 40))
+    t0 = time.monotonic()
+    assert recorder.flush() is False  # returns with the first failed attempt
+    assert recorder.write(cycle_record(1)) is False  # failing already: returns at once
+    assert recorder.write_events([event(1)]) is False
+    assert time.monotonic() - t0 < 5.0  # (a generous bound: it is milliseconds)
+    assert recorder.failing and recorder.pending_rows == 7
+    assert recorder.flush(timeout_s=0.05, while_failing=True) is False  # waits, to no avail
+    broken.broken = False
+    assert recorder.flush(timeout_s=30, while_failing=True) is True
+    assert counts(tmp_path / "run.sqlite") == (2, 4, 1) and not recorder.failing
     recorder.close()
-    assert counts(path) == (40, 80, 0)
-    assert read(path, "SELECT cycle FROM cycles ORDER BY rowid") == [(c,) for c in range(40)]
-    assert read(path, "SELECT cycle FROM droplets ORDER BY rowid") == \
-        [(c,) for c in range(40) for _ in (0, 1)]
+
+
+def test_past_max_pending_rows_the_newest_cycles_are_dropped_whole_and_counted(tmp_path, caplog):
+    path = tmp_path / "run.sqlite"
+    recorder = Recorder(path, max_delay_s=0.001, max_pending_rows=30, backoff_initial_s=0.001,
+                        backoff_max_s=0.005)
+    broken = recorder._db = BrokenDb(recorder._db)
+    with caplog.at_level(logging.WARNING, logger="dropwatch.storage.recorder"):
+        # Cycles 0..9 fit (3 rows each, 30 in all); 10..39 are dropped, and record() never
+        # waits for the failing writer.
+        t0 = time.monotonic()
+        kept = [recorder.record(cycle_record(c, events=[event(c)] if c == 20 else ()))
+                for c in range(40)]
+        assert time.monotonic() - t0 < 5.0
+        assert kept == [True] * 10 + [False] * 30
+        health = recorder.health()
+        assert (health.pending_rows, health.lost_cycles, health.lost_rows, health.lost_events) \
+            == (30, 30, 91, 1)
+        assert health.describe().endswith("30 cycles (91 rows, 1 events) not written")
+        broken.broken = False
+        assert recorder.flush(while_failing=True) is True
+        for c in range(40, 45):  # the queue has room again
+            assert recorder.record(cycle_record(c)) is True
+        recorder.close()
+    # One gap, contiguous on both sides: the cycles queued before the queue filled, then those
+    # recorded after it emptied.
+    assert read(path, "SELECT cycle FROM cycles ORDER BY rowid") == \
+        [(c,) for c in [*range(10), *range(40, 45)]]
+    assert counts(path) == (15, 30, 0)
+    messages = [r.getMessage() for r in caplog.records]
+    assert sum("new cycles are dropped" in m for m in messages) == 1  # once per episode
+    assert any("30 cycles (91 rows) dropped so far" in m for m in messages)
+    assert recorder.lost_cycles == 30  # close() had nothing left to lose
+
+
+def test_the_memory_kept_while_the_disk_fails_is_bounded_and_measured(tmp_path):
+    import tracemalloc
+
+    recorder = Recorder(tmp_path / "run.sqlite", max_delay_s=NEVER, max_pending_rows=3000)
+    recorder._db = BrokenDb(recorder._db)
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        for c in range(1500):  # 4500 rows: the last 500 cycles are dropped
+            recorder.record(cycle_record(c))
+        per_row = (tracemalloc.get_traced_memory()[0] - before) / recorder.pending_rows
+    finally:
+        tracemalloc.stop()
+    assert recorder.pending_rows == 3000 and recorder.lost_cycles == 500
+    # The README's figure: 450 to 540 bytes a row measured, so 200 000 rows of two-droplet
+    # cycles take 90 to 110 MB (140 MB at this bound).
+    assert per_row < 700, per_row
+    print(f"{per_row:.0f} bytes per queued row")
+    assert recorder.close(timeout_s=0.05) is False
+
+
+def test_close_on_a_failing_disk_gives_up_after_its_timeout_and_says_what_it_lost(tmp_path,
+                                                                                  caplog):
+    recorder = Recorder(tmp_path / "run.sqlite", max_delay_s=NEVER, backoff_initial_s=0.01)
+    recorder._db = BrokenDb(recorder._db)
+    for c in range(5):
+        recorder.record(cycle_record(c, events=[event(c)] if c == 2 else ()))
+    with caplog.at_level(logging.ERROR, logger="dropwatch.storage.recorder"):
+        t0 = time.monotonic()
+        assert recorder.close(timeout_s=0.3) is False
+        took = time.monotonic() - t0
+    assert 0.3 <= took < 3.0
+    health = recorder.health()
+    assert (health.lost_cycles, health.lost_rows, health.lost_events, health.pending_rows) == \
+        (5, 16, 1, 0)
+    lines = [r.getMessage() for r in caplog.records if "closed with" in r.getMessage()]
+    assert len(lines) == 1 and "closed with 16 rows (5 cycles) not written " \
+        "(OperationalError: database is locked)" in lines[0]
+    assert recorder.close() is False  # idempotent
+    assert recorder.flush() is False  # the rows left will never be committed
+
+
+def test_ctrl_c_during_a_failing_close_ends_it_at_once(tmp_path, caplog):
+    import os
+    import signal
+
+    recorder = Recorder(tmp_path / "run.sqlite", max_delay_s=NEVER, backoff_initial_s=0.01)
+    recorder._db = BrokenDb(recorder._db)
+    recorder.record(cycle_record(0))
+    timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    t0 = time.monotonic()
+    with caplog.at_level(logging.ERROR, logger="dropwatch.storage.recorder"):
+        with pytest.raises(KeyboardInterrupt):
+            recorder.close()  # no timeout: only Ctrl-C ends it
+    assert time.monotonic() - t0 < 3.0
+    assert recorder.lost_cycles == 1 and not recorder._thread.is_alive()
+    assert any("closed with 3 rows (1 cycles) not written" in r.getMessage()
+               for r in caplog.records)
+
+
+def test_a_locked_record_fails_writes_within_a_second_and_recovers(tmp_path):
+    path = tmp_path / "run.sqlite"
+    recorder = Recorder(path, max_delay_s=0.01, backoff_initial_s=0.01, backoff_max_s=0.05)
+    other = sqlite3.connect(path, isolation_level=None)
+    other.execute("BEGIN EXCLUSIVE")  # another program holds the write lock
+    try:
+        recorder.record(cycle_record(0))
+        wait_until(lambda: recorder.failing, "the writer failing on the lock", timeout_s=10)
+        assert "locked" in recorder.health().error
+        recorder.record(cycle_record(1))
+    finally:
+        other.execute("ROLLBACK")
+        other.close()
+    assert recorder.flush(timeout_s=30, while_failing=True) is True
+    assert counts(path) == (2, 4, 0) and not recorder.failing
+    recorder.close()
 
 
 def test_a_cycle_with_events_is_committed_before_they_are_dispatched(tmp_path):
@@ -330,13 +437,19 @@ def test_a_writer_thread_that_dies_is_reported_not_waited_for_forever(tmp_path, 
     with caplog.at_level(logging.ERROR, logger="dropwatch.storage.recorder"):
         with pytest.raises(RecorderError, match="writer thread died with 3 rows not committed"):
             recorder.flush()
-        with pytest.raises(RecorderError, match="died"):
-            recorder.record(cycle_record(1))
+        # The loop is not stopped by it: the cycle is counted as lost, health() says why.
+        assert recorder.record(cycle_record(1)) is False
+        health = recorder.health()
+        assert health.failing and "writer thread died" in health.error
+        assert health.lost_cycles == 1
         recorder.close()
-    assert any("closed with 3 rows not committed" in r.getMessage() for r in caplog.records)
+    assert recorder.lost_cycles == 2
+    assert any("closed with 3 rows (1 cycles) not written" in r.getMessage()
+               for r in caplog.records)
 
 
 def test_records_of_several_recorders_on_one_file_are_kept_apart(tmp_path):
+    # One process: its recorders share the file's owner lock (another process is kept out).
     path = tmp_path / "run.sqlite"
     first, second = Recorder(path), Recorder(path)
     for c in range(20):
