@@ -89,16 +89,16 @@ class CorrectionChannel:
         """Deliver correction ``event`` (outbox row ``row``). Raises OSError on a link error
         (retry), :class:`Pending` while the rate limit holds it, any other exception for a bug
         in the target (the worker retries, then :meth:`abandon`)."""
-        news = self._contact()
-        state = self.state
         event_id = event.details.get("event_id")
-        if state.doubt is not None and (state.doubt_row == row or
-                                        state.doubt.event_id == event_id):
-            return self._resolve(row, state.doubt, news)
-        try:
+        doubt = self.state.doubt if self.state is not None else None
+        if doubt is not None and (self.state.doubt_row == row or doubt.event_id == event_id):
+            return self._resolve(row, doubt, self._contact())
+        try:  # before any contact: a correction that cannot be sent costs the printer nothing
             numbers = correction_numbers(event.details)
         except ValueError as exc:
-            return self._settle(row, event, f"refused: {exc}", news)
+            return self._settle(row, event, f"refused: {exc}", "")
+        news = self._contact()
+        state = self.state
         self._warn_left_out(event.cycle, numbers)
         nozzle = str(event.details.get("nozzle", state.nozzle))
         plan = clamp_step(self.spec, state.total_um, state.drive_V,
@@ -162,11 +162,14 @@ class CorrectionChannel:
             return self._settle(row, None, "in doubt: it was sent but not confirmed, and this "
                                 "target cannot read the offset back nor skip a repeat; not "
                                 "sent again (check the printer's offset)", news, command)
-        if not command.moves_head:  # the offset read back cannot tell a drive step applied
+        if command.changes_drive:  # the offset read back cannot tell a drive step applied
+            reading = self._read()  # ...but it tells where the head is: the printer's wins
+            total = None if reading is None else tuple(
+                r - b for r, b in zip(reading.offset_um, self.state.base_um))
             return self._settle(row, None, "in doubt: a drive-voltage step was sent but not "
                                 "confirmed, and the offset read back cannot tell whether it "
                                 "applied; not sent again (check the drive voltage)", news,
-                                command)
+                                command, total)
         reading = self._read()
         if reading is None:
             raise ConnectionError(f"{self.name}: cannot read the offset back to resolve "

@@ -118,8 +118,8 @@ class Monitor:
         self._flash_count = getattr(rig.strobe, "flash_count", None)
         self._counts: Counts | None = None  # the last checked frame's (flashes, exposures)
         self._mismatch = False  # inside an excursion: its event was raised
-        self._record_error: str | None = None  # the recorder refused a cycle (it is closed)
-        self._record_fault: str | None = None  # the storage_fault raised for the record
+        self._record_fault: str | None = None  # the record's state last told: failing, losing
+        self._lost_before = 0  # cycles the record had lost before this excursion
         totals = dispatcher.correction_totals() if dispatcher is not None else None
         if process is not None and totals is not None:  # the correction in effect, as left
             process.take_correction(totals[0], totals[1])
@@ -261,14 +261,10 @@ class Monitor:
         if extra:
             record = dataclasses.replace(record, events=record.events + tuple(extra))
         self._take_corrections()
-        # Never waits on storage: the recorder queues the cycle for its own thread, and the
-        # events go to the targets whether or not the record has committed them yet.
-        try:
-            self.recorder.record(record)
-        except Exception as exc:  # a recorder that cannot take cycles any more: said, once
-            if self._record_error is None:
-                log.error("the record cannot take cycle %d: %s", record.cycle, exc)
-            self._record_error = self._record_error or f"{type(exc).__name__}: {exc}"
+        # Never waits on storage: the recorder queues the cycle for its own thread (or counts
+        # it lost when its memory is full), and the events go to the targets whether or not
+        # the record has committed them yet.
+        self.recorder.record(record)
         self._carry = self.dispatcher.submit(list(record.events))  # overflow, storage news
         self.dispatcher.observe(record)
         return record
@@ -281,22 +277,32 @@ class Monitor:
                 self.process.take_correction(result.total_um, result.drive_V)
 
     def _storage_news(self, record: CycleRecord) -> list[Event]:
-        """A storage_fault when the record starts (or stops) failing to be written."""
+        """A storage_fault when the record starts failing, starts losing cycles (its memory
+        bound reached), or is written again: three news per excursion at most."""
         health = getattr(self.recorder, "health", None)
-        error = self._record_error
-        details: dict = {}
-        if health is not None:
-            h = health()
-            error = error or h.error
-            details = {"pending_rows": h.pending_rows, "lost_cycles": h.lost_cycles}
-        if (error is None) == (self._record_fault is None):  # still fine, or still failing
+        if health is None:
             return []
-        self._record_fault = error
-        path = getattr(self.recorder, "path", "the record")
-        message = (f"record {path} cannot be written ({error}); monitoring and alarms go on, "
-                   f"cycles wait in memory" if error else f"record {path} written again")
+        h = health()
+        state = ("losing" if h.failing and h.lost_cycles > self._lost_before else
+                 "failing" if h.failing else None)
+        if state == self._record_fault:
+            return []
+        was, self._record_fault = self._record_fault, state
+        if state is None:
+            message = (f"record {h.path} written again; {h.lost_cycles - self._lost_before} "
+                       f"cycles were lost meanwhile")
+            self._lost_before = h.lost_cycles
+        elif state == "failing":
+            message = (f"record {h.path} cannot be written ({h.error}); monitoring and alarms "
+                       f"go on, cycles wait in memory ({h.pending_rows} rows)")
+        else:
+            message = (f"record {h.path} still cannot be written ({h.error}) and its memory is "
+                       f"full: newer cycles are not recorded ({h.lost_cycles} lost so far)")
+        if was is None and state is not None:
+            log.error(message)
         return [Event(EventKind.STORAGE_FAULT, record.cycle, record.t_s, message,
-                      {"store": "record", "path": str(path), "error": error or "", **details})]
+                      {"store": "record", "path": h.path, "error": h.error or "",
+                       "pending_rows": h.pending_rows, "lost_cycles": h.lost_cycles})]
 
     def run(self, cycles: int | None = None,
             on_cycle: Callable[[CycleRecord, RunStats], None] | None = None,

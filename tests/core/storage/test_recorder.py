@@ -368,7 +368,10 @@ def test_a_locked_record_fails_writes_within_a_second_and_recovers(tmp_path):
     recorder.close()
 
 
-def test_a_cycle_with_events_is_committed_before_they_are_dispatched(tmp_path):
+def test_events_go_to_the_targets_without_waiting_for_the_record_to_commit(tmp_path):
+    """Issue 14 case 5: the loop never waits on the record for an alarm. With a record that
+    commits only when asked, every cycle's event is dispatched at once, before it is on disk;
+    the end of the run commits it all."""
     from scripted_loop import make_monitor
 
     # Every first-delay droplet (x = 1 µm) is outside the box: each cycle raises an event.
@@ -376,21 +379,20 @@ def test_a_cycle_with_events_is_committed_before_they_are_dispatched(tmp_path):
     recorder.close()
     path = tmp_path / "batched.sqlite"
     monitor.recorder = Recorder(path, max_delay_s=NEVER)  # commits only when asked to
-    seen = []
+    on_disk = []
     submit = monitor.dispatcher.submit
 
     def checking_submit(events):
-        # What the alarm targets are about to be told is in the record already.
         recorded = set(read(path, "SELECT kind, cycle, message FROM events"))
-        seen.extend((e.kind.value, e.cycle, e.message) in recorded for e in events)
+        on_disk.extend((e.kind.value, e.cycle, e.message) in recorded for e in events)
         return submit(events)
 
     monitor.dispatcher.submit = checking_submit
     monitor.run(4)
     monitor.dispatcher.close()
     monitor.flush()
-    assert len(seen) >= 4 and all(seen)  # 4 out_of_tolerance, and the failing target's news
-    assert counts(path)[:2] == (4, 8)
+    assert len(on_disk) >= 4 and not any(on_disk)  # dispatched before the record had them
+    assert counts(path)[:2] == (4, 8)  # and nothing lost: committed by the end of the run
     kinds = read(path, "SELECT cycle FROM events WHERE kind = 'out_of_tolerance' ORDER BY rowid")
     assert kinds == [(c,) for c in range(4)]
     monitor.recorder.close()

@@ -22,8 +22,9 @@ def marlin(marlin):
 
 
 def sent(marlin):
-    """What Marlin ran, without the link's own M110."""
-    return [c for c in marlin.executed if c != "M110 N0"]
+    """What Marlin ran, without the link's own M110 and the core's M503 (the offset readback
+    at first contact)."""
+    return [c for c in marlin.executed if c not in ("M110 N0", "M503")]
 
 
 def test_a_correction_sends_the_offset_line_then_exactly_the_rendered_drive_line(

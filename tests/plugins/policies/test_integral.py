@@ -9,7 +9,7 @@ import math
 import pytest
 
 from dropwatch.config import ConfigError, parse_config
-from dropwatch.monitor.rig import build_rig
+from dropwatch.monitor.rig import RigError, build_rig
 from dropwatch.plugin_host import DEFAULT_PLUGINS, make_plugin_manager
 from dropwatch.types import ProcessState
 from dropwatch_plugins.policies.integral import IntegralPolicy, IntegralSettings
@@ -185,7 +185,7 @@ def sim_config(**correction):
     return {"rig": {"name": "t", "seed": 1},
             "scene": {"views": {"real": [0, 0, 320, 480], "mirror": [320, 0, 320, 480]}},
             "stage": {"type": "sim"}, "strobe": {"type": "sim"}, "camera": {"type": "sim"},
-            "detector": {"type": "fast"}, "alarms": [{"type": "log"}],
+            "detector": {"type": "fast"}, "alarms": [{"type": "log"}, {"type": "sim"}],
             "process": {}, "correction": {"type": "integral", **correction}}
 
 
@@ -227,6 +227,23 @@ def test_a_built_rig_has_the_configured_policy(registry):
         assert rig.policy.settings.max_step_um == 2.0
     finally:
         rig.close()
+
+
+def test_a_policy_without_a_target_that_takes_corrections_is_one_line_at_start(registry):
+    # the steps would be counted by the process and applied by nobody
+    data = {**sim_config(), "alarms": [{"type": "log"}]}
+    with pytest.raises(RigError) as info:
+        build_rig(parse_config(data, registry, "rig.yaml"), registry)
+    assert "no alarm target takes them" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_target_interval_that_would_let_a_correction_expire_is_one_line_at_start(registry):
+    data = {**sim_config(), "alarms": [{"type": "moonraker", "min_interval_s": 30,
+                                        "check_commands": False}],
+            "delivery": {"max_age_s": 20}}
+    with pytest.raises(RigError) as info:
+        build_rig(parse_config(data, registry, "rig.yaml"), registry)
+    assert "min_interval_s 30" in str(info.value) and "max_age_s 20" in str(info.value)
 
 
 def test_registered_as_the_default_plugin_integral_policy_as_policy_integral(registry):
