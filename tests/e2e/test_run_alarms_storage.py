@@ -1,0 +1,108 @@
+"""Alarms that nothing on this machine can silence (issue 14 cases 5 and 10): with the record
+locked by another program, or the outbox locked under a running dropwatch, every cycle's alarm
+still reaches the log target and a storage_fault says what could not be written; a second
+dropwatch cannot open an outbox a live one owns."""
+
+import re
+import sqlite3
+import subprocess
+import sys
+import time
+
+import yaml
+
+from cli_helpers import sim_run_config
+
+CYCLES = 20
+
+
+def alarming_config(folder):
+    """The embedded sim rig whose every cycle is out of tolerance: one alarm per cycle."""
+    path = sim_run_config(folder, close_timeout_s=1.0)
+    data = yaml.safe_load(path.read_text())
+    data["monitor"]["tolerance"]["box_um"]["x"] = [1000, 1001]
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def start(*args):
+    return subprocess.Popen([sys.executable, "-m", "dropwatch", "run", *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def lock_when(path, ready_sql, proc, timeout_s=60.0) -> sqlite3.Connection:
+    """Take ``path``'s write lock, as another program would, once ``ready_sql`` finds a row."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        if path.exists():
+            db = sqlite3.connect(path, isolation_level=None, timeout=0.01)
+            try:
+                if db.execute(ready_sql).fetchone()[0]:
+                    db.execute("BEGIN EXCLUSIVE")
+                    return db
+            except sqlite3.OperationalError:
+                pass
+            db.close()
+        time.sleep(0.005)
+    raise AssertionError(f"the run never wrote {path}")
+
+
+def alarm_cycles(err) -> set[int]:
+    return {int(c) for c in re.findall(r"dropwatch\.alarm: cycle (\d+) out_of_tolerance", err)}
+
+
+def test_a_locked_record_silences_no_alarm(tmp_path, sim_calibration):
+    config = alarming_config(tmp_path)
+    proc = start(config, "--calibration", sim_calibration, "--cycles", CYCLES)
+    db = lock_when(tmp_path / "run.sqlite", "SELECT count(*) FROM runs", proc)
+    try:
+        _, err = proc.communicate(timeout=120)
+    finally:
+        db.execute("ROLLBACK")
+        db.close()
+    assert alarm_cycles(err) == set(range(CYCLES)), err  # every alarm delivered, none waited
+    assert "storage_fault: record" in err and "cannot be written" in err
+
+
+def test_a_locked_outbox_costs_the_loop_no_stall_and_the_alarms_go_from_memory(
+        tmp_path, sim_calibration):
+    config = alarming_config(tmp_path)
+    proc = start(config, "--calibration", sim_calibration, "--cycles", CYCLES)
+    # locked once the first alarm is in it: every later one finds it locked
+    db = lock_when(tmp_path / "outbox.sqlite", "SELECT count(*) FROM outbox UNION ALL "
+                   "SELECT count(*) FROM parked ORDER BY 1 DESC LIMIT 1", proc)
+    t0 = time.monotonic()
+    try:
+        _, err = proc.communicate(timeout=120)
+    finally:
+        db.execute("ROLLBACK")
+        db.close()
+    took_s = time.monotonic() - t0
+    assert proc.returncode == 0, err
+    assert took_s < 20, took_s  # not a 30 s wait on the lock per event
+    assert len(alarm_cycles(err)) >= CYCLES - 1, err  # from memory while the outbox is locked
+    assert "storage_fault: outbox" in err and "delivered from memory" in err
+
+
+def test_a_second_dropwatch_cannot_share_a_live_outbox(tmp_path, sim_calibration):
+    first_dir, second_dir = tmp_path / "a", tmp_path / "b"
+    first_dir.mkdir()
+    second_dir.mkdir()
+    first = start(alarming_config(first_dir), "--calibration", sim_calibration,
+                  "--cycles", 100000)
+    try:
+        lock_when(first_dir / "run.sqlite", "SELECT count(*) FROM cycles", first).close()
+        data = yaml.safe_load(alarming_config(second_dir).read_text())
+        data["delivery"]["outbox_path"] = str(first_dir / "outbox.sqlite")  # the same outbox
+        (second_dir / "rig.yaml").write_text(yaml.safe_dump(data))
+        second = start(second_dir / "rig.yaml", "--calibration", sim_calibration,
+                       "--cycles", 5)
+        _, err = second.communicate(timeout=60)
+    finally:
+        first.kill()
+        first.wait(timeout=10)
+    assert second.returncode == 2, err
+    line = err.strip().splitlines()[-1]
+    assert "outbox" in line and "in use by another dropwatch" in line and \
+        f"pid {first.pid}" in line, line
