@@ -320,6 +320,9 @@ class CorrectionSpec:
     min_interval_s: float = 0.0
     base_offset_um: tuple[float, float, float] = (0.0, 0.0, 0.0)
     dedupes_seq: bool = False
+    # One request carries the whole command (a Moonraker script, a Modbus write): a head step
+    # read back as applied means its drive step was too. False: separate lines (G-code).
+    atomic: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in ("absolute", "relative"):

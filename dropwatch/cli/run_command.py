@@ -23,6 +23,7 @@ from dropwatch.monitor.rig import build_rig
 from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.process.nozzle_process import for_config as process_for_config
 from dropwatch.storage.faults import StorageHealth
+from dropwatch.storage.outbox import Outbox
 from dropwatch.storage.owner_lock import claim
 from dropwatch.storage.recorder import Recorder, RecorderError
 
@@ -75,6 +76,7 @@ def run_command(args: argparse.Namespace) -> int:
                             max_pending_rows=section.record.max_pending_rows)
         # Closed by the run itself; this is for an error before it (nothing queued: at once).
         owned.callback(recorder.close, section.record.close_timeout_s)
+        Outbox(section.delivery.outbox_path).close()  # not a database, unreadable: now
         return _calibrate_and_monitor(args, console, config, registry, recorder, cal_path)
 
 

@@ -42,6 +42,7 @@ log = logging.getLogger(__name__)
 
 SELF_NEWS = (EventKind.LINK_LOST, EventKind.QUEUE_OVERFLOW, EventKind.PLUGIN_FAULT)
 LOOP_BUSY_TIMEOUT_S = 0.02  # the loop's wait for a locked outbox before it uses memory
+WORKER_BUSY_TIMEOUT_S = 0.05  # a delivery thread's wait for it before it defers a write
 STORAGE_ERRORS = (sqlite3.Error, OSError)
 
 
@@ -96,6 +97,10 @@ class TargetWorker:
         self.channel = channel
         self.stats = TargetStats()
         self._memory: deque[Event] = deque()
+        # Rows delivered whose removal the outbox refused (locked, full): removed later, and
+        # never delivered again meanwhile.
+        self._unremoved: list[int] = []
+        self._retry_removal_s = 0.0
         # Corrections queued and done with, each counted by one thread only (the loop, this
         # worker), so their difference needs no lock. Those an earlier run left count too.
         self.corrections_queued = outbox.pending(name, EventKind.CORRECTION) if channel else 0
@@ -145,6 +150,9 @@ class TargetWorker:
     # -- the thread -----------------------------------------------------------------------------
 
     def _run(self) -> None:
+        # This thread's writes (removing, parking) wait briefly for a lock: an outbox locked by
+        # another program must not hold the alarms queued in memory behind them.
+        self.outbox.set_thread_timeout(WORKER_BUSY_TIMEOUT_S)
         backoff = self.policy.backoff_initial_s
         refusals = 0
         while not self._stop.is_set():
@@ -177,8 +185,16 @@ class TargetWorker:
     def _next(self) -> tuple[Row | None, bool]:
         """The oldest row: the outbox's first (older than anything in memory), else memory's;
         memory's when the outbox cannot be read (alarms before order)."""
+        if self._unremoved and time.monotonic() >= self._retry_removal_s:
+            self._retry_removal_s = time.monotonic() + 0.5
+            try:
+                for seq in list(self._unremoved):
+                    self.outbox.remove(seq)
+                    self._unremoved.remove(seq)
+            except STORAGE_ERRORS:
+                pass  # still failing: skip them below
         try:
-            row = self.outbox.oldest(self.name)
+            row = self.outbox.oldest(self.name, max(self._unremoved, default=0))
         except STORAGE_ERRORS:
             if not self._memory:
                 raise
@@ -207,9 +223,9 @@ class TargetWorker:
                 self._took(self.channel.handle(seq, event))
             else:
                 self.alarm.deliver(event)
-                if seq is not None:
-                    self.outbox.remove(seq)
                 self.stats.delivered += 1
+                if seq is not None:
+                    self._remove(seq)
         except Pending as wait:
             return float(wait.args[0])
         except TargetRefused as exc:
@@ -236,6 +252,16 @@ class TargetWorker:
             log.warning("%s: link back; delivering %d pending events", self.name,
                         self.outbox.pending(self.name) + len(self._memory))
         return "done"
+
+    def _remove(self, seq: int) -> None:
+        """Remove a delivered row; if the outbox refuses, later (it is not delivered again)."""
+        try:
+            self.outbox.remove(seq)
+        except STORAGE_ERRORS as exc:
+            if not self._unremoved:
+                log.error("%s: outbox: cannot remove delivered events (%s: %s); they are "
+                          "skipped until it can", self.name, type(exc).__name__, exc)
+            self._unremoved.append(seq)
 
     def _took(self, result: CorrectionResult) -> None:
         """A correction's outcome: counted, told to the loop, a fault reported."""
@@ -277,7 +303,7 @@ class TargetWorker:
 
     def drained(self) -> bool:
         try:
-            return not self._memory and self.outbox.pending(self.name) == 0
+            return not self._memory and self.outbox.pending(self.name) <= len(self._unremoved)
         except STORAGE_ERRORS:
             return not self._memory
 
@@ -312,7 +338,9 @@ class Dispatcher:
     def __post_init__(self) -> None:
         self.outbox = Outbox(self.outbox_path)
         self.outbox.set_thread_timeout(LOOP_BUSY_TIMEOUT_S)  # the loop's thread: fail fast
-        self.ledger = CorrectionLedger(self.outbox)
+        specs = {name: getattr(alarm, "correction_spec", None) for name, alarm in self.targets}
+        # the ledger's table only where corrections go: an alarm-only outbox stays as small
+        self.ledger = CorrectionLedger(self.outbox) if any(specs.values()) else None
         self._notices: SimpleQueue = SimpleQueue()
         self._results: SimpleQueue = SimpleQueue()
         for name, _ in self.targets:
@@ -321,7 +349,7 @@ class Dispatcher:
                 log.warning("%s: %d events left from an earlier run are delivered first", name, n)
         self.workers = []
         for name, alarm in self.targets:
-            spec = getattr(alarm, "correction_spec", None)
+            spec = specs[name]
             channel = CorrectionChannel(name, alarm, spec, self.ledger) if spec else None
             self.workers.append(TargetWorker(name, alarm, self.outbox, self.policy,
                                              self._notices, channel, self._results))

@@ -162,7 +162,8 @@ class CorrectionChannel:
             return self._settle(row, None, "in doubt: it was sent but not confirmed, and this "
                                 "target cannot read the offset back nor skip a repeat; not "
                                 "sent again (check the printer's offset)", news, command)
-        if command.changes_drive:  # the offset read back cannot tell a drive step applied
+        if command.changes_drive and not (command.moves_head and spec.atomic):
+            # the offset read back cannot tell whether a drive step applied
             reading = self._read()  # ...but it tells where the head is: the printer's wins
             total = None if reading is None else tuple(
                 r - b for r, b in zip(reading.offset_um, self.state.base_um))

@@ -22,7 +22,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from dropwatch.storage.faults import StorageError
 from dropwatch.types import Event, EventKind
+
+OPEN_TIMEOUT_S = 10.0  # how long a lock held by another program is waited out at open
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS outbox (
@@ -63,7 +66,27 @@ class Outbox:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.busy_timeout_s = busy_timeout_s
         self._local = threading.local()
-        self._db().executescript(SCHEMA)
+        self._open(OPEN_TIMEOUT_S)
+
+    def _open(self, timeout_s: float) -> None:
+        """Create the tables; a lock held by another program is waited out for ``timeout_s``,
+        anything else (not a database, an I/O error, a full disk) is one line at once."""
+        if self.path.is_dir():
+            raise StorageError(f"outbox {self.path}: is a folder, not a file")
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self._db().executescript(SCHEMA)
+                return
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) or time.monotonic() >= deadline:
+                    self.close()
+                    raise StorageError(f"outbox {self.path}: cannot be opened: "
+                                       f"{type(exc).__name__}: {exc}") from None
+                time.sleep(0.2)
+            except sqlite3.DatabaseError as exc:  # not a database: one line, at once
+                self.close()
+                raise StorageError(f"outbox {self.path}: cannot be opened: {exc}") from None
 
     def _db(self) -> sqlite3.Connection:
         db = getattr(self._local, "db", None)
@@ -102,10 +125,11 @@ class Outbox:
         return self._db().execute("SELECT count(*) FROM outbox WHERE target = ? AND event "
                                   "LIKE ?", (target, like)).fetchone()[0]
 
-    def oldest(self, target: str) -> Row | None:
-        """The next row for ``target``, or None."""
+    def oldest(self, target: str, after_seq: int = 0) -> Row | None:
+        """The next row for ``target`` after row ``after_seq``, or None."""
         row = self._db().execute("SELECT seq, event, queued_s FROM outbox WHERE target = ? "
-                                 "ORDER BY seq LIMIT 1", (target,)).fetchone()
+                                 "AND seq > ? ORDER BY seq LIMIT 1",
+                                 (target, after_seq)).fetchone()
         if row is None:
             return None
         event, error = _parse(row[1])

@@ -27,7 +27,7 @@ class LogAlarm:
 
     def deliver(self, event: Event) -> None:
         faults = {EventKind.CAMERA_FAULT, EventKind.LINK_LOST, EventKind.PLUGIN_FAULT,
-                  EventKind.TRIGGER_MISMATCH}
+                  EventKind.TRIGGER_MISMATCH, EventKind.STORAGE_FAULT}
         if event.kind in faults:
             level = logging.ERROR
         elif event.kind is EventKind.CORRECTION:  # the loop at work, many an hour

@@ -22,6 +22,7 @@ from . import offset_readback
 from .axes import AxisMap
 from .link import acquire, release
 from .settings import GcodeAlarmSettings
+from .templates import OFFSET_FIELDS as OFFSET_SAMPLE
 from .templates import placeholders, render
 
 log = logging.getLogger(__name__)
@@ -43,7 +44,10 @@ class GcodeAlarm:
                 max_drive_step_V=s.max_drive_step_V, max_drive_offset_V=s.max_drive_offset_V,
                 min_interval_s=s.min_interval_s,
                 base_offset_um=self._axes.to_stage(dict(zip("XYZ", s.base_offset_um))),
-                dedupes_seq="seq" in used)
+                dedupes_seq="seq" in used,
+                # lines sent one by one: the head's line read back says nothing of the others
+                atomic=len(render(self._offset_template, OFFSET_SAMPLE)) == 1
+                and s.drive_template is None)
         self._link = acquire(context, s)
         self._done = RecentEvents(REMEMBERED_EVENTS)
 

@@ -13,7 +13,7 @@ import yaml
 
 from cli_helpers import sim_run_config
 
-CYCLES = 20
+CYCLES = 80  # the record shows as failing after its 1 s lock wait: cycles go on past it
 
 
 def alarming_config(folder):
@@ -62,7 +62,7 @@ def test_a_locked_record_silences_no_alarm(tmp_path, sim_calibration):
         db.execute("ROLLBACK")
         db.close()
     assert alarm_cycles(err) == set(range(CYCLES)), err  # every alarm delivered, none waited
-    assert "storage_fault: record" in err and "cannot be written" in err
+    assert "storage_fault: record" in err and "cannot be written" in err, err
 
 
 def test_a_locked_outbox_costs_the_loop_no_stall_and_the_alarms_go_from_memory(

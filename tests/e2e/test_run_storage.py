@@ -53,8 +53,12 @@ def assert_loss_reported(err, record, cycles, returncode):
     assert f"located {2 * cycles}/{2 * cycles}" in err
     last = err.strip().splitlines()[-1]
     level = "error" if kept == 0 else "warning"
-    assert last.startswith(f"dropwatch: {level}: record {record}: {lost} of {cycles} cycles "
-                           f"({3 * lost} rows, 0 events) could not be written ("), last
+    # the events lost are those of the lost cycles: the storage_fault the loop raised among
+    # them (the record cannot hold the news of its own failure; the alarm targets got it)
+    match = re.match(rf"dropwatch: {level}: record {re.escape(str(record))}: {lost} of "
+                     rf"{cycles} cycles \((\d+) rows, (\d+) events\) could not be written \(",
+                     last)
+    assert match and int(match.group(1)) == 3 * lost + int(match.group(2)), last
     assert returncode == (1 if kept == 0 else 0), err
     with sqlite3.connect(record) as db:  # what it kept is whole and in order
         assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"

@@ -10,7 +10,8 @@ import pytest
 
 from dropwatch import RigContext
 from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
-from dropwatch.types import Event, EventKind, Polarity
+from correction_harness import correction, through_core
+from dropwatch.types import Event, EventKind, Polarity, TargetRefused
 from dropwatch_plugins.moonraker_http import KlippyUnavailable, MoonrakerError
 
 from emulators.klippy_api import Printer
@@ -94,14 +95,19 @@ def test_a_misspelt_command_is_caught_against_gcode_commands(registry, real_moon
         {k: line[k] for k in ("message", "type")} for line in store]
 
 
-def test_a_correction_sets_the_gcode_offset(registry, real_moonraker, klippy):
+def test_a_correction_sets_the_gcode_offset(registry, real_moonraker, klippy, tmp_path):
+    klippy.printer.homing_position[:2] = [0.010, 0.0]  # the printer's own offset: the base
     alarm = build(registry, "alarm", real_moonraker.url, min_interval_s=0)
-    alarm.deliver(event(EventKind.CORRECTION, 3, dx_um=2.0, dy_um=-1.0, dz_um=0.0))
-    # What reached Klipper, whichever form of the command the alarm sends
-    assert len(klippy.scripts) == 1 and klippy.scripts[0].startswith("SET_GCODE_OFFSET ")
-    assert klippy.homing_origin() == pytest.approx([0.002, -0.001, 0.0])
+    d, results, _ = through_core(tmp_path / "o.sqlite", alarm, [
+        correction(3, dx_um=2.0, dy_um=-1.0), correction(4, dx_um=1.0)])
+    # What reached Klipper: the absolute offset from the base read back, then one step more
+    assert klippy.scripts == ["SET_GCODE_OFFSET X=0.0120 Y=-0.0010",
+                              "SET_GCODE_OFFSET X=0.0130 Y=-0.0010"]
+    assert klippy.homing_origin() == pytest.approx([0.013, -0.001, 0.0])
     status = alarm.client.query({"gcode_move": ["homing_origin"]})
-    assert status["gcode_move"]["homing_origin"][:3] == pytest.approx([0.002, -0.001, 0.0])
+    assert status["gcode_move"]["homing_origin"][:3] == pytest.approx([0.013, -0.001, 0.0])
+    assert [r.applied for r in results] == [True, True]
+    assert d.ledger.load("printer").total_um == pytest.approx((3.0, -1.0, 0.0))
 
 
 def test_set_gcode_offset_absolute_adjust_and_move_as_klipper_does(real_moonraker, klippy):
@@ -120,9 +126,9 @@ def test_set_gcode_offset_absolute_adjust_and_move_as_klipper_does(real_moonrake
 def test_a_refused_script_is_an_error_not_a_link_problem(registry, real_moonraker, klippy):
     alarm = build(registry, "alarm", real_moonraker.url)
     klippy.printer.fail["PAUSE"] = "Print is not running"
-    with pytest.raises(MoonrakerError, match="^Print is not running") as exc:
+    with pytest.raises(TargetRefused, match="Print is not running") as exc:
         alarm.deliver(event(EventKind.OUT_OF_TOLERANCE, 4))
-    assert exc.value.code == 400 and not isinstance(exc.value, ConnectionError)
+    assert not isinstance(exc.value, ConnectionError)  # parked, not retried as a lost link
 
 
 def test_api_key_header(registry, real_moonraker, klippy):
