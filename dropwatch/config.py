@@ -213,8 +213,9 @@ class DeliverySection(_Section):
                              "events not yet delivered, per alarm target; kept across runs.")
     max_pending: int = Field(10_000, ge=1, description="Most events waiting per target; more "
                              "are counted and reported as queue_overflow.")
-    max_refusals: int = Field(3, ge=1, description="Tries before an event the target refuses "
-                              "(not a link error) is parked, so it cannot block the queue.")
+    max_refusals: int = Field(3, ge=1, description="Tries before an event the target keeps "
+                              "failing on (a bug, neither a refusal, which parks at once, nor "
+                              "a link error) is parked, so it cannot block the queue.")
     max_age_s: float | None = Field(None, gt=0, description="Park events older than this "
                                     "instead of acting on them late (None: deliver however old).")
     backoff_initial_s: float = Field(0.2, gt=0, description="First retry delay after a failed "

@@ -303,7 +303,7 @@ class CorrectionSpec:
     ``mode``: ``absolute`` commands set the offset (``M206``, ``G10``, ``SET_GCODE_OFFSET X=``),
     so sending one again is harmless; ``relative`` commands add a step (``X_ADJUST=``), so the
     core sends one again only when it can tell the first did not apply: by ``read_offset``, or
-    because the printer skips a repeated ``seq`` (``dedupes_seq``). ``head`` and ``drive``: which
+    because the printer skips a repeated ``seq`` (``dedupes_seq``, across runs). ``head`` and ``drive``: which
     parts the target can send (a part it cannot is never counted). The limits bound each step and
     the running total about the base, per stage axis (µm) and for the drive (V); a correction
     closer than ``min_interval_s`` to the previous one waits, it is never dropped.
@@ -320,6 +320,9 @@ class CorrectionSpec:
     min_interval_s: float = 0.0
     base_offset_um: tuple[float, float, float] = (0.0, 0.0, 0.0)
     dedupes_seq: bool = False
+    # The target skips a repeat of a command it sent in this run (a PLC's sequence register
+    # numbered by the target): a retry within the run is safe, one after a restart is not.
+    dedupes_in_run: bool = False
     # One request carries the whole command (a Moonraker script, a Modbus write): a head step
     # read back as applied means its drive step was too. False: separate lines (G-code).
     atomic: bool = True

@@ -32,7 +32,8 @@ from dropwatch.api import (CorrectionCommand, CorrectionSpec, Event, EventKind, 
 
 from .moonraker_http import MoonrakerClient, MoonrakerError
 from .moonraker_scripts import (ABSOLUTE_FIELDS, DEFAULT_SCRIPTS, DRIVE_FIELDS, FIELDS,
-                                OFFSET_FIELDS, check_template, placeholders, script_commands)
+                                OFFSET_FIELDS, STEP_FIELDS, check_template, placeholders,
+                                script_commands)
 
 log = logging.getLogger(__name__)
 
@@ -46,8 +47,10 @@ class MoonrakerSettings(Settings):
                                 "(prefer api_key_env: the config is copied into the record).")
     api_key_env: str | None = Field(None, description="Name of an environment variable holding "
                                     "the API key; used when api_key is not given.")
-    timeout_s: float = Field(10.0, gt=0, description="Longest wait for each connect, send and "
-                             "answer, s.")
+    timeout_s: float = Field(10.0, gt=0, description="Longest time one request may take as a "
+                             "whole, s: connect, send and the whole answer, however slowly its "
+                             "bytes come; past it the request fails with a timeout (the core "
+                             "retries). The stage's M400 wait has the settle timeout instead.")
 
     @field_validator("url")
     @classmethod
@@ -95,9 +98,9 @@ class MoonrakerAlarmSettings(MoonrakerSettings):
     max_drive_step_V: float = Field(1.0, gt=0, description="The drive-voltage step of one "
                                     "correction is clamped to ±max_drive_step_V, V.")
     max_drive_offset_V: float = Field(5.0, gt=0, description="The running drive-voltage change "
-                                      "stays within ±max_drive_offset_V of the voltage at "
-                                      "start, V; steps beyond it are cut (an overdriven piezo "
-                                      "head can be damaged).")
+                                      "stays within ±max_drive_offset_V of the voltage when "
+                                      "the ledger began, V; steps beyond it are cut (an "
+                                      "overdriven piezo head can be damaged).")
     min_interval_s: float = Field(5.0, ge=0, description="A correction less than this long "
                                   "after the last one applied waits, s (never dropped).")
     check_commands: bool = Field(True, description="Check every command of the scripts "
@@ -111,6 +114,11 @@ class MoonrakerAlarmSettings(MoonrakerSettings):
             if kind not in kinds:
                 raise ValueError(f"{kind}: not an event kind; valid: {', '.join(kinds)}")
             check_template(EventKind(kind), template)
+        used = placeholders(scripts.get(EventKind.CORRECTION.value, ""))
+        if used & set(ABSOLUTE_FIELDS) and used & set(STEP_FIELDS):
+            raise ValueError("correction: use either {offset_*} (absolute) or {d*_mm}/{d*_um} "
+                             "(relative steps), not both: a retry of a mixed script is neither "
+                             "safe nor checkable")
         return scripts
 
 

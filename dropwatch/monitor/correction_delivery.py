@@ -73,6 +73,7 @@ class CorrectionChannel:
         self._contacted = False
         self._last_sent_s: float | None = None
         self._read = getattr(target, "read_offset", None)
+        self._sent: set[int] = set()  # the commands this run has sent (tried to)
         self._warned: set[str] = set()  # the parts of corrections this target never sends
 
     # -- what the loop asks at start ------------------------------------------------------------
@@ -156,7 +157,8 @@ class CorrectionChannel:
 
     def _resolve(self, row: int | None, command: CorrectionCommand, news: str):
         spec = self.spec
-        if spec.mode == "absolute" or spec.dedupes_seq:
+        if spec.mode == "absolute" or spec.dedupes_seq or (
+                spec.dedupes_in_run and command.seq in self._sent):
             return self._send(row, command, news)  # harmless to send again
         if self._read is None:
             return self._settle(row, None, "in doubt: it was sent but not confirmed, and this "
@@ -189,6 +191,7 @@ class CorrectionChannel:
 
     def _send(self, row: int | None, command: CorrectionCommand, news: str):
         failpoints.reach("correction.before_send")
+        self._sent.add(command.seq)
         try:
             self.target.apply_correction(command)
         except TargetRefused as exc:

@@ -47,14 +47,17 @@ def clamp_step(spec: CorrectionSpec, total_um: Sequence[float], drive_total_V: f
     for axis, total, want in zip("xyz", total_um, want_um):
         want = float(want) if spec.head else 0.0
         d = _clamp(want, -spec.max_step_um, spec.max_step_um)
-        d = _clamp(total + d, -spec.max_offset_um, spec.max_offset_um) - total
+        # a total already beyond the bound (the printer's own, read back) may come back by
+        # steps but not go further: never a step larger than the step limit, nor unasked
+        d = _clamp(total + d, min(-spec.max_offset_um, total),
+                   max(spec.max_offset_um, total)) - total
         if abs(d - want) > ZERO:
             cuts.append(f"{axis} to {d:+.3f} µm")
         step.append(d)
     want = float(want_drive_V) if spec.drive else 0.0
     drive = _clamp(want, -spec.max_drive_step_V, spec.max_drive_step_V)
-    drive = _clamp(drive_total_V + drive, -spec.max_drive_offset_V,
-                   spec.max_drive_offset_V) - drive_total_V
+    drive = _clamp(drive_total_V + drive, min(-spec.max_drive_offset_V, drive_total_V),
+                   max(spec.max_drive_offset_V, drive_total_V)) - drive_total_V
     if abs(drive - want) > ZERO:
         cuts.append(f"drive to {drive:+.3f} V")
     why = ""

@@ -52,8 +52,8 @@ class GcodeStageSettings(GcodeLinkSettings):
 
 
 class GcodeAlarmSettings(GcodeLinkSettings):
-    """Fixed G-code per event kind, and clamped, rate-limited offsets (and drive-voltage
-    steps) for corrections."""
+    """Fixed G-code per event kind, and the corrections the core plans (clamped to these
+    limits, spaced by min_interval_s, counted once acknowledged) as offsets and drive steps."""
 
     flavor: Literal["marlin", "rrf", "klipper", "custom"] = Field(
         "marlin", description="Firmware; picks the offset_template preset: marlin `M206 X… Y…` "
@@ -78,12 +78,14 @@ class GcodeAlarmSettings(GcodeLinkSettings):
     max_step_um: float = Field(5.0, gt=0, description="Largest correction sent per axis in one "
                                "step, µm; larger ones are cut to it.")
     max_offset_um: float = Field(100.0, gt=0, description="Largest running offset per axis away "
-                                 "from base_offset_um, µm; steps beyond it are cut.")
+                                 "from the ledger's base (the offset read back when it began, "
+                                 "else base_offset_um), µm; steps beyond it are cut.")
     min_interval_s: float = Field(10.0, ge=0, description="Least time between two corrections "
                                   "sent, s; a correction arriving sooner waits (it is never "
                                   "dropped; the closed loop proposes none while it waits).")
     base_offset_um: Vec3 = Field((0.0, 0.0, 0.0), description="The printer's offset (X, Y, Z) "
-                                 "when dropwatch starts, µm; the running offset starts here.")
+                                 "when the ledger begins, µm, for a firmware that cannot report "
+                                 "it (Marlin and RRF do: their report is taken instead).")
     drive_template: str | None = Field(None, description="G-code template for the drive-"
                                        "voltage part of a correction, sent when its d_drive_V is "
                                        "not 0 (default None: that part is not sent, with one "
@@ -98,8 +100,8 @@ class GcodeAlarmSettings(GcodeLinkSettings):
     max_drive_step_V: float = Field(1.0, gt=0, description="Largest drive-voltage step sent in "
                                     "one correction, V; larger ones are cut to it.")
     max_drive_offset_V: float = Field(5.0, gt=0, description="Largest running drive-voltage "
-                                      "change away from the voltage at start, V; steps beyond "
-                                      "it are cut.")
+                                      "change away from the voltage when the ledger began, V; "
+                                      "steps beyond it are cut.")
 
     @field_validator("on_event")
     @classmethod

@@ -72,6 +72,15 @@ class ModbusClientSettings(Settings):
                                       "change, V.")
 
     @model_validator(mode="after")
+    def _head_axes_together(self):
+        # a head step counted on an axis whose register is missing would never reach the PLC
+        have = [r in self.registers for r in ("correction_dx_um", "correction_dy_um")]
+        if any(have) and not all(have):
+            raise ValueError("registers: correction_dx_um and correction_dy_um go together "
+                             "(a correction has both); give both or neither")
+        return self
+
+    @model_validator(mode="after")
     def _no_overlap(self):
         taken: dict[int, str] = {}
         for name, address in self.registers.items():
@@ -93,8 +102,7 @@ class ModbusClientAlarm:
                                        name="dropwatch-plc")
         # A PLC that gets correction registers applies the steps: a correction target whose
         # sequence register lets the PLC skip a repeat, so a retry is safe.
-        head = any(r in s.registers for r in ("correction_dx_um", "correction_dy_um",
-                                               "correction_dz_um"))
+        head = "correction_dx_um" in s.registers  # with dy: checked with the settings
         drive = "correction_d_drive_V" in s.registers
         self.correction_spec = None
         if EventKind.CORRECTION in s.events and (head or drive):
@@ -102,7 +110,9 @@ class ModbusClientAlarm:
                 mode="relative", head=head, drive=drive, max_step_um=s.max_step_um,
                 max_offset_um=s.max_offset_um, max_drive_step_V=s.max_drive_step_V,
                 max_drive_offset_V=s.max_drive_offset_V,
-                dedupes_seq="sequence" in s.registers)
+                # the PLC acts once per sequence change, and a retry in this run reuses the
+                # number; after a restart the number would be new: a doubt is parked then
+                dedupes_in_run="sequence" in s.registers)
         self._sequence: int | None = None  # what the PLC's sequence register holds
         # (identity, sequence number) of the latest event: its retries and redeliveries reuse it
         self._pending: tuple[object, int] | None = None

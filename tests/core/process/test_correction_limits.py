@@ -47,3 +47,11 @@ def test_a_part_the_target_cannot_send_is_planned_as_zero_so_it_is_never_counted
 def test_a_correction_whose_numbers_are_not_finite_is_named(bad):
     with pytest.raises(ValueError, match="dx_um"):
         correction_numbers({"dx_um": bad})
+
+
+def test_a_total_already_beyond_the_bound_comes_back_by_steps_and_never_moves_unasked():
+    # the printer's own offset, read back, may lie outside ±max_offset_um of the base
+    plan = clamp_step(SPEC, (-200.0, 0.0, -150.0), 0.0, (1.0, 0.5, 0.0), 0.0)
+    assert plan.step_um == (1.0, 0.5, 0.0)  # not (+100, 0.5, +50): no unasked jump
+    assert clamp_step(SPEC, (-200.0, 0.0, 0.0), 0.0, (-1.0, 0.0, 0.0), 0.0).nothing
+    assert clamp_step(SPEC, (0, 0, 0), 3.0, (0, 0, 0), -0.4).d_drive_V == pytest.approx(-0.4)
