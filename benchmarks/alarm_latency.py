@@ -34,7 +34,10 @@ from dropwatch.hookspecs import RigContext  # noqa: E402
 from dropwatch.types import EventKind  # noqa: E402
 
 TARGET_P99_MS = 2.0
-TARGETS = {"alarm_latency_p99_ms": (TARGET_P99_MS, "droplet to alarm accepted, p99 ≤ 2 ms")}
+RIG_RATE_HZ = 500.0  # cycles/s of a rig at 1000 droplets/s (two strobe delays a cycle)
+# a ceiling, unlike the other targets (floors): run.py checks value <= target for these
+CEILINGS = {"alarm_latency_p99_ms": (TARGET_P99_MS, "droplet to alarm accepted at 500 cycles/s "
+                                                    "(1000 droplets/s), p99 ≤ 2 ms")}
 
 
 class Stamped:
@@ -122,12 +125,18 @@ def run(bench, events: int = 400, every: int = 5, pace_hz: float | None = None) 
     return out
 
 
+def run_both(bench, events: int) -> dict:
+    """At a rig's rate (the target) and flat out (the worst case), ``events`` alarms each."""
+    return {"rig_rate": run(bench, events, pace_hz=RIG_RATE_HZ), "flat_out": run(bench, events)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("config", nargs="?", help="a simulated rig config (default: sim.yaml)")
     ap.add_argument("--events", type=int, default=400)
     ap.add_argument("--every", type=int, default=5)
-    ap.add_argument("--pace-hz", type=float, default=None)
+    ap.add_argument("--pace-hz", type=float, default=None,
+                    help=f"cycles per second (default: flat out; a rig: {RIG_RATE_HZ:g})")
     a = ap.parse_args(argv)
     bench = frames.setup(a.config, 16)
     try:

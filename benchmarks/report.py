@@ -104,6 +104,22 @@ def loop_table(c: Console, r: dict) -> None:
         c.print(lp["note"])
 
 
+def alarm_latency_table(c: Console, r: dict) -> None:
+    al = r.get("alarm_latency")
+    if not al:
+        return
+    t = Table(title="Droplet to alarm: last frame in hand → event accepted by a loopback "
+                    "target, record on disk, ms", title_justify="left")
+    for col in ("loop", "target", "events", "p50", "p99", "max"):
+        t.add_column(col, justify="left" if col in ("loop", "target") else "right")
+    for mode, label in (("rig_rate", "500 cycles/s"), ("flat_out", "flat out")):
+        run = al[mode]
+        for name, x in run["targets"].items():
+            t.add_row(f"{label} ({run['cycles_per_s']:,.0f}/s)", name, str(x["n"]),
+                      _n(x["p50_ms"], 3), _n(x["p99_ms"], 3), _n(x["max_ms"], 3))
+    c.print(t)
+
+
 def triangulation_table(c: Console, r: dict) -> None:
     tri = r["triangulation"]
     t = Table(title=f"Triangulation, {tri['droplets']:,} droplets ({tri['rounds']} rounds; "
@@ -146,6 +162,7 @@ def print_all(c: Console, r: dict) -> None:
     header(c, r)
     detection_table(c, r)
     loop_table(c, r)
+    alarm_latency_table(c, r)
     triangulation_table(c, r)
     memory_lines(c, r)
     targets_table(c, r)

@@ -30,8 +30,8 @@ if __package__ in (None, ""):  # run as a script: import the package from the ch
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from benchmarks import (detection, frames, large_frames, loop, memory, report,  # noqa: E402
-                        triangulation)
+from benchmarks import (alarm_latency, detection, frames, large_frames, loop,  # noqa: E402
+                        memory, report, triangulation)
 from benchmarks.timing import ratio  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -189,6 +189,8 @@ def main(argv=None) -> int:
         step(f"loop: {args.seconds:g} s")
         lp = loop.run(bench, args.seconds, alarms=not args.no_alarms,
                       window_px=args.loop_window_px)
+        step("droplet to alarm: at a rig's rate and flat out")
+        alarms = alarm_latency.run_both(bench, 60 if args.quick else 400)
         step("triangulation: 10⁴ droplets")
         tri = triangulation.run(bench, rounds=30 if args.quick else 200,
                                 single_n=300 if args.quick else 1000)
@@ -200,9 +202,17 @@ def main(argv=None) -> int:
     finally:
         bench.close()
     fig = figures(det, lp, mem, large)
+    fig["alarm_latency_p99_ms"] = alarms["rig_rate"]["p99_ms"]
+    fig["alarm_latency_flat_out_p99_ms"] = alarms["flat_out"]["p99_ms"]
     tgt = targets(fig, lp, mem, det["detector_under_test"])
+    for key, (ceiling, what) in alarm_latency.CEILINGS.items():
+        value = fig[key]
+        tgt[key] = {"value": value, "target": ceiling, "what": what,
+                    "met": bool(math.isfinite(value) and value <= ceiling
+                                and alarms["rig_rate"]["complete"]),
+                    "detector": det["detector_under_test"]}
     results = {
-        **{k: fig[k] for k in TARGETS},
+        **{k: fig[k] for k in (*TARGETS, *alarm_latency.CEILINGS)},
         "ratios": fig,
         "targets": tgt,
         "all_targets_met": all(t["met"] is True for t in tgt.values()),
@@ -216,6 +226,7 @@ def main(argv=None) -> int:
                   "frames": len(bench.frames), "delays_us": list(bench.delays_us),
                   "fast_installed": frames.fast_installed(bench.registry)},
         "detection": det, "large_frames": large, "loop": lp, "triangulation": tri,
+        "alarm_latency": alarms,
         "memory": mem,
         "wall_s": time.perf_counter() - t_all,
     }

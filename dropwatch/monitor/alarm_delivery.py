@@ -43,6 +43,7 @@ log = logging.getLogger(__name__)
 SELF_NEWS = (EventKind.LINK_LOST, EventKind.QUEUE_OVERFLOW, EventKind.PLUGIN_FAULT)
 LOOP_BUSY_TIMEOUT_S = 0.02  # the loop's wait for a locked outbox before it uses memory
 WORKER_BUSY_TIMEOUT_S = 0.05  # a delivery thread's wait for it before it defers a write
+CHECKPOINT_EVERY_S = 2.0  # an idle delivery thread folds the outbox's log back this often
 STORAGE_ERRORS = (sqlite3.Error, OSError)
 
 
@@ -96,7 +97,15 @@ class TargetWorker:
         self.name, self.alarm, self.outbox, self.policy = name, alarm, outbox, policy
         self.channel = channel
         self.stats = TargetStats()
-        self._memory: deque[Event] = deque()
+        # This run's events, in order, handed over by the loop: (outbox row or None, event,
+        # queued at). The row is the durable copy; None: the outbox could not take it, the
+        # event lives here only. The thread delivers from here, without reading the file back.
+        self._queue: deque[tuple[int | None, Event, float]] = deque()
+        self.in_memory_only = 0  # queued events with no outbox row (the loop counts them)
+        self.memory_only_done = 0  # ... and those this thread is done with
+        # Rows left by an earlier run are delivered first, read from the file.
+        self._backlog_until = outbox.last_seq(name)
+        self.backlog_rows = outbox.pending(name)  # those rows, counted down as they are done
         # Rows delivered whose removal the outbox refused (locked, full): removed later, and
         # never delivered again meanwhile.
         self._unremoved: list[int] = []
@@ -105,7 +114,6 @@ class TargetWorker:
         # worker), so their difference needs no lock. Those an earlier run left count too.
         self.corrections_queued = outbox.pending(name, EventKind.CORRECTION) if channel else 0
         self.corrections_done = 0
-        self.storage_error: str | None = None  # the outbox's failure as the loop saw it
         self._notices = notices
         self._results = results
         self._wake = threading.Event()
@@ -115,31 +123,28 @@ class TargetWorker:
 
     # -- the loop's side ------------------------------------------------------------------------
 
-    def submit(self, event: Event) -> bool:
-        """Persist (or, if the outbox fails, keep in memory) and wake the thread; False if the
-        event does not fit."""
-        if not self._memory:  # while memory holds events, new ones follow them there: in order
-            try:
-                if self.outbox.pending(self.name) >= self.policy.max_pending:
-                    self.stats.overflow += 1
-                    return False
-                self.outbox.append(self.name, event)
-                self.storage_error = None
-                self._counted(event)
-                return True
-            except STORAGE_ERRORS as exc:
-                self.storage_error = f"{type(exc).__name__}: {exc}"
-        if len(self._memory) >= self.policy.max_memory:
-            self.stats.overflow += 1
+    def has_room(self, persisted: bool) -> bool:
+        """Whether one more event fits: ``max_pending`` in all, ``max_memory`` without a row."""
+        if len(self._queue) + self.backlog_rows >= self.policy.max_pending:
             return False
-        self._memory.append(event)
-        self.stats.in_memory += 1
-        self._counted(event)
-        return True
+        return persisted or self.memory_held < self.policy.max_memory
 
-    def _counted(self, event: Event) -> None:
+    @property
+    def memory_held(self) -> int:
+        return self.in_memory_only - self.memory_only_done
+
+    def enqueue(self, row: int | None, event: Event, wake: bool = True) -> None:
+        """Called by the loop once the event has its outbox row (or, None, has none)."""
+        if row is None:
+            self.in_memory_only += 1
+            self.stats.in_memory += 1
         if event.kind is EventKind.CORRECTION and self.channel is not None:
             self.corrections_queued += 1
+        self._queue.append((row, event, time.time()))
+        if wake:
+            self._wake.set()
+
+    def wake(self) -> None:
         self._wake.set()
 
     @property
@@ -152,13 +157,19 @@ class TargetWorker:
     def _run(self) -> None:
         # This thread's writes (removing, parking) wait briefly for a lock: an outbox locked by
         # another program must not hold the alarms queued in memory behind them.
-        self.outbox.set_thread_timeout(WORKER_BUSY_TIMEOUT_S)
+        # It checkpoints the write-ahead log only while idle: a checkpoint syncs the file, and
+        # an alarm must not wait for that.
+        self.outbox.set_thread_timeout(WORKER_BUSY_TIMEOUT_S, checkpoints=False)
         backoff = self.policy.backoff_initial_s
         refusals = 0
+        checkpoint_due_s = time.monotonic() + CHECKPOINT_EVERY_S
         while not self._stop.is_set():
             try:
-                row, from_memory = self._next()
+                row, from_queue = self._next()
                 if row is None:
+                    if time.monotonic() >= checkpoint_due_s:
+                        checkpoint_due_s = time.monotonic() + CHECKPOINT_EVERY_S
+                        self.outbox.checkpoint()
                     self._wake.wait(0.5)
                     self._wake.clear()
                     continue
@@ -169,8 +180,10 @@ class TargetWorker:
                 backoff = min(backoff * 2, self.policy.backoff_max_s)
                 continue
             if outcome == "done":
-                if from_memory:
-                    self._memory.popleft()
+                if not from_queue:
+                    self.backlog_rows -= 1
+                elif self._queue.popleft()[0] is None:
+                    self.memory_only_done += 1
                 backoff, refusals = self.policy.backoff_initial_s, 0
             elif outcome == "link":
                 self._stop.wait(backoff)
@@ -183,8 +196,7 @@ class TargetWorker:
         self.outbox.close()
 
     def _next(self) -> tuple[Row | None, bool]:
-        """The oldest row: the outbox's first (older than anything in memory), else memory's;
-        memory's when the outbox cannot be read (alarms before order)."""
+        """The oldest event: an earlier run's row from the file first, then this run's queue."""
         if self._unremoved and time.monotonic() >= self._retry_removal_s:
             self._retry_removal_s = time.monotonic() + 0.5
             try:
@@ -192,18 +204,21 @@ class TargetWorker:
                     self.outbox.remove(seq)
                     self._unremoved.remove(seq)
             except STORAGE_ERRORS:
-                pass  # still failing: skip them below
-        try:
-            row = self.outbox.oldest(self.name, max(self._unremoved, default=0))
-        except STORAGE_ERRORS:
-            if not self._memory:
-                raise
-            row = None
-        if row is not None:
-            return row, False
-        if self._memory:
-            event = self._memory[0]
-            return Row(-1, event, time.time()), True
+                pass  # still failing: skipped below
+        if self._backlog_until:
+            try:
+                row = self.outbox.oldest(self.name, max(self._unremoved, default=0))
+            except STORAGE_ERRORS:
+                if not self._queue:
+                    raise
+                row = False  # unreadable now: this run's alarms go first, the rows wait
+            if row and row.seq <= self._backlog_until:
+                return row, False
+            if row is not False:
+                self._backlog_until = 0  # the earlier runs' rows are all done
+        if self._queue:
+            seq, event, queued_s = self._queue[0]
+            return Row(-1 if seq is None else seq, event, queued_s), True
         return None, False
 
     def _one(self, row: Row, refusals: int):
@@ -250,7 +265,7 @@ class TargetWorker:
         if not self.stats.link_up:
             self.stats.link_up = True
             log.warning("%s: link back; delivering %d pending events", self.name,
-                        self.outbox.pending(self.name) + len(self._memory))
+                        len(self._queue) + self.backlog_rows)
         return "done"
 
     def _remove(self, seq: int) -> None:
@@ -302,24 +317,21 @@ class TargetWorker:
                                 {"target": self.name}))
 
     def drained(self) -> bool:
-        try:
-            return not self._memory and self.outbox.pending(self.name) <= len(self._unremoved)
-        except STORAGE_ERRORS:
-            return not self._memory
+        return not self._queue and not self._backlog_until
 
     def stop(self, timeout_s: float) -> None:
         """Give the queue ``timeout_s`` to drain (a clean stop; a link that is down gets that long
         to come back), then stop; what is left stays in the outbox for the next run (what is
-        in memory is lost, and said)."""
+        in memory only is lost, and said)."""
         deadline = time.monotonic() + timeout_s
         while not self.drained() and time.monotonic() < deadline:
             time.sleep(0.01)
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout=max(1.0, timeout_s))
-        if self._memory:
+        if self.memory_held:
             log.error("%s: %d events held in memory (the outbox could not take them) were not "
-                      "delivered and are lost", self.name, len(self._memory))
+                      "delivered and are lost", self.name, self.memory_held)
 
 
 def correction_targets(targets: list[tuple[str, Any]]) -> list[str]:
@@ -337,7 +349,8 @@ class Dispatcher:
 
     def __post_init__(self) -> None:
         self.outbox = Outbox(self.outbox_path)
-        self.outbox.set_thread_timeout(LOOP_BUSY_TIMEOUT_S)  # the loop's thread: fail fast
+        # the loop's thread: fail fast, and leave the log's checkpoints to the delivery threads
+        self.outbox.set_thread_timeout(LOOP_BUSY_TIMEOUT_S, checkpoints=False)
         specs = {name: getattr(alarm, "correction_spec", None) for name, alarm in self.targets}
         # the ledger's table only where corrections go: an alarm-only outbox stays as small
         self.ledger = CorrectionLedger(self.outbox) if any(specs.values()) else None
@@ -354,36 +367,59 @@ class Dispatcher:
             self.workers.append(TargetWorker(name, alarm, self.outbox, self.policy,
                                              self._notices, channel, self._results))
         self.observe_failures: Counter = Counter()
-        self._storage_error: str | None = None
+        self._storage_error: str | None = None  # the outbox failure last said
+        self._outbox_error: str | None = None  # the outbox's state at the last append
 
     def submit(self, events: list[Event]) -> list[Event]:
-        """Queue events for every target; returns the events to record (and submit with the
-        next batch) that delivery itself raised: overflow, and a storage_fault when the outbox
-        starts or stops failing. A target is not sent the news of its own lost link."""
+        """Queue events for every target: written to the outbox in one transaction (on the
+        loop's thread: a commit to a normal disk takes tens of µs; a locked or full outbox
+        fails within LOOP_BUSY_TIMEOUT_S and the events are queued in memory only), then handed
+        to each target's thread. Returns the events to record (and submit with the next batch)
+        that delivery itself raised: overflow, and a storage_fault when the outbox starts or
+        stops failing. A target is not sent the news of its own lost link."""
         extra = []
+        woken: set[TargetWorker] = set()
         for event in events:
             tagged = Event(event.kind, event.cycle, event.t_s, event.message,
                            {**event.details, "event_id": uuid.uuid4().hex[:16]})
             about = event.details.get("target") if event.kind in SELF_NEWS else None
-            for worker in self.workers:
-                if worker.name == about:
+            takers = [w for w in self.workers if w.name != about]
+            full = [w for w in takers if not w.has_room(persisted=True)]
+            takers = [w for w in takers if w not in full]
+            rows: list[int | None] = [None] * len(takers)
+            if takers:
+                try:
+                    rows = self.outbox.append_many([w.name for w in takers], tagged)
+                    self._outbox_error = None
+                except STORAGE_ERRORS as exc:
+                    self._outbox_error = f"{type(exc).__name__}: {exc}"
+            for worker, row in zip(takers, rows):
+                if row is None and not worker.has_room(persisted=False):
+                    full.append(worker)
                     continue
-                if not worker.submit(tagged):
-                    extra.append(Event(EventKind.QUEUE_OVERFLOW, event.cycle, event.t_s,
-                                       f"{worker.name}: queue full ({self.policy.max_pending} "
-                                       f"in the outbox, {self.policy.max_memory} in memory); "
-                                       f"{event.kind.value} not queued",
-                                       {"target": worker.name, "dropped": event.kind.value}))
+                # woken once all have it: a thread woken now would take the interpreter
+                # from the loop before the other targets have their copy
+                worker.enqueue(row, tagged, wake=False)
+                woken.add(worker)
+            for worker in full:
+                worker.stats.overflow += 1
+                extra.append(Event(EventKind.QUEUE_OVERFLOW, event.cycle, event.t_s,
+                                   f"{worker.name}: queue full ({self.policy.max_pending} "
+                                   f"in all, {self.policy.max_memory} in memory); "
+                                   f"{event.kind.value} not queued",
+                                   {"target": worker.name, "dropped": event.kind.value}))
+        for worker in woken:
+            worker.wake()
         if events:
             extra += self._storage_news(events[-1])
         return extra
 
     def _storage_news(self, last: Event) -> list[Event]:
-        error = next((w.storage_error for w in self.workers if w.storage_error), None)
+        error = self._outbox_error
         if error == self._storage_error or (error and self._storage_error):
             return []
         self._storage_error = error
-        held = sum(len(w._memory) for w in self.workers)
+        held = sum(w.memory_held for w in self.workers)
         if error:
             message = (f"outbox {self.outbox_path} cannot be written ({error}): events are "
                        f"delivered from memory (up to {self.policy.max_memory} per target, lost "

@@ -41,7 +41,7 @@ log = logging.getLogger(__name__)
 
 
 UNUSABLE = (DropletStatus.NO_FRAME, DropletStatus.WRONG_FLASH)
-SWITCH_INTERVAL_S = 0.0005  # the interpreter's thread switch interval while the loop runs
+SWITCH_INTERVAL_S = 0.0001  # the interpreter's thread switch interval while the loop runs
 
 
 @dataclass
@@ -311,8 +311,9 @@ class Monitor:
         stream, which it signals by raising EOFError)."""
         n = 0
         # The delivery threads share the interpreter with this loop: a thread waiting for it
-        # gets it after the switch interval at most (5 ms by default), which would be the
-        # alarm's latency whenever the loop computes; at 0.5 ms it is within the 2 ms budget.
+        # gets it after the switch interval (5 ms by default), each time it waited on I/O,
+        # which would be the alarm's latency whenever the loop computes; at 0.1 ms a delivery
+        # fits the 2 ms budget (benchmarks/alarm_latency.py).
         previous = sys.getswitchinterval()
         sys.setswitchinterval(min(previous, SWITCH_INTERVAL_S))
         try:

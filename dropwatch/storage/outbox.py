@@ -98,12 +98,21 @@ class Outbox:
             self._local.db = db
         return db
 
-    def set_thread_timeout(self, busy_timeout_s: float) -> None:
-        """The lock wait of this thread's connection (the loop's: short)."""
+    def set_thread_timeout(self, busy_timeout_s: float, checkpoints: bool = True) -> None:
+        """The lock wait of this thread's connection (the loop's: short), and whether its
+        commits may checkpoint the write-ahead log (a checkpoint syncs the file: tens of ms,
+        which the loop's thread must not spend; the delivery threads do it)."""
         self._local.timeout_s = busy_timeout_s
-        db = getattr(self._local, "db", None)
-        if db is not None:
-            db.execute(f"PRAGMA busy_timeout = {int(busy_timeout_s * 1000)}")
+        db = self._db()
+        db.execute(f"PRAGMA busy_timeout = {int(busy_timeout_s * 1000)}")
+        db.execute(f"PRAGMA wal_autocheckpoint = {1000 if checkpoints else 0}")
+
+    def checkpoint(self) -> None:
+        """Fold the write-ahead log back into the file, without waiting for readers."""
+        try:
+            self._db().execute("PRAGMA wal_checkpoint(PASSIVE)")
+        except (sqlite3.Error, OSError):
+            pass  # busy or failing: the next idle moment tries again
 
     @contextlib.contextmanager
     def transaction(self):
@@ -115,6 +124,20 @@ class Outbox:
         with self._db() as db:
             db.execute("INSERT INTO outbox (target, event, queued_s) VALUES (?, ?, ?)",
                        (target, json.dumps(event.to_dict(), default=str), time.time()))
+
+    def append_many(self, targets: list[str], event: Event) -> list[int]:
+        """One event for several targets in one transaction; their row numbers, in order."""
+        text = json.dumps(event.to_dict(), default=str)
+        now = time.time()
+        with self._db() as db:
+            return [db.execute("INSERT INTO outbox (target, event, queued_s) VALUES (?, ?, ?)",
+                               (target, text, now)).lastrowid for target in targets]
+
+    def last_seq(self, target: str) -> int:
+        """The newest row waiting for ``target`` (0: none)."""
+        row = self._db().execute("SELECT max(seq) FROM outbox WHERE target = ?",
+                                 (target,)).fetchone()
+        return int(row[0] or 0)
 
     def pending(self, target: str, kind: EventKind | None = None) -> int:
         """Rows waiting for ``target`` (of ``kind`` only, if given)."""

@@ -10,7 +10,8 @@ import pytest
 
 REQUIRED = ("tracking_vs_paper", "tracking_vs_hough", "tracking_vs_memory_floor",
             "loop_droplets_per_s", "large_paper_cold_vs_paper_full",
-            "large_fast_tracking_vs_hough", "large_fast_tracking_vs_memory_floor")
+            "large_fast_tracking_vs_hough", "large_fast_tracking_vs_memory_floor",
+            "alarm_latency_p99_ms")
 
 
 def finite(value) -> bool:
@@ -44,5 +45,9 @@ def test_quick_benchmark_writes_every_figure(repo_root, tmp_path):
     assert finite(results["triangulation"]["pair_batch"]["median_us"])
     memory = results["memory"]
     assert memory["cycles"] > 0 and finite(memory["start_rss_mb"]) and finite(memory["end_rss_mb"])
+    for mode in ("rig_rate", "flat_out"):  # every alarm reached both loopback targets
+        latency = results["alarm_latency"][mode]
+        assert latency["complete"] is True, (mode, latency)
+        assert {"modbus_server", "log"} == set(latency["targets"])
     assert results["machine"]["cpu"] and results["machine"]["numpy"] and results["date"]
     assert "tracking_vs_paper" in proc.stdout  # the targets table was printed
