@@ -1,6 +1,7 @@
 """Helpers for tests that drive the command line or check config errors."""
 
 import csv
+import re
 from pathlib import Path
 
 import pytest
@@ -42,3 +43,18 @@ def sim_run_config(folder: Path, **record) -> Path:
     path = folder / "rig.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
+
+
+def alarming_run_config(folder: Path, **record) -> Path:
+    """:func:`sim_run_config` whose every cycle is out of tolerance: one alarm per cycle, to
+    the config's log target."""
+    path = sim_run_config(folder, **record)
+    data = yaml.safe_load(path.read_text())
+    data["monitor"]["tolerance"]["box_um"]["x"] = [1000, 1001]
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def alarm_cycles(err: str) -> set[int]:
+    """The cycles whose out_of_tolerance the log target printed."""
+    return {int(c) for c in re.findall(r"dropwatch\.alarm: cycle (\d+) out_of_tolerance", err)}

@@ -24,18 +24,22 @@ KILLED_AT = 2  # the second correction's delivery is where dropwatch dies
 
 
 class KillingMarlin(Marlin):
-    """Marlin that, once armed, kills the host when the ``KILLED_AT``-th M206 has been run and
-    before its ``ok`` goes out: the printer applied it, dropwatch never heard."""
+    """Marlin that, once armed, kills the host when the ``nth`` M206 since arming has been run
+    and before its ``ok`` goes out: the printer applied it, dropwatch never heard."""
 
     def __init__(self):
         super().__init__(busy_interval_s=None)
-        self.victim: int | None = None
+        self.victim: tuple[int, int] | None = None  # (pid, M206 count to kill at)
+
+    def arm(self, pid: int, nth: int) -> None:
+        done = sum(c.startswith("M206") for c in self.executed)
+        self.victim = (pid, done + nth)
 
     def _execute(self, text):
         replies = super()._execute(text)
-        m206 = [c for c in self.executed if c.startswith("M206")]
-        if self.victim and text.startswith("M206") and len(m206) == KILLED_AT:
-            os.kill(self.victim, signal.SIGKILL)
+        m206 = sum(c.startswith("M206") for c in self.executed)
+        if self.victim and text.startswith("M206") and m206 == self.victim[1]:
+            os.kill(self.victim[0], signal.SIGKILL)
             self.victim = None
         return replies
 
@@ -93,37 +97,46 @@ def calibration(tmp_path_factory):
     return path
 
 
-@pytest.mark.parametrize("where", ["correction.before_send", "answer_lost",
-                                   "correction.after_apply", "correction.before_remove"])
+STAGES = ("correction.before_send", "answer_lost", "correction.after_apply",
+          "correction.before_remove")
+
+
 def test_a_kill_at_any_step_of_a_correction_leaves_the_printer_where_they_add_up(
-        tmp_path, where, calibration):
+        tmp_path, calibration):
+    """One printer, one outbox, four runs killed in turn at each step of their second
+    correction, then a clean run: each restart resolves the correction the kill left in doubt
+    (the Marlin presets are absolute: sent again unchanged) before anything else."""
     marlin = KillingMarlin()
     peer = PtyPeer(marlin, link=tmp_path / "ttyPRINTER")
     marlin.attach(peer.send)
     cfg = config(tmp_path, peer.port)
+    ran = []  # M206 the printer ran by the end of each stage
     try:
-        failpoint = None if where == "answer_lost" else f"{where}@{KILLED_AT}"
-        first = dropwatch(cfg, 400, calibration, failpoint)
-        marlin.victim = first.pid if where == "answer_lost" else None
-        first.communicate(timeout=120)
-        assert first.returncode == -signal.SIGKILL, f"not killed at {where}"
-        killed = [c for c in marlin.executed if c.startswith("M206")]
-        second = dropwatch(cfg, 60, calibration)
-        _, err = second.communicate(timeout=120)
-        assert second.returncode == 0, err
+        for where in STAGES:
+            failpoint = None if where == "answer_lost" else f"{where}@{KILLED_AT}"
+            proc = dropwatch(cfg, 400, calibration, failpoint)
+            if where == "answer_lost":
+                marlin.arm(proc.pid, KILLED_AT)
+            proc.communicate(timeout=120)
+            assert proc.returncode == -signal.SIGKILL, f"not killed at {where}"
+            assert ledger(tmp_path)[4] is not None, f"{where}: no correction left in doubt"
+            ran.append(sum(c.startswith("M206") for c in marlin.executed))
+        last = dropwatch(cfg, 60, calibration)
+        _, err = last.communicate(timeout=120)
+        assert last.returncode == 0, err
     finally:
         peer.close()
     m206_mm = [float(c.split()[1][1:]) for c in marlin.executed if c.startswith("M206")]
     base_x, total_x, total_y, last_seq, doubt = ledger(tmp_path)
-    assert doubt is None and last_seq >= KILLED_AT + 1  # resolved, and corrected again after
+    assert doubt is None and last_seq >= 2 * len(STAGES) + 1  # resolved, corrected after
     # the printer holds what the ledger says it confirmed, to Marlin's 0.1 µm of M206
     assert marlin.home_offset["X"] * 1000 == pytest.approx(base_x + total_x, abs=0.11)
     assert marlin.home_offset["Y"] * 1000 == pytest.approx(total_y, abs=0.11)
     # no jump: each M206 is at most one step from the one before (a resend is no step)
     jumps = [abs(b - a) * 1000 for a, b in zip([0.0] + m206_mm, m206_mm)]
-    assert max(jumps) <= MAX_STEP_UM + 0.11, (where, m206_mm)
-    # how many M206 the printer ran: before_send and a kill before any send: one per
-    # correction; the others ran the killed one and then once more (resent, harmlessly)
-    distinct = len(set(m206_mm))
-    assert distinct == last_seq
-    assert len(killed) == (KILLED_AT - 1 if where == "correction.before_send" else KILLED_AT)
+    assert max(jumps) <= MAX_STEP_UM + 0.11, m206_mm
+    # every correction the ledger counts reached the printer once as a new offset; the ones
+    # a kill left in doubt after sending were sent once more, unchanged, and nothing else
+    assert len(set(m206_mm)) == last_seq
+    assert ran[0] == KILLED_AT - 1  # killed before sending its second: the printer never saw it
+    assert len(m206_mm) - last_seq == len(STAGES) - 1  # three resends of a sent command

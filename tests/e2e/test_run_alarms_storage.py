@@ -1,9 +1,8 @@
-"""Alarms that nothing on this machine can silence (issue 14 cases 5 and 10): with the record
-locked by another program, or the outbox locked under a running dropwatch, every cycle's alarm
-still reaches the log target and a storage_fault says what could not be written; a second
-dropwatch cannot open an outbox a live one owns."""
+"""Alarms that nothing on this machine can silence (issue 14 cases 5 and 10): with the outbox
+locked under a running dropwatch, every cycle's alarm still reaches the log target and a
+storage_fault says what could not be written (the locked record: tests/e2e/test_run_storage.py);
+a second dropwatch cannot open an outbox a live one owns."""
 
-import re
 import sqlite3
 import subprocess
 import sys
@@ -11,18 +10,9 @@ import time
 
 import yaml
 
-from cli_helpers import sim_run_config
+from cli_helpers import alarm_cycles, alarming_run_config
 
-CYCLES = 80  # the record shows as failing after its 1 s lock wait: cycles go on past it
-
-
-def alarming_config(folder):
-    """The embedded sim rig whose every cycle is out of tolerance: one alarm per cycle."""
-    path = sim_run_config(folder, close_timeout_s=1.0)
-    data = yaml.safe_load(path.read_text())
-    data["monitor"]["tolerance"]["box_um"]["x"] = [1000, 1001]
-    path.write_text(yaml.safe_dump(data))
-    return path
+CYCLES = 30
 
 
 def start(*args):
@@ -48,26 +38,9 @@ def lock_when(path, ready_sql, proc, timeout_s=60.0) -> sqlite3.Connection:
     raise AssertionError(f"the run never wrote {path}")
 
 
-def alarm_cycles(err) -> set[int]:
-    return {int(c) for c in re.findall(r"dropwatch\.alarm: cycle (\d+) out_of_tolerance", err)}
-
-
-def test_a_locked_record_silences_no_alarm(tmp_path, sim_calibration):
-    config = alarming_config(tmp_path)
-    proc = start(config, "--calibration", sim_calibration, "--cycles", CYCLES)
-    db = lock_when(tmp_path / "run.sqlite", "SELECT count(*) FROM runs", proc)
-    try:
-        _, err = proc.communicate(timeout=120)
-    finally:
-        db.execute("ROLLBACK")
-        db.close()
-    assert alarm_cycles(err) == set(range(CYCLES)), err  # every alarm delivered, none waited
-    assert "storage_fault: record" in err and "cannot be written" in err, err
-
-
 def test_a_locked_outbox_costs_the_loop_no_stall_and_the_alarms_go_from_memory(
         tmp_path, sim_calibration):
-    config = alarming_config(tmp_path)
+    config = alarming_run_config(tmp_path)
     proc = start(config, "--calibration", sim_calibration, "--cycles", CYCLES)
     # locked once the first alarm is in it: every later one finds it locked
     db = lock_when(tmp_path / "outbox.sqlite", "SELECT count(*) FROM outbox UNION ALL "
@@ -89,11 +62,11 @@ def test_a_second_dropwatch_cannot_share_a_live_outbox(tmp_path, sim_calibration
     first_dir, second_dir = tmp_path / "a", tmp_path / "b"
     first_dir.mkdir()
     second_dir.mkdir()
-    first = start(alarming_config(first_dir), "--calibration", sim_calibration,
+    first = start(alarming_run_config(first_dir), "--calibration", sim_calibration,
                   "--cycles", 100000)
     try:
         lock_when(first_dir / "run.sqlite", "SELECT count(*) FROM cycles", first).close()
-        data = yaml.safe_load(alarming_config(second_dir).read_text())
+        data = yaml.safe_load(alarming_run_config(second_dir).read_text())
         data["delivery"]["outbox_path"] = str(first_dir / "outbox.sqlite")  # the same outbox
         (second_dir / "rig.yaml").write_text(yaml.safe_dump(data))
         second = start(second_dir / "rig.yaml", "--calibration", sim_calibration,

@@ -11,7 +11,7 @@ import sys
 import threading
 import time
 
-from cli_helpers import run, sim_run_config
+from cli_helpers import alarm_cycles, alarming_run_config, run, sim_run_config
 
 
 def start(*args, **popen):
@@ -96,16 +96,21 @@ def test_a_record_or_outbox_path_that_is_a_folder_is_one_line(tmp_path, capsys):
 
 def test_a_record_locked_by_another_program_costs_the_record_not_the_monitoring(
         tmp_path, sim_calibration):
-    config = sim_run_config(tmp_path, close_timeout_s=1.0)
+    """Issue 14 case 5: every cycle raises an alarm; with the record locked, each alarm is
+    still delivered (the loop never waits for the record) and a storage_fault says so."""
+    cycles = 80  # the record shows as failing after its 1 s lock wait: cycles go on past it
+    config = alarming_run_config(tmp_path, close_timeout_s=1.0)
     record = tmp_path / "run.sqlite"
-    proc = start(config, "--calibration", sim_calibration, "--cycles", 20)
+    proc = start(config, "--calibration", sim_calibration, "--cycles", cycles)
     db = lock_once_opened(record, proc)
     try:
         out, err = proc.communicate(timeout=120)
     finally:
         db.execute("ROLLBACK")
         db.close()
-    last = assert_loss_reported(err, record, 20, proc.returncode)
+    assert alarm_cycles(err) == set(range(cycles)), err  # every alarm, none waited for
+    assert "storage_fault: record" in err and "cannot be written" in err, err
+    last = assert_loss_reported(err, record, cycles, proc.returncode)
     assert last.endswith("(OperationalError: database is locked)")
     assert "cannot write the record (OperationalError: database is locked)" in err
 
