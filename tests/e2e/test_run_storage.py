@@ -82,6 +82,16 @@ def test_a_record_with_another_schema_is_one_line_before_calibrating(tmp_path):
         ["outbox.sqlite.lock", "rig.yaml", "run.sqlite", "run.sqlite.lock"]
 
 
+def test_an_outbox_that_is_not_a_database_is_one_line_before_calibrating(tmp_path, capsys):
+    config = sim_run_config(tmp_path)
+    outbox = tmp_path / "outbox.sqlite"
+    outbox.write_bytes(b"not a database, just bytes " * 200)
+    code, _, err = run(capsys, "run", config, "--cycles", 1)
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert err.startswith(f"dropwatch: error: outbox {outbox}: cannot be opened: "), err
+    assert not (tmp_path / "run.calibration.yaml").exists()  # before calibrating
+
+
 def test_a_record_or_outbox_path_that_is_a_folder_is_one_line(tmp_path, capsys):
     config = sim_run_config(tmp_path)
     (tmp_path / "outbox.sqlite").mkdir()
