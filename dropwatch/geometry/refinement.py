@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-from scipy.optimize import least_squares
 
 from dropwatch.geometry import stereo
 from dropwatch.geometry.compiled_triangulation import undistort_ratio  # the scalar core, compiled
@@ -154,6 +153,8 @@ def refine_projection(P0, world_um, image_px, *, radial: bool | int = False,
 
     x0 = np.concatenate([Pn0[free], np.zeros(n_radial)])
     rms_before = stereo.rms(stereo.reprojection_errors_px(P0, world_um, image_px))
+    from scipy.optimize import least_squares  # here: 0.2 s to import, only calibration needs it
+
     result = least_squares(residuals, x0, method="trf", x_scale="jac",
                            xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200 * len(x0))
     P, k = unpack(result.x)

@@ -121,7 +121,7 @@ def test_a_kill_at_any_step_of_a_correction_leaves_the_printer_where_they_add_up
             assert proc.returncode == -signal.SIGKILL, f"not killed at {where}"
             assert ledger(tmp_path)[4] is not None, f"{where}: no correction left in doubt"
             ran.append(sum(c.startswith("M206") for c in marlin.executed))
-        last = dropwatch(cfg, 60, calibration)
+        last = dropwatch(cfg, 60, calibration)  # the baseline again, then corrections
         _, err = last.communicate(timeout=120)
         assert last.returncode == 0, err
     finally:
