@@ -3,8 +3,10 @@
 What belongs here: building a rig from the plugins a config names, the stage-driven calibration
 procedure, locating a droplet from one frame (detection guarded against plugin faults, then
 triangulation), tracking windows, tolerance checks, alarm delivery (one thread per target,
-through the outbox) and the monitoring loop that wires them: strobe, grab, detect, locate,
-velocity, tolerances, process, record, alarms.
+through the outbox), correction delivery (each correction planned, numbered, applied once and
+counted only when confirmed), the named failpoints crash tests kill dropwatch at, and the
+monitoring loop that wires them: strobe, grab, detect, locate, velocity, tolerances, process,
+record, alarms.
 
 May import: the contracts, the plugin host, ``geometry``, ``process`` and ``storage``. Nothing
 from ``offline``, ``evaluation`` or ``cli``.

@@ -1,7 +1,8 @@
 """Storage: what dropwatch writes to disk and reads back.
 
 What belongs here: the run's record (SQLite, every droplet and cycle), the alarm outbox that
-keeps undelivered events across restarts, the owner lock that keeps a second dropwatch off
+keeps undelivered events across restarts, the correction ledger beside it (what each printer
+holds because of dropwatch, and the correction in doubt), the owner lock that keeps a second dropwatch off
 them and the errors and health their writers report (``faults``), the recorded-dataset format
 (frames, manifest and ``dataset.yaml``), and the report files (JSON, PNG, self-contained HTML)
 that ``run --report`` and ``evaluate`` write. Formats and their readers and writers only: no
