@@ -34,7 +34,7 @@ from __future__ import annotations
 
 from dropwatch import units
 from dropwatch.hookspecs import Registration, RigContext, Settings, hookimpl
-from dropwatch.monitor.alarm_delivery import RecentEvents
+from dropwatch.monitor.target_worker import RecentEvents
 from dropwatch.pixels import BAYER_PATTERNS, CHANNELS, to_luminance
 from dropwatch.process.controllers import IntegralController, Proposal
 from dropwatch.process.correction_limits import correction_numbers
