@@ -2,11 +2,11 @@
 
 What belongs here: building a rig from the plugins a config names, the stage-driven calibration
 procedure, locating a droplet from one frame (detection guarded against plugin faults, then
-triangulation), tracking windows, tolerance checks, alarm delivery (the fan-out through the outbox, and one
-thread per target), correction delivery (each correction planned, numbered, applied once and
-counted only when confirmed), the named failpoints crash tests kill dropwatch at, and the
-monitoring loop that wires them: strobe, grab, detect, locate, velocity, tolerances, process,
-record, alarms.
+triangulation), tracking windows, tolerance checks, alarm delivery (the fan-out through the
+outbox, and one thread per target), correction delivery (each correction planned, numbered,
+applied once and counted only when confirmed), the named failpoints crash tests kill dropwatch
+at, and the monitoring loop that wires them: strobe, grab, detect, locate, velocity,
+tolerances, process, record, alarms.
 
 May import: the contracts, the plugin host, ``geometry``, ``process`` and ``storage``. Nothing
 from ``offline``, ``evaluation`` or ``cli``.
