@@ -2,6 +2,10 @@
 
 import csv
 import re
+import sqlite3
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -58,3 +62,28 @@ def alarming_run_config(folder: Path, **record) -> Path:
 def alarm_cycles(err: str) -> set[int]:
     """The cycles whose out_of_tolerance the log target printed."""
     return {int(c) for c in re.findall(r"dropwatch\.alarm: cycle (\d+) out_of_tolerance", err)}
+
+
+def start_run(*args, **popen) -> subprocess.Popen:
+    """``dropwatch run ARGS…`` as a child process, its output captured as text."""
+    return subprocess.Popen([sys.executable, "-m", "dropwatch", "run", *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+
+
+def lock_when(path, ready_sql: str, proc, timeout_s: float = 60.0) -> sqlite3.Connection:
+    """Take ``path``'s write lock, as another program would, once ``ready_sql`` finds a row
+    (the run has written what the test waits for); returns the connection holding it."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        if path.exists():
+            db = sqlite3.connect(path, isolation_level=None, timeout=0.01)
+            try:
+                if db.execute(ready_sql).fetchone()[0]:
+                    db.execute("BEGIN EXCLUSIVE")
+                    return db
+            except sqlite3.OperationalError:
+                pass  # being created
+            db.close()
+        time.sleep(0.005)
+    raise AssertionError(f"the run never wrote {path}")

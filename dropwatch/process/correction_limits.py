@@ -39,6 +39,14 @@ def _clamp(value: float, low: float, high: float) -> float:
     return max(low, min(high, value))
 
 
+def _limited(want: float, total: float, max_step: float, max_total: float) -> float:
+    """``want`` cut to ±``max_step`` and so that ``total`` stays within ±``max_total``. A total
+    already beyond the bound (the printer's own, read back) may come back by steps but not go
+    further: never a step larger than the step limit, nor one not asked for."""
+    d = _clamp(want, -max_step, max_step)
+    return _clamp(total + d, min(-max_total, total), max(max_total, total)) - total
+
+
 def clamp_step(spec: CorrectionSpec, total_um: Sequence[float], drive_total_V: float,
                want_um: Sequence[float], want_drive_V: float) -> Clamped:
     """The step ``spec`` lets through for the wanted one, given the running totals (stage axes,
@@ -46,18 +54,12 @@ def clamp_step(spec: CorrectionSpec, total_um: Sequence[float], drive_total_V: f
     step, cuts = [], []
     for axis, total, want in zip("xyz", total_um, want_um):
         want = float(want) if spec.head else 0.0
-        d = _clamp(want, -spec.max_step_um, spec.max_step_um)
-        # a total already beyond the bound (the printer's own, read back) may come back by
-        # steps but not go further: never a step larger than the step limit, nor unasked
-        d = _clamp(total + d, min(-spec.max_offset_um, total),
-                   max(spec.max_offset_um, total)) - total
+        d = _limited(want, total, spec.max_step_um, spec.max_offset_um)
         if abs(d - want) > ZERO:
             cuts.append(f"{axis} to {d:+.3f} µm")
         step.append(d)
     want = float(want_drive_V) if spec.drive else 0.0
-    drive = _clamp(want, -spec.max_drive_step_V, spec.max_drive_step_V)
-    drive = _clamp(drive_total_V + drive, min(-spec.max_drive_offset_V, drive_total_V),
-                   max(spec.max_drive_offset_V, drive_total_V)) - drive_total_V
+    drive = _limited(want, drive_total_V, spec.max_drive_step_V, spec.max_drive_offset_V)
     if abs(drive - want) > ZERO:
         cuts.append(f"drive to {drive:+.3f} V")
     why = ""

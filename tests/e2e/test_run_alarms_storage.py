@@ -3,39 +3,14 @@ locked under a running dropwatch, every cycle's alarm still reaches the log targ
 storage_fault says what could not be written (the locked record: tests/e2e/test_run_storage.py);
 a second dropwatch cannot open an outbox a live one owns."""
 
-import sqlite3
-import subprocess
-import sys
 import time
 
 import yaml
 
-from cli_helpers import alarm_cycles, alarming_run_config
+from cli_helpers import alarm_cycles, alarming_run_config, lock_when
+from cli_helpers import start_run as start
 
 CYCLES = 30
-
-
-def start(*args):
-    return subprocess.Popen([sys.executable, "-m", "dropwatch", "run", *map(str, args)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def lock_when(path, ready_sql, proc, timeout_s=60.0) -> sqlite3.Connection:
-    """Take ``path``'s write lock, as another program would, once ``ready_sql`` finds a row."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, proc.communicate()
-        if path.exists():
-            db = sqlite3.connect(path, isolation_level=None, timeout=0.01)
-            try:
-                if db.execute(ready_sql).fetchone()[0]:
-                    db.execute("BEGIN EXCLUSIVE")
-                    return db
-            except sqlite3.OperationalError:
-                pass
-            db.close()
-        time.sleep(0.005)
-    raise AssertionError(f"the run never wrote {path}")
 
 
 def test_a_locked_outbox_costs_the_loop_no_stall_and_the_alarms_go_from_memory(

@@ -6,36 +6,17 @@ import re
 import resource
 import signal
 import sqlite3
-import subprocess
-import sys
 import threading
 import time
 
-from cli_helpers import alarm_cycles, alarming_run_config, run, sim_run_config
+from cli_helpers import alarm_cycles, alarming_run_config, lock_when, run, sim_run_config
+from cli_helpers import start_run as start
 
 
-def start(*args, **popen):
-    return subprocess.Popen([sys.executable, "-m", "dropwatch", "run", *map(str, args)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
-
-
-def lock_once_opened(record, proc, timeout_s=60.0) -> sqlite3.Connection:
-    """Once the run has opened its record (its runs row is there), take the write lock, as
-    another program would, before the first cycle is committed; returns the connection."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, proc.communicate()
-        if record.exists():
-            db = sqlite3.connect(record, isolation_level=None, timeout=0.01)
-            try:
-                if db.execute("SELECT count(*) FROM runs").fetchone()[0]:
-                    db.execute("BEGIN EXCLUSIVE")
-                    return db
-            except sqlite3.OperationalError:
-                pass  # being created
-            db.close()
-        time.sleep(0.005)
-    raise AssertionError("the run never opened its record")
+def lock_once_opened(record, proc) -> sqlite3.Connection:
+    """Once the run has opened its record (its runs row is there), its write lock, before the
+    first cycle is committed."""
+    return lock_when(record, "SELECT count(*) FROM runs", proc)
 
 
 def committed(record) -> int:
