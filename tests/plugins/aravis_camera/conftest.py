@@ -8,7 +8,7 @@ from aravis_fake import ADDRESS, VIEWS, FakeCamera, missing
 from dropwatch.api import Polarity, RigContext
 
 
-@pytest.fixture(scope="package")
+@pytest.fixture(scope="module")
 def fake_camera(tmp_path_factory):
     why = missing()
     if why:

@@ -1,20 +1,29 @@
 """The aravis camera against Aravis's simulated GigE Vision camera over loopback: real GVCP
 control, real GVSP frames. The fake's test pattern is known exactly: pixel (x, y) of its region
 is (x + y + frame id) mod 255 (Mono8; ×256 mod 65535 for Mono16), times
-1 + gain + log10(exposure / 10 ms)."""
+1 + gain + log10(exposure / 10 ms).
+
+Every test that needs the fake lives in this one module: the fake owns UDP port 3956, and
+xdist's --dist loadfile keeps one module on one worker (two modules ran two fakes at once)."""
 
 from __future__ import annotations
 
 import gc
 import math
+import sqlite3
+import subprocess
 import sys
 import time
 
 import numpy as np
 import pytest
+import yaml
 from aravis_fake import ADDRESS, SERIAL, VIEWS
 
 from dropwatch.api import FrameError
+from dropwatch.cli.main import main
+from dropwatch.config import load_config
+from dropwatch.plugin_host import build_registry, make_plugin_manager
 
 NAME = f"Aravis-Fake-{SERIAL}"
 
@@ -279,3 +288,41 @@ def test_settings_are_checked_before_any_camera_is_opened(registry):
         reg.settings.model_validate({"gain_db": 1.0, "gain_raw": 1})
     with pytest.raises(ValueError, match="pixel_format"):
         reg.settings.model_validate({"pixel_format": "Mono10p"})
+
+
+# --- `dropwatch run configs/aravis-fake.yaml` end to end through the CLI: every cycle is
+# monitored and recorded (the fake shows no droplet, so every detection is `none`, and no frame
+# is missing) -------------------------------------------------------------------------------
+def placeholder_calibration(repo_root, out):
+    """A calibration the aravis-fake rig accepts: the simulated rig's (same views; one frame per
+    point, the quick way), relabelled with the rig's name and fingerprint. The fake's frames
+    have no droplet to calibrate on."""
+    config = repo_root / "configs" / "aravis-fake.yaml"
+    sim_config = yaml.safe_load((repo_root / "configs" / "sim.yaml").read_text())
+    sim_config["calibration"].update(frames_per_point=1, model="dlt")
+    (out.parent / "sim.yaml").write_text(yaml.safe_dump(sim_config))
+    sim = out.parent / "sim-cal.yaml"
+    assert main(["calibrate", str(out.parent / "sim.yaml"), "--out", str(sim)]) == 0
+    doc = yaml.safe_load(sim.read_text())
+    rig = load_config(config, build_registry(make_plugin_manager()))
+    doc["rig"] = {"name": rig.core.rig.name, "fingerprint": rig.rig_fingerprint()}
+    out.write_text(yaml.safe_dump(doc))
+    return config
+
+
+def test_dropwatch_run_on_the_fake_camera_records_every_cycle(fake, repo_root, tmp_path):
+    cal = tmp_path / "aravis-fake.calibration.yaml"
+    config = placeholder_calibration(repo_root, cal)
+    proc = subprocess.run([sys.executable, "-m", "dropwatch", "run", str(config), "--cycles",
+                           "20", "--calibration", str(cal)], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    db = sqlite3.connect(tmp_path / "dropwatch-aravis-fake.sqlite")
+    assert db.execute("SELECT COUNT(*) FROM cycles").fetchone()[0] == 20
+    rows = db.execute("SELECT status, frame_index FROM droplets").fetchall()
+    assert len(rows) == 40
+    # the ramp has no droplet: none in both views (missing) or a blob at its wrap (undetected)
+    assert {r[0] for r in rows} <= {"missing", "undetected"} and "missing" in {r[0] for r in rows}
+    assert sorted(r[1] for r in rows) == list(range(40))  # every grab brought a frame
+    kinds = {k for (k,) in db.execute("SELECT kind FROM events")}
+    assert "camera_fault" not in kinds
