@@ -21,7 +21,7 @@ from dropwatch.offline import measure_dataset
 from dropwatch.offline.worker_pool import WorkerCrashed, add_jobs_arg, parse_jobs
 from dropwatch.plugin_host import Registry, build_registry, make_plugin_manager
 from dropwatch.storage.datasets import load_dataset
-from dropwatch.storage.report_files import write_report
+from dropwatch.storage.report_files import check_report_folder, write_report
 
 # Written beside the report when the calibration was made from the dataset, so the same
 # frames can be measured with it (`dropwatch measure --calibration`).
@@ -102,6 +102,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     registry = build_registry(make_plugin_manager())
     config = load_config(args.config, registry)
     keys = _keys(args.sections)
+    # Before evaluating: the report, and the calibration made from a dataset, go into --out.
+    saved = (CALIBRATION_FILE,) if args.dataset is not None and not args.calibration else ()
+    check_report_folder(args.out, "--out", saved)
     if args.dataset is not None:
         return _evaluate_dataset(args, console, registry, config, keys, jobs)
     if args.calibration or args.detector:

@@ -24,6 +24,7 @@ from dropwatch.offline.record_dataset import plan, record
 from dropwatch.offline.worker_pool import WorkerCrashed, add_jobs_arg, parse_jobs
 from dropwatch.plugin_host import Registry, build_registry, make_plugin_manager
 from dropwatch.storage.datasets import MANIFEST, DatasetError, load_dataset
+from dropwatch.storage.paths import check_file_output, check_folder_output
 
 
 def _config_arg(p: argparse.ArgumentParser) -> None:
@@ -143,6 +144,7 @@ def simulate_command(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise DatasetError(f"{out}: exists and is not a folder")
+    check_folder_output(out, "--out")
     if out.is_dir() and any(out.iterdir()):
         if not args.force:
             raise DatasetError(f"{out}: exists and is not empty; give --force to replace it")
@@ -175,6 +177,7 @@ def _config_path(args: argparse.Namespace) -> str | None:
 
 
 def calibrate_command(args: argparse.Namespace) -> int:
+    check_file_output(args.out, "--out")  # before calibrating, not after
     registry = _registry()
     config = load_config(_config_path(args), registry)
     console = _console()
@@ -226,6 +229,7 @@ def _every_frame_failed(rows: list[dict[str, str]], dataset, out: str) -> int | 
 
 
 def detect_command(args: argparse.Namespace) -> int:
+    check_file_output(args.out, "--out")
     jobs = parse_jobs(args.jobs)
     registry = _registry()
     config: Config = load_config(args.config_opt, registry)
@@ -248,6 +252,7 @@ def detect_command(args: argparse.Namespace) -> int:
 
 
 def measure_command(args: argparse.Namespace) -> int:
+    check_file_output(args.out, "--out")
     jobs = parse_jobs(args.jobs)
     registry = _registry()
     config = load_config(args.config_opt, registry)

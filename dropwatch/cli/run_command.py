@@ -25,6 +25,7 @@ from dropwatch.process.nozzle_process import for_config as process_for_config
 from dropwatch.storage.faults import StorageHealth
 from dropwatch.storage.outbox import Outbox
 from dropwatch.storage.owner_lock import claim
+from dropwatch.storage.paths import check_file_output
 from dropwatch.storage.recorder import Recorder, RecorderError
 
 INTERRUPTED_CLOSE_S = 1.0  # closing the record after a Ctrl-C: what a working disk needs
@@ -65,6 +66,12 @@ def run_command(args: argparse.Namespace) -> int:
         raise ConfigError(f"--report needs a process section in {config.source}")
     cal_path = args.calibration or args.save_calibration or \
         str(record_path.with_suffix(".calibration.yaml"))
+    if not args.calibration:  # the files written after calibrating, checked before it
+        check_file_output(cal_path, "--save-calibration" if args.save_calibration else
+                          "calibration")
+    if args.report:
+        from dropwatch.storage.report_files import check_report_folder  # matplotlib: lazily
+        check_report_folder(args.report, "--report")
     # Storage before the rig: a record or outbox that cannot be used (or that another dropwatch
     # owns) is a one-line error now, not after calibrating. The record's lock is taken first,
     # so a second dropwatch on the same files is told about the record.

@@ -10,7 +10,9 @@ BMP files; colour ones are taken as their luminance (:mod:`dropwatch.pixels`), 1
 
 Row numbers in messages are the manifest's line numbers, the header being row 1, as a
 spreadsheet shows them. A missing or unreadable frame is not a load error: :func:`read_image`
-raises :class:`FrameError` for it when it is used, so one bad file costs one frame.
+(:mod:`.frame_files`) raises :class:`FrameError` for it when it is used, so one bad file costs
+one frame. A frame that leads out of the folder through a symlink is a load error (its row is
+named), and :meth:`Dataset.image_path` checks again when the frame is read.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ import hashlib
 import json
 import logging
 import math
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any, Iterable, Literal, Mapping, Sequence
@@ -30,7 +31,9 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
-from dropwatch.pixels import BAYER_PATTERNS, FrameError, is_colour, to_luminance
+from dropwatch.pixels import BAYER_PATTERNS, FrameError
+from dropwatch.storage.frame_files import read_image  # noqa: F401 (re-exported: api, tests)
+from dropwatch.storage.paths import resolve_inside
 from dropwatch.types import Polarity, ViewRect
 from dropwatch.validation import check_views, describe_validation_error, load_yaml_mapping
 
@@ -124,6 +127,12 @@ class Dataset:
         return set(self.spec.views) == set(STEREO_VIEWS)
 
     def image_path(self, row: Row) -> Path:
+        """The row's frame file, its symlinks resolved now to check that it is inside the
+        folder (they may have changed since loading); raises :class:`FrameError` if not."""
+        target, outside = resolve_inside(self.folder, row.image)
+        if outside is not None:
+            raise FrameError(f"{self.folder / row.image}: leads to {target}, outside the "
+                             f"dataset folder {outside}")
         return self.folder / row.image
 
     def fingerprint(self) -> str:
@@ -234,145 +243,13 @@ def load_dataset(folder: str | Path) -> Dataset:
         raise DatasetError(f"{folder}: not a dataset folder (no such directory)")
     spec = read_spec(folder)
     rows, columns = read_manifest(folder)
+    for row in rows:  # `..` is refused in the text: only a symlink can lead out
+        target, outside = resolve_inside(folder, row.image)
+        if outside is not None:
+            raise DatasetError(f"{folder / MANIFEST} row {row.line}: image {row.image!r} leads "
+                               f"through a symlink to {target}, outside the dataset folder "
+                               f"{outside}; frames must be files inside it")
     return Dataset(folder, spec, rows, columns)
-
-
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-JPEG_SOI, JPEG_EOI = b"\xff\xd8", b"\xff\xd9"
-TIFF_SIGNATURES = {b"II*\x00": "<", b"MM\x00*": ">"}
-JPEG_PADDING = b"\x00\xff\r\n "  # what some writers leave after the end-of-image marker
-TIFF_STRIPS = {273: 279, 324: 325}  # StripOffsets -> StripByteCounts, TileOffsets -> counts
-TIFF_SIZES = {3: ("H", 2), 4: ("I", 4), 16: ("Q", 8)}  # SHORT, LONG, LONG8
-DECODABLE = "PNG, JPEG, TIFF, BMP…"
-# Dataset folders whose colour frames were already reported: once per folder, not per frame.
-_colour_reported: set[Path] = set()
-
-
-def _kind(head: bytes) -> str | None:
-    if head.startswith(PNG_SIGNATURE):
-        return "PNG"
-    if head.startswith(JPEG_SOI):
-        return "JPEG"
-    if head[:4] in TIFF_SIGNATURES:
-        return "TIFF"
-    return None
-
-
-def _png_problem(fh, size: int) -> str | None:
-    """A PNG whose last chunk is not IEND was cut short; checked before decoding because libpng
-    prints its own complaint to stderr for every truncated file."""
-    if size < 20:
-        return "truncated PNG"
-    fh.seek(-8, 2)
-    return None if fh.read(4) == b"IEND" else "truncated PNG: no IEND chunk at the end"
-
-
-def _jpeg_problem(fh, size: int) -> str | None:
-    """libjpeg decodes a truncated JPEG with a warning and grey rows where the data ended, which
-    would be measured as a whole frame: the file must end with the EOI marker (FFD9)."""
-    fh.seek(max(0, size - 4096))
-    tail = fh.read().rstrip(JPEG_PADDING)
-    if tail.endswith(JPEG_EOI):
-        return None
-    return "truncated JPEG: no end-of-image marker (FFD9) at the end"
-
-
-def _tiff_problem(fh, size: int, order: str) -> str | None:
-    """A TIFF whose first directory or image data lie past the end of the file was cut short;
-    a directory that cannot be parsed is corrupt. Only the first image (the frame) is checked."""
-    fh.seek(4)
-    (ifd,) = struct.unpack(order + "I", fh.read(4))
-    if ifd < 8 or ifd + 2 > size:
-        return f"truncated TIFF: its directory at byte {ifd} is past the end ({size} bytes)"
-    fh.seek(ifd)
-    (n,) = struct.unpack(order + "H", fh.read(2))
-    if n == 0 or ifd + 2 + 12 * n > size:
-        return "truncated TIFF: its directory is cut short" if n else \
-            "corrupt TIFF: empty directory"
-    entries = {}
-    for _ in range(n):
-        tag, typ, count, value = struct.unpack(order + "HHI4s", fh.read(12))
-        entries[tag] = (typ, count, value)
-    for offsets_tag, counts_tag in TIFF_STRIPS.items():
-        if offsets_tag not in entries:
-            continue
-        if counts_tag not in entries:
-            return f"corrupt TIFF: tag {offsets_tag} without its byte counts (tag {counts_tag})"
-        offsets, counts = (_tiff_values(fh, order, size, *entries[t])
-                           for t in (offsets_tag, counts_tag))
-        if offsets is None or counts is None or len(offsets) != len(counts):
-            return "corrupt TIFF: unreadable strip or tile table"
-        end = max(o + c for o, c in zip(offsets, counts))
-        if end > size:
-            return f"truncated TIFF: image data runs to byte {end}, the file has {size}"
-        return None
-    return "corrupt TIFF: no image data (no strip or tile offsets)"
-
-
-def _tiff_values(fh, order: str, size: int, typ: int, count: int, value: bytes):
-    """The integers of one directory entry (inline, or at the offset it holds); None if its type
-    is not an integer type or they lie past the end of the file."""
-    if typ not in TIFF_SIZES or count == 0:
-        return None
-    code, width = TIFF_SIZES[typ]
-    nbytes = width * count
-    if nbytes <= 4:
-        data = value[:nbytes]
-    else:
-        (at,) = struct.unpack(order + "I", value)
-        if at + nbytes > size:
-            return None
-        here = fh.tell()
-        fh.seek(at)
-        data = fh.read(nbytes)
-        fh.seek(here)
-    return struct.unpack(order + code * count, data)
-
-
-def _file_problem(path: Path) -> tuple[str | None, str | None]:
-    """(the file's format if its signature names one, what is wrong with it or None)."""
-    with path.open("rb") as fh:
-        head = fh.read(8)
-        kind = _kind(head)
-        fh.seek(0, 2)
-        size = fh.tell()
-        try:
-            if kind == "PNG":
-                return kind, _png_problem(fh, size)
-            if kind == "JPEG":
-                return kind, _jpeg_problem(fh, size)
-            if kind == "TIFF":
-                return kind, _tiff_problem(fh, size, TIFF_SIGNATURES[head[:4]])
-        except struct.error:  # a structure that ends mid-field
-            return kind, f"truncated {kind}"
-    return kind, None
-
-
-def read_image(path: Path, *, bayer: str | None = None) -> np.ndarray:
-    """A frame file as a read-only 2-D uint8/uint16 array: grey as stored, colour as its BT.601
-    luminance, 16-bit kept 16-bit, a raw mosaic of pattern ``bayer`` demosaiced. Raises
-    :class:`FrameError` naming the file and what is wrong when it is missing, empty, truncated,
-    corrupt or of a pixel type no frame can have."""
-    name = str(path)
-    if not path.is_file():
-        raise FrameError(f"{name}: file not found")
-    if path.stat().st_size == 0:
-        raise FrameError(f"{name}: empty file")
-    kind, problem = _file_problem(path)
-    if problem:
-        raise FrameError(f"{name}: corrupt image ({problem})")
-    image = cv2.imread(name, cv2.IMREAD_UNCHANGED)
-    if image is None:
-        what = f"a {kind} file OpenCV cannot decode" if kind else \
-            f"not an image OpenCV can decode ({DECODABLE})"
-        raise FrameError(f"{name}: corrupt image ({what})")
-    if is_colour(image) and bayer is None and path.parent not in _colour_reported:
-        _colour_reported.add(path.parent)
-        log.info("%s: colour frames (%d channels); taken as their BT.601 luminance",
-                 path.parent, image.shape[2])
-    image = to_luminance(image, name, bayer=bayer, copy=False)
-    image.flags.writeable = False  # Frame.image must not be written to once returned
-    return image
 
 
 # --- writing -------------------------------------------------------------------------------

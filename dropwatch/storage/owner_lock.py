@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from dropwatch.storage.faults import StorageError
+from dropwatch.storage.paths import check_file_output
 
 _held: dict[str, list] = {}  # realpath of a lock file -> [descriptor, holders] in this process
 _mutex = threading.Lock()
@@ -113,18 +114,13 @@ def claim(path: str | Path, what: str) -> OwnerLock:
     """Check that ``path`` can be a writer's file, then take its owner lock (held until
     released). Raises StorageError, one line, for a path that is a folder, a folder that
     cannot be made or written, a read-only file, or a file another dropwatch holds."""
-    path = Path(path)
-    if path.is_dir():
-        raise StorageError(f"{what} {path}: is a folder, not a file; use a file path")
+    path = check_file_output(path, what)
     folder = path.parent
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise StorageError(f"{what} {path}: cannot create its folder {folder} "
                            f"({exc.strerror})") from None
-    # SQLite creates the -wal and -shm files beside the file, and the lock lives there too.
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise StorageError(f"{what} {path}: its folder {folder} cannot be written")
-    if path.exists() and not os.access(path, os.R_OK | os.W_OK):
-        raise StorageError(f"{what} {path}: the file is read-only; use another {what} path")
+    # SQLite creates the -wal and -shm files beside the file, and the lock lives there too:
+    # check_file_output checked that the folder can be written.
     return OwnerLock(path, what).acquire()

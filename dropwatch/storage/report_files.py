@@ -15,7 +15,11 @@ from typing import Any, Sequence
 
 import matplotlib
 
+from dropwatch.storage.paths import check_folder_output
+
 matplotlib.use("Agg")  # no display: the report is files
+
+REPORT_FILES = ("report.html", "report.json")
 
 
 @dataclass
@@ -55,6 +59,12 @@ def _cell(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:.4g}"
     return html.escape(str(value))
+
+
+def check_report_folder(out_dir: str | Path, what: str, also: tuple[str, ...] = ()) -> Path:
+    """Raise StorageError (one line) now, before the work, if the report (and the files named
+    in ``also``) cannot be written into ``out_dir``."""
+    return check_folder_output(out_dir, what, REPORT_FILES + also)
 
 
 def write_report(sections: Sequence[Section], out_dir: str | Path, meta: dict[str, Any]) -> Path:

@@ -141,7 +141,7 @@ def test_read_image_rejects_truncated_garbage_empty_and_float(tmp_path):
     (tmp_path / "empty.png").write_bytes(b"")
     cv2.imwrite(str(tmp_path / "float.tiff"), np.zeros((48, 64), np.float32))
     for name, expected in (("cut.png", "truncated PNG"),
-                           ("junk.png", "not an image OpenCV can decode (PNG, JPEG, TIFF, BMP"),
+                           ("junk.png", "not a PNG, JPEG, TIFF or BMP file"),
                            ("empty.png", "empty file"), ("float.tiff", "8- or 16-bit")):
         with pytest.raises(FrameError) as info:
             read_image(tmp_path / name)

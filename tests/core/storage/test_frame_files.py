@@ -64,7 +64,7 @@ def test_a_coloured_file_reads_as_its_bt601_luminance_and_says_so_once(tmp_path,
     bgr = colour_scene()
     for i in range(3):
         write(tmp_path / f"{i}.{ext}", bgr)
-    with caplog.at_level(logging.INFO, logger="dropwatch.storage.datasets"):
+    with caplog.at_level(logging.INFO, logger="dropwatch.storage"):
         images = [read_image(tmp_path / f"{i}.{ext}") for i in range(3)]
     b, g, r = (bgr[..., k].astype(float) for k in range(3))
     expected = 0.114 * b + 0.587 * g + 0.299 * r
@@ -148,7 +148,7 @@ def test_a_tiff_with_a_broken_directory_is_refused_as_corrupt(tmp_path):
     assert "TIFF" in refused(tmp_path / "lost.tiff")
 
 
-def test_garbage_bytes_are_named_as_no_image_opencv_can_decode(tmp_path):
+def test_garbage_bytes_are_named_as_no_frame_format(tmp_path):
     (tmp_path / "noise.png").write_bytes(np.random.default_rng(1).bytes(5000))
     message = refused(tmp_path / "noise.png")
-    assert "not an image OpenCV can decode (PNG, JPEG, TIFF, BMP" in message
+    assert "corrupt image (not a PNG, JPEG, TIFF or BMP file: it starts with b'" in message
