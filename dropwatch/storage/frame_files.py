@@ -60,7 +60,10 @@ def check_frame_file(path: Path, limit_mb: float | None = None) -> str:
     why = not_a_file(path)
     if why:
         raise FrameError(f"{name}: {why}")
-    limit = max_frame_mb() if limit_mb is None else limit_mb
+    try:
+        limit = max_frame_mb() if limit_mb is None else limit_mb
+    except FrameError as exc:
+        raise FrameError(f"{name}: {exc}") from None
     try:
         with path.open("rb") as fh:
             size = os.fstat(fh.fileno()).st_size

@@ -9,7 +9,7 @@ import pytest
 
 from dropwatch import RigContext
 from dropwatch.plugin_host import build_registry, make_plugin_manager
-from dropwatch.storage.datasets import Row, write_dataset, write_image
+from dropwatch.storage.datasets import FrameError, Row, write_dataset, write_image
 from dropwatch.types import Polarity, ViewRect
 
 VIEWS = (ViewRect("real", 0, 0, 8, 6), ViewRect("mirror", 8, 0, 8, 6))
@@ -78,3 +78,22 @@ def test_frame_smaller_than_the_views_is_rejected(folder):
     _, _, camera, _ = build(folder)
     with pytest.raises(ValueError, match="0.png: frame is 10×6 px but view mirror"):
         camera.grab(1.0)
+
+
+def test_a_frame_whose_symlink_leads_out_after_loading_costs_that_frame(tmp_path):
+    """Checked again when the frame is read: the replay camera gives a FrameError for it and
+    goes on with the next frame."""
+    folder = tmp_path / "ds"
+    write_image(folder, "pool/a.png", np.full((6, 16), 1, np.uint8))
+    write_image(folder, "b.png", np.full((6, 16), 2, np.uint8))
+    (folder / "a.png").symlink_to("pool/a.png")
+    write_dataset(folder, [Row(0, "a.png", None, 400.0), Row(0, "b.png", None, 400.0)],
+                  polarity=Polarity.DARK, views=VIEWS)
+    stage, strobe, camera, _ = build(folder)
+    assert values(camera, 2) == [1, 2]
+    (folder / "a.png").unlink()
+    (folder / "a.png").symlink_to("/etc/passwd")
+    with pytest.raises(FrameError, match=r"a\.png: leads to /etc/passwd, outside the dataset "
+                                         r"folder "):
+        camera.grab(1.0)
+    assert int(camera.grab(1.0).image[0, 0]) == 2
