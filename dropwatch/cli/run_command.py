@@ -66,18 +66,18 @@ def run_command(args: argparse.Namespace) -> int:
         raise ConfigError(f"--report needs a process section in {config.source}")
     cal_path = args.calibration or args.save_calibration or \
         str(record_path.with_suffix(".calibration.yaml"))
-    if not args.calibration:  # the files written after calibrating, checked before it
-        check_file_output(cal_path, "--save-calibration" if args.save_calibration else
-                          "calibration")
-    if args.report:
-        from dropwatch.storage.report_files import check_report_folder  # matplotlib: lazily
-        check_report_folder(args.report, "--report")
     # Storage before the rig: a record or outbox that cannot be used (or that another dropwatch
     # owns) is a one-line error now, not after calibrating. The record's lock is taken first,
     # so a second dropwatch on the same files is told about the record.
     with contextlib.ExitStack() as owned:
         owned.enter_context(claim(record_path, "record"))
         owned.enter_context(claim(section.delivery.outbox_path, "outbox"))
+        if not args.calibration:  # the files written after calibrating, checked before it
+            check_file_output(cal_path, "--save-calibration" if args.save_calibration else
+                              "calibration")
+        if args.report:
+            from dropwatch.storage.report_files import check_report_folder  # matplotlib: lazily
+            check_report_folder(args.report, "--report")
         recorder = Recorder(record_path, config_source=config.source, rig_name=section.rig.name,
                             calibration=cal_path,
                             max_pending_rows=section.record.max_pending_rows)

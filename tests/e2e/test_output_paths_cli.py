@@ -53,6 +53,7 @@ def test_run_report_path_that_is_a_file_is_one_line_before_calibrating(tmp_path,
         f"--report {a_file}: is a file, not a folder"
     assert refused(capsys, "run", config, "--cycles", 1, "--report", a_file / "r") == \
         f"--report {a_file / 'r'}: cannot create the folder ({a_file} is a file, not a folder)"
+    assert not (tmp_path / "run.sqlite").exists()  # the record was not opened: no empty run
 
 
 def test_run_save_calibration_under_a_file_is_one_line_before_calibrating(tmp_path, capsys,
@@ -61,6 +62,7 @@ def test_run_save_calibration_under_a_file_is_one_line_before_calibrating(tmp_pa
     assert refused(capsys, "run", config, "--cycles", 1, "--save-calibration",
                    a_file / "cal.yaml") == \
         f"--save-calibration {a_file / 'cal.yaml'}: its folder {a_file} is a file, not a folder"
+    assert not (tmp_path / "run.sqlite").exists()
 
 
 def test_run_record_and_outbox_under_a_file_are_one_line_before_calibrating(tmp_path, capsys,
