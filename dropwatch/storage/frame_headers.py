@@ -36,6 +36,9 @@ TIFF_SAMPLES, TIFF_TILE_W, TIFF_TILE_H, TIFF_FORMAT = 277, 322, 323, 339
 TIFF_SAMPLE_FORMATS = {2: "signed integer", 3: "floating-point", 5: "complex", 6: "complex"}
 BMP_DEPTHS = (1, 4, 8, 16, 24, 32)
 BMP_UNCOMPRESSED = (0, 3)  # BI_RGB, BI_BITFIELDS: the data's size follows from the header
+# Segments (JPEG) or chunks (PNG) read before the image data: real files have a few dozen; a
+# file of millions of empty ones must not cost a scan of millions.
+MAX_SEGMENTS = 1000
 
 
 class HeaderError(ValueError):
@@ -129,7 +132,9 @@ def _png(fh: BinaryIO, size: int) -> Declared:
 def _png_has_transparency(fh: BinaryIO, size: int) -> bool:
     """Whether a tRNS chunk comes before the image data (OpenCV then decodes RGBA)."""
     at = 8 + 25
-    while at + 8 <= size:
+    for _ in range(MAX_SEGMENTS):
+        if at + 8 > size:
+            return False
         fh.seek(at)
         length, tag = struct.unpack(">I4s", fh.read(8))
         if tag == b"tRNS":
@@ -137,7 +142,7 @@ def _png_has_transparency(fh: BinaryIO, size: int) -> bool:
         if tag in (b"IDAT", b"IEND"):
             return False
         at += 12 + length
-    return False
+    return True  # too many chunks to look through: count the larger decoding
 
 
 # --- JPEG ----------------------------------------------------------------------------------
@@ -150,7 +155,9 @@ def _jpeg(fh: BinaryIO, size: int) -> Declared:
     if not fh.read().rstrip(JPEG_PADDING).endswith(JPEG_EOI):
         raise HeaderError("truncated JPEG: no end-of-image marker (FFD9) at the end")
     at = 2
-    while at + 4 <= size:
+    for _ in range(MAX_SEGMENTS):
+        if at + 4 > size:
+            break
         fh.seek(at)
         prefix, marker = fh.read(2)
         if prefix != 0xFF:
@@ -173,7 +180,8 @@ def _jpeg(fh: BinaryIO, size: int) -> Declared:
                 raise HeaderError(f"corrupt JPEG: {components} colour components")
             return Declared("JPEG", width, height, 1 if components == 1 else 3, precision)
         at += 2 + length
-    raise HeaderError("corrupt JPEG: no frame header (SOF) before its image data")
+    raise HeaderError(f"corrupt JPEG: no frame header (SOF) before its image data or in its "
+                      f"first {MAX_SEGMENTS} segments")
 
 
 # --- TIFF ----------------------------------------------------------------------------------

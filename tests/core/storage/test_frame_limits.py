@@ -117,6 +117,8 @@ def test_an_opencv_exception_while_decoding_is_a_frame_error(tmp_path, monkeypat
     (lambda p: p.write_bytes(b"\xff\xd8\xff\xda\x00\x02" + bytes(10) + b"\xff\xd9"),
      "corrupt JPEG: no frame header (SOF) before its image data"),
     (lambda p: p.write_bytes(b"GIF89a" + bytes(40)), "not a PNG, JPEG, TIFF or BMP file"),
+    (lambda p: p.write_bytes(b"\xff\xd8" + b"\xff\xfe\x00\x02" * 5000 + b"\xff\xd9"),
+     "no frame header (SOF) before its image data or in its first 1000 segments"),
 ])
 def test_headers_that_declare_no_frame_are_refused_undecoded(tmp_path, no_decoding, make,
                                                              expected):
