@@ -133,6 +133,9 @@ class DropletStatus(str, enum.Enum):
     OK = "ok"
     MISSING = "missing"  # neither view saw a droplet
     UNDETECTED = "undetected"  # a view reported none/several/edge/error
+    # Both views found it, but its centroids triangulate to no finite position (a non-finite
+    # centroid, or rays the calibration cannot intersect): never a position, never ok.
+    UNLOCATED = "unlocated"
     NO_FRAME = "no_frame"  # the camera gave no usable frame
     # The strobe's and the camera's counts disagree: the frame is not (or may not be) the flash
     # it was grabbed for, so it is not measured (see dropwatch.monitor.trigger_check).

@@ -17,13 +17,13 @@ from typing import Any
 import numpy as np
 import yaml
 
-from dropwatch.geometry import compiled_triangulation, refinement, stereo
+from dropwatch.geometry import (calibration_checks, calibration_fields, compiled_triangulation,
+                                refinement, stereo)
+from dropwatch.geometry.calibration_fields import MODELS, VIEWS
 from dropwatch.validation import load_yaml_mapping
 
 FORMAT_VERSION = 2  # 2 added the model, lens and view weights; version 1 files still load
 READABLE_VERSIONS = (1, 2)
-MODELS = ("dlt", "refined", "mirror")
-VIEWS = ("real", "mirror")
 
 
 class CalibrationError(ValueError):
@@ -62,11 +62,6 @@ class Lens:
     def to_dict(self) -> dict:
         return {"k": [float(v) for v in self.k], "centre_px": [float(v) for v in self.centre_px],
                 "scale_px": float(self.scale_px)}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "Lens":
-        return cls(tuple(map(float, d["k"])), tuple(map(float, d["centre_px"])),
-                   float(d.get("scale_px", refinement.DISTORTION_SCALE_PX)))
 
 
 _triangulate_one = compiled_triangulation.triangulate_one
@@ -225,10 +220,31 @@ def fit_calibration(world_um, uv_real_px, uv_mirror_px, *, model: str = "dlt",
         model=model, lens=lens,
         view_sigma_px=None if sigma is None else {"real": sigma[0], "mirror": sigma[1]},
         measured_sigma_px=dict(measured_sigma_px or {}), mirror_plane=plane, **meta)
-    X, _ = cal.pair().triangulate(uv_real_px, uv_mirror_px)
-    rms = {view: stereo.rms(np.linalg.norm(cal.project(view, world_um) - uv, axis=1))
-           for view, uv in zip(VIEWS, (uv_real_px, uv_mirror_px))}
-    return dataclasses.replace(cal, rms_px=rms, error_3d_um=np.linalg.norm(X - world_um, axis=1))
+    try:
+        check_lenses(cal)
+    except stereo.GeometryError as exc:
+        raise CalibrationError(str(exc)) from exc
+    rms, error_3d_um = residuals(cal)
+    return dataclasses.replace(cal, rms_px=rms, error_3d_um=error_3d_um)
+
+
+def residuals(cal: Calibration) -> tuple[dict[str, float], np.ndarray]:
+    """The reprojection RMS per view (px, through the lens) and the 3-D error per point (µm) of
+    ``cal``'s points through its model: what the fit stores, and the load checks again."""
+    X, _ = cal.pair().triangulate(cal.uv_real_px, cal.uv_mirror_px)
+    rms = {view: stereo.rms(np.linalg.norm(cal.project(view, cal.world_um) - uv, axis=1))
+           for view, uv in zip(VIEWS, (cal.uv_real_px, cal.uv_mirror_px))}
+    return rms, np.linalg.norm(X - cal.world_um, axis=1)
+
+
+def check_lenses(cal: Calibration) -> None:
+    """Raise GeometryError unless each lens can be undone over the calibrated field
+    (:func:`dropwatch.geometry.calibration_checks.check_lens_range`)."""
+    for view, lens in cal.lens.items():
+        observed = cal.uv_real_px if view == "real" else cal.uv_mirror_px
+        ideal = stereo.project(cal.P if view == "real" else cal.Q, cal.world_um)
+        calibration_checks.check_lens_range(f"lens.{view}", lens.k, lens.centre_px,
+                                            lens.scale_px, np.concatenate([observed, ideal]))
 
 
 def check_rig(cal: Calibration, rig_name: str, fingerprint: str, source: str) -> None:
@@ -293,33 +309,27 @@ def save_calibration(cal: Calibration, path: str | Path) -> None:
 
 
 def load_calibration(path: str | Path) -> Calibration:
+    """The calibration in ``path``, checked: every field present with its shape, finite
+    full-rank projections forming a stereo pair, lenses that can be undone, and the stored
+    points reprojecting to the stored residuals. Raise :class:`CalibrationError` naming the
+    file and what is wrong."""
     doc = load_yaml_mapping(Path(path), CalibrationError, "calibration fields")
     if doc.get("dropwatch_calibration") not in READABLE_VERSIONS:
         raise CalibrationError(f"{path}: not a dropwatch calibration file (format "
                                f"{' or '.join(map(str, READABLE_VERSIONS))})")
     try:
-        pts = doc["points"]
-        P = np.array(doc["P"], dtype=float)
-        Q = np.array(doc["Q"], dtype=float)
-        if P.shape != (3, 4) or Q.shape != (3, 4):
-            raise ValueError("P and Q must be 3×4")
-        world = np.array([[p["x_um"], p["y_um"], p["z_um"]] for p in pts], dtype=float)
-        uv_a = np.array([[p["u_real_px"], p["v_real_px"]] for p in pts], dtype=float)
-        uv_b = np.array([[p["u_mirror_px"], p["v_mirror_px"]] for p in pts], dtype=float)
-        res = doc["residuals"]
-        return Calibration(
-            P=P, Q=Q, world_um=world, uv_real_px=uv_a, uv_mirror_px=uv_b,
-            rms_px=dict(res["reprojection_rms_px"]),
-            error_3d_um=np.array([p["error_3d_um"] for p in pts], dtype=float),
-            condition=dict(res["condition_number"]),
-            rig_name=doc["rig"]["name"], rig_fingerprint=doc["rig"]["fingerprint"],
-            delay_us=float(doc["delay_us"]), created=str(doc["created"]),
-            config=doc.get("config") or {},
-            model=str(doc.get("model", "dlt")),
-            lens={view: Lens.from_dict(d) for view, d in (doc.get("lens") or {}).items()},
-            view_sigma_px=doc.get("view_sigma_px"),
-            measured_sigma_px=doc.get("measured_sigma_px") or {},
-            mirror_plane=doc.get("mirror_plane"),
-        )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CalibrationError(f"{path}: malformed calibration file: {exc!r}") from exc
+        fields = calibration_fields.read_fields(doc)
+        stored_mean_max = fields.pop("stored_error_3d_um")
+        fields["lens"] = {view: Lens(*terms) for view, terms in fields["lens"].items()}
+        cal = Calibration(**fields)
+        for name, M, uv in (("P", cal.P, cal.uv_real_px), ("Q", cal.Q, cal.uv_mirror_px)):
+            calibration_checks.check_projection(name, M, cal.world_um, uv)
+        calibration_checks.check_pair(cal.P, cal.Q, cal.world_um, cal.uv_real_px,
+                                      cal.uv_mirror_px)
+        check_lenses(cal)
+        rms, error_3d_um = residuals(cal)
+        calibration_checks.check_residuals(rms, cal.rms_px, error_3d_um, cal.error_3d_um,
+                                           stored_mean_max)
+    except stereo.GeometryError as exc:
+        raise CalibrationError(f"{path}: {exc}") from None
+    return cal

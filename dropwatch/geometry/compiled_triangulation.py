@@ -20,6 +20,10 @@ from numba import njit
 # scale) of its lens (zeros: none)
 _T, _R, _PQ, _LENS_REAL, _LENS_MIRROR, SIZE = 0, 16, 32, 56, 61, 66
 NEWTON_ITERATIONS, NEWTON_TOL = 20, 1e-13  # as refine.undistort_px
+# Below this, det(AᵀA) over the product of its diagonal (1 for orthogonal rays, unchanged by
+# the axes' units) means the rays are parallel to rounding: no position. The simulated rig's
+# calibration points give 0.9997 or more; two rays of one camera (Q = P) give 1e-16.
+DEGENERATE_RATIO = 1e-12
 
 
 def pack(thirds, rows, P, Q, lens_real=None, lens_mirror=None) -> np.ndarray:
@@ -69,7 +73,7 @@ def _ideal(k, at, u, v):
 def triangulate_one(k, u_real_px, v_real_px, u_mirror_px, v_mirror_px):
     """(x, y, z) µm of one droplet and the RMS reprojection residual per view (px,
     undistorted), from its centroids in the two views and the packed pair ``k``. NaN in, NaN
-    out."""
+    out; NaN too for rays that do not determine a point (see :data:`DEGENERATE_RATIO`)."""
     ua, va = _ideal(k, _LENS_REAL, u_real_px, v_real_px)
     ub, vb = _ideal(k, _LENS_MIRROR, u_mirror_px, v_mirror_px)
     w = (ua, va, ub, vb)
@@ -99,7 +103,7 @@ def triangulate_one(k, u_real_px, v_real_px, u_mirror_px, v_mirror_px):
     c12 = m01 * m02 - m00 * m12
     c22 = m00 * m11 - m01 * m01
     det = m00 * c00 + m01 * c01 + m02 * c02
-    if det == 0.0:
+    if not det > DEGENERATE_RATIO * m00 * m11 * m22:  # degenerate rays, or a NaN input
         return math.nan, math.nan, math.nan, math.nan
     x = (c00 * r0 + c01 * r1 + c02 * r2) / det
     y = (c01 * r0 + c11 * r1 + c12 * r2) / det

@@ -5,6 +5,7 @@ Pure apart from calling the detector plugin; shared by the live loop and the off
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -50,4 +51,13 @@ def locate(results: Sequence[ViewResult], pair, *, cycle: int, frame: Frame,
     by_view = {r.view: r for r in results}
     real, mirror = by_view["real"], by_view["mirror"]
     x, y, z, residual = pair.triangulate_one(real.u_px, real.v_px, mirror.u_px, mirror.v_px)
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+            and math.isfinite(residual)):  # the solver's NaN: degenerate or non-finite input
+        return Droplet(status=DropletStatus.UNLOCATED, **base)
     return Droplet(status=status, x_um=x, y_um=y, z_um=z, residual_px=residual, **base)
+
+
+def unlocated_reason(droplet: Droplet) -> str:
+    """Why an ``unlocated`` droplet has no position, naming its centroids."""
+    where = ", ".join(f"{r.view} ({r.u_px:g}, {r.v_px:g}) px" for r in droplet.views)
+    return f"the centroids {where} triangulate to no finite position"

@@ -3,11 +3,13 @@ checks for a batch of positions and speeds at once (multi-nozzle heads, offline 
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
 
 from dropwatch.config import ToleranceSection
+from dropwatch.monitor.locate import unlocated_reason
 from dropwatch.types import Droplet, DropletStatus, Event, EventKind, Velocity
 
 AXES = ("x", "y", "z")
@@ -33,9 +35,14 @@ def speed_outside(speeds_m_s, tolerance: ToleranceSection) -> np.ndarray:
     return (s < lo) | (s > hi)
 
 
+def _plain(value: float) -> float | None:
+    """A float for an event's details: None for NaN or inf, which JSON has no word for."""
+    return value if math.isfinite(value) else None
+
+
 def droplet_events(droplet: Droplet, tolerance: ToleranceSection, *, check_box: bool) -> list[Event]:
-    """Missing droplet, detector failure, or (for the droplet at the first delay) a position
-    outside the allowed box."""
+    """Missing droplet, detector failure (or a droplet found that triangulates to no position),
+    or (for the droplet at the first delay) a position outside the allowed box."""
     base = dict(cycle=droplet.cycle, t_s=droplet.t_s)
     if droplet.status is DropletStatus.MISSING:
         return [Event(EventKind.MISSING_DROPLET, message=f"no droplet at {droplet.delay_us:g} µs",
@@ -46,6 +53,13 @@ def droplet_events(droplet: Droplet, tolerance: ToleranceSection, *, check_box: 
                         for v in droplet.views if not v.ok)
         return [Event(EventKind.DETECTOR_FAILURE, message=f"at {droplet.delay_us:g} µs: {why}",
                       details={"delay_us": droplet.delay_us, "statuses": statuses}, **base)]
+    if droplet.status is DropletStatus.UNLOCATED:  # not measured: said, as a detector failure is
+        return [Event(EventKind.DETECTOR_FAILURE,
+                      message=f"at {droplet.delay_us:g} µs: {unlocated_reason(droplet)}",
+                      details={"delay_us": droplet.delay_us, "status": droplet.status.value,
+                               "statuses": {v.view: v.status.value for v in droplet.views},
+                               "centres_px": {v.view: [_plain(v.u_px), _plain(v.v_px)]
+                                              for v in droplet.views}}, **base)]
     if droplet.status is not DropletStatus.OK or not check_box:
         return []
     outside = {}

@@ -21,7 +21,7 @@ from dropwatch.config import Config, ConfigError, PluginChoice
 from dropwatch.geometry.calibration import Calibration, CalibrationError
 from dropwatch.hookspecs import RigContext
 from dropwatch.monitor import calibration_procedure as procedure
-from dropwatch.monitor.locate import detect_views, locate
+from dropwatch.monitor.locate import detect_views, locate, unlocated_reason
 from dropwatch.monitor.rig import Rig, build_rig
 from dropwatch.plugin_host import PluginError, Registry
 from dropwatch.storage.datasets import MANIFEST, Dataset, DatasetError, Row, format_number
@@ -205,7 +205,8 @@ def measure_row(rig: Rig, row: Row, cal: Calibration, pair, timeout_s: float) ->
     results = detect_views(rig.detector, frame.image, rig.views, rig.polarity)
     d = locate(results, pair, cycle=0, frame=frame)
     by_view = {r.view: r for r in results}
-    out.update(status=d.status.value, message=_problems(results),
+    why = unlocated_reason(d) if d.status is DropletStatus.UNLOCATED else _problems(results)
+    out.update(status=d.status.value, message=why,
                status_real=by_view["real"].status.value,
                status_mirror=by_view["mirror"].status.value)
     for name in ("real", "mirror"):

@@ -69,7 +69,7 @@ def test_unreadable_or_foreign_files_are_clear_errors(tmp_path):
     save_calibration(cal, tmp_path / "ok.yaml")
     text = (tmp_path / "ok.yaml").read_text().replace("P:\n", "P_renamed:\n", 1)
     (tmp_path / "broken.yaml").write_text(text)
-    with pytest.raises(CalibrationError, match="malformed calibration file"):
+    with pytest.raises(CalibrationError, match=r"broken\.yaml: P is missing$"):
         load_calibration(tmp_path / "broken.yaml")
 
 
