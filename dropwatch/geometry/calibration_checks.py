@@ -24,6 +24,8 @@ The tolerances:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from dropwatch.geometry import stereo
@@ -82,14 +84,25 @@ def check_lens_range(where: str, k, centre_px, scale_px: float, uv_px: np.ndarra
     k1, k2 = float(k[0]), float(k[1])
     d = np.asarray(uv_px, dtype=float).reshape(-1, 2) - np.asarray(centre_px, dtype=float)
     t_max = float(np.max(np.sum(d**2, axis=1))) / scale_px**2  # ρ² of the farthest point
-    # the slope is a quadratic in t = ρ²: its least on [0, t_max] is at an end or its vertex
-    ts = [0.0, t_max] + ([-3 * k1 / (10 * k2)] if k2 > 0 else [])
-    slope = min(1 + 3 * k1 * t + 5 * k2 * t * t for t in ts if 0 <= t <= t_max)
-    if not slope > 0:
+    t_fold = fold_radius_squared(k1, k2)
+    if t_fold <= t_max:
         raise GeometryError(
             f"{where}: k ({k1:g}, {k2:g}) folds the image inside the calibrated field (the "
-            f"radial map stops increasing within {np.sqrt(t_max) * scale_px:.0f} px of the "
-            "centre), so triangulation cannot undo it; calibrate again")
+            f"radial map stops increasing {np.sqrt(t_fold) * scale_px:.0f} px from the centre, "
+            f"the points reach {np.sqrt(t_max) * scale_px:.0f} px), so triangulation cannot "
+            "undo it; calibrate again")
+
+
+def fold_radius_squared(k1: float, k2: float) -> float:
+    """The least t = ρ² > 0 where the radial map's slope 1 + 3k1·t + 5k2·t² reaches zero
+    (inf: it never does)."""
+    if k2 == 0:
+        return -1 / (3 * k1) if k1 < 0 else math.inf
+    disc = 9 * k1 * k1 - 20 * k2
+    if disc < 0:
+        return math.inf
+    roots = ((-3 * k1 - math.sqrt(disc)) / (10 * k2), (-3 * k1 + math.sqrt(disc)) / (10 * k2))
+    return min((t for t in roots if t > 0), default=math.inf)
 
 
 def _close(recomputed: float, stored: float) -> bool:

@@ -163,7 +163,10 @@ def test_a_given_calibration_is_used_instead_of_the_cube(recorded, capsys, tmp_p
     cal = load_calibration(recorded["out"] / "calibration.yaml")
     shift = np.eye(4)
     shift[0, 3] = 5.0  # P @ shift images at X what P images at X + 5: X comes out 5 µm less
-    moved = dataclasses.replace(cal, P=cal.P @ shift, Q=cal.Q @ shift)
+    # The stored points move with it (as a stage offset would), so the file still checks: its
+    # points reproject to its residuals.
+    moved = dataclasses.replace(cal, P=cal.P @ shift, Q=cal.Q @ shift,
+                                world_um=cal.world_um - [5.0, 0.0, 0.0])
     path = tmp_path / "moved.yaml"
     save_calibration(moved, path)
     out = tmp_path / "r"
