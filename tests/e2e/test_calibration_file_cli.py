@@ -10,7 +10,7 @@ import yaml
 
 from dropwatch.cli.main import main
 
-from cli_helpers import run
+from cli_helpers import run, sim_run_config
 
 EXIT_INPUT = 2
 
@@ -69,8 +69,8 @@ def one_line(err, path, case):
 @pytest.mark.parametrize("case", sorted(CORRUPT))
 def test_run_refuses_a_corrupt_calibration_file(saved, tmp_path, capsys, case):
     path = corrupt(tmp_path, saved, case)
-    code, _, err = run(capsys, "run", "--cycles", "1", "--calibration", path, "--record",
-                       tmp_path / "r.sqlite")
+    config = sim_run_config(tmp_path)  # its record and outbox in tmp_path
+    code, _, err = run(capsys, "run", config, "--cycles", "1", "--calibration", path)
     assert code == EXIT_INPUT
     one_line(err, path, case)
 
