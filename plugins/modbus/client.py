@@ -136,7 +136,8 @@ class ModbusClientAlarm:
             self._connect()
             number = self._number(event)
             for address in sorted({a for k, a in self.settings.coils.items() if k is event.kind}):
-                self._check(self._client.write_coil(address, True, device_id=self.settings.unit_id),
+                self._check(self._client.write_coil(address, True,
+                                                    device_id=self.settings.unit_id),
                             f"coil {address}")
             for address, words in self._blocks(event, number):
                 self._check(self._client.write_registers(address, words,

@@ -4,7 +4,9 @@ pymodbus 3.16's server runs on asyncio; it gets a thread and an event loop of it
 ``deliver`` and ``observe`` (called on dropwatch's threads) only ever touch the lock-protected
 :class:`RegisterImage`, and the server copies a snapshot of it into its datastore on every read
 through the SimDevice ``action`` callback — the 3.16 way to serve live values (the
-ModbusServerContext/ModbusDeviceContext datastores are deprecated there).
+ModbusServerContext/ModbusDeviceContext datastores are deprecated there). Each connection is
+handled by :mod:`.guard`'s handler, so a malformed request gets a Modbus exception answer (or
+its connection is closed) and one rate-limited warning line, never a traceback or a hex dump.
 """
 
 from __future__ import annotations
@@ -15,12 +17,12 @@ import threading
 
 from pydantic import Field
 from pymodbus.constants import ExcCodes
-from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
 from dropwatch.api import CycleRecord, Event, EventKind, RigContext, Settings
 
 from . import regmap
+from .guard import GuardedTcpServer
 from .words import U16, WordOrder
 
 log = logging.getLogger(__name__)
@@ -114,7 +116,8 @@ class ModbusServerAlarm:
 
     async def _serve(self) -> None:
         s = self.settings
-        server = ModbusTcpServer(_device(s.unit_id, s.acknowledge, self._action),
+        # one whole frame at a time; malformed requests answered quietly (guard.py)
+        server = GuardedTcpServer(_device(s.unit_id, s.acknowledge, self._action),
                                  address=(s.host, s.port))
         await server.serve_forever(background=True)  # raises if it cannot listen
         try:
