@@ -38,6 +38,7 @@ from dropwatch.monitor.target_worker import RecentEvents
 from dropwatch.pixels import BAYER_PATTERNS, CHANNELS, to_luminance
 from dropwatch.process.controllers import IntegralController, Proposal
 from dropwatch.process.correction_limits import correction_numbers
+from dropwatch.reasons import error_text
 from dropwatch.roles import Alarm, Camera, Detector, Policy, Stage, Strobe
 from dropwatch.simulation import Condition, ErrorSource, Simulation
 from dropwatch.storage.datasets import MANIFEST, Dataset, FrameError, Row, load_dataset, read_image
@@ -61,6 +62,8 @@ __all__ = [
     "CorrectionSpec", "CorrectionCommand", "OffsetReading", "TargetRefused",
     # helpers a target needs
     "RecentEvents", "correction_numbers", "IntegralController", "Proposal",
+    # messages
+    "error_text",
     # simulation
     "Simulation", "ErrorSource", "Condition", "TruthKey",
     # recorded datasets

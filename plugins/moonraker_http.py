@@ -12,18 +12,32 @@ Failures come out as the exceptions the core's delivery thread sorts on: ``Conne
 ``TimeoutError`` when the printer could not be reached or did not answer in time (the core retries
 them), and :class:`MoonrakerError` when Moonraker answered with an error (a script Klipper
 refused, a wrong API key). Klipper being disconnected from Moonraker (HTTP 503) is a link
-problem too, so :class:`KlippyUnavailable` is both.
+problem too, so :class:`KlippyUnavailable` is both. A reply body longer than
+:data:`MAX_REPLY_BYTES` (16 MiB; Moonraker's largest, the ``gcode.commands`` list, is tens of
+kB) is refused as not a Moonraker answer, without reading it into memory. Every failure message
+names its reason, even when the underlying exception has no text.
+
+The ``url`` is checked when the settings are loaded: http or https, a host name or address,
+printable ASCII without spaces (``urlsplit`` silently drops a newline or a tab, so such a url
+would name another host than the one written), no user, query or fragment.
 """
 
 from __future__ import annotations
 
 import http.client
+import ipaddress
 import json
+import re
 import socket
 import threading
 import time
 import urllib.parse
 from typing import Any, Mapping, Sequence
+
+from dropwatch.api import error_text
+
+MAX_REPLY_BYTES = 16 * 1024 * 1024  # far above any real answer; bounds memory on a bad peer
+LABEL = re.compile(r"[A-Za-z0-9_]([A-Za-z0-9_-]{0,62})")  # one dot-separated part of a name
 
 
 class MoonrakerError(Exception):
@@ -41,9 +55,7 @@ class KlippyUnavailable(MoonrakerError, ConnectionError):
 
 class MoonrakerClient:
     def __init__(self, url: str, api_key: str | None = None, timeout_s: float = 10.0) -> None:
-        parts = urllib.parse.urlsplit(url)
-        if parts.scheme not in ("http", "https") or not parts.hostname:
-            raise ValueError(f"url {url!r}: expected http://host[:port] or https://host[:port]")
+        parts = _check_url(url)
         self.url = url.rstrip("/")
         self._https = parts.scheme == "https"
         self._host = parts.hostname
@@ -117,7 +129,7 @@ class MoonrakerClient:
             watchdog.check()  # it may have passed while no socket was there to shut down
             conn.request(method, self._prefix + path, body=data, headers=headers)
             response = conn.getresponse()
-            reply = response.status, response.read()
+            reply = response.status, _read_body(response, where)
             watchdog.check()  # a reply cut short by the watchdog (read to EOF) is no reply
             return reply
         except (OSError, http.client.HTTPException) as exc:
@@ -125,12 +137,59 @@ class MoonrakerClient:
                 raise TimeoutError(f"{where}: no answer within {timeout:g} s (the whole "
                                    "request: connect, send and reply)") from exc
             if isinstance(exc, ConnectionError):
-                raise type(exc)(f"{where}: {exc.strerror or exc}") from exc
+                raise type(exc)(f"{where}: {exc.strerror or error_text(exc)}") from exc
             # DNS, TLS, a garbled answer
-            raise ConnectionError(f"{where}: {type(exc).__name__}: {exc}") from exc
+            raise ConnectionError(f"{where}: {error_text(exc)}") from exc
         finally:
             watchdog.cancel()
             conn.close()
+
+
+def _check_url(url: str) -> urllib.parse.SplitResult:
+    """The parts of a usable Moonraker url; ValueError naming what is wrong otherwise."""
+    bad = next((i for i, c in enumerate(url) if not "!" <= c <= "~"), None)
+    if bad is not None:
+        hint = "; write a non-ASCII host name in its xn-- form" if url[bad] > "~" else ""
+        raise ValueError(f"url {url!r}: character {url[bad]!r} at {bad} is not allowed "
+                         f"(printable ASCII without spaces{hint})")
+    parts = urllib.parse.urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError as exc:  # not a number, or past 65535
+        raise ValueError(f"url {url!r}: {exc}") from None
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise ValueError(f"url {url!r}: expected http://host[:port] or https://host[:port]")
+    try:
+        ipaddress.ip_address(parts.hostname)
+    except ValueError:
+        labels = parts.hostname.removesuffix(".").split(".")
+        if len(parts.hostname) > 253 or not all(LABEL.fullmatch(p) for p in labels):
+            raise ValueError(f"url {url!r}: {parts.hostname!r} is not a host name "
+                             "(letters, digits, - and .) or an IP address") from None
+    if parts.username is not None or parts.query or parts.fragment or "#" in url:
+        raise ValueError(f"url {url!r}: no user, query or fragment: Moonraker takes its "
+                         "key as api_key or api_key_env")
+    if port == 0:
+        raise ValueError(f"url {url!r}: port 0 is not a port to connect to")
+    return parts
+
+
+def _read_body(response: http.client.HTTPResponse, where: str) -> bytes:
+    """The reply body, refused past :data:`MAX_REPLY_BYTES` before it is all read."""
+    declared = response.getheader("Content-Length")
+    try:
+        if declared and declared.strip().isdigit() and int(declared) > MAX_REPLY_BYTES:
+            raise MoonrakerError(f"reply body of {int(declared)} bytes (Content-Length) is "
+                                 f"over the {MAX_REPLY_BYTES} bytes a Moonraker answer may have",
+                                 response.status, where)
+        body = response.read(MAX_REPLY_BYTES + 1)
+        if len(body) > MAX_REPLY_BYTES:
+            raise MoonrakerError(f"reply body is over the {MAX_REPLY_BYTES} bytes a Moonraker "
+                                 "answer may have", response.status, where)
+        return body
+    except MoonrakerError:
+        response.close()  # hang up now: the peer's socket may hold the connection open
+        raise
 
 
 class _Watchdog:

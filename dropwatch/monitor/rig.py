@@ -9,6 +9,7 @@ from typing import Any
 from dropwatch.config import Config, PluginChoice
 from dropwatch.hookspecs import RigContext
 from dropwatch.plugin_host import Registry
+from dropwatch.reasons import error_text
 from dropwatch.roles import ROLE_PROTOCOLS
 from dropwatch.types import Polarity, ViewRect
 
@@ -49,7 +50,8 @@ def _build(choice: PluginChoice, registry: Registry, context: RigContext) -> Any
     try:
         obj = registration.factory(choice.settings, context)
     except Exception as exc:
-        raise RigError(f"{choice.key} ({choice.type}): cannot start: {exc}") from exc
+        raise RigError(f"{choice.key} ({choice.type}): cannot start: "
+                       f"{error_text(exc, typed=False)}") from exc
     protocol = ROLE_PROTOCOLS[choice.role]
     if not isinstance(obj, protocol):
         raise RigError(f"{choice.key} ({choice.type}): the plugin's object does not implement "

@@ -27,18 +27,14 @@ from pymodbus.pdu import ExceptionResponse
 from pymodbus.server import ModbusTcpServer
 from pymodbus.server.requesthandler import ServerRequestHandler
 
+from dropwatch.api import error_text
+
 log = logging.getLogger("dropwatch_plugins.modbus.server")
 
 MBAP = struct.Struct(">HHHB")  # transaction id, protocol id, length (unit + PDU), unit id
 MAX_LENGTH = 254  # the unit id and a PDU of at most 253 bytes (Modbus TCP's 260-byte ADU)
 WARN_INTERVAL_S = 60.0  # one warning line per peer in this time, however many bad requests
 MAX_PEERS = 256  # peers whose warning times are remembered (a scan of many addresses)
-
-
-def reason(exc: BaseException) -> str:
-    """An exception as one line that always names something (``str(KeyError(0))`` is '0')."""
-    text = " ".join(str(exc).split())
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 class PeerWarnings:
@@ -96,7 +92,7 @@ class GuardedHandler(ServerRequestHandler):
             try:
                 super().callback_data(frame, addr)
             except Exception as exc:  # pymodbus's decoder raised what its handler does not catch
-                self._warn(f"function {frame[7]} not decodable ({reason(exc)}); answered "
+                self._warn(f"function {frame[7]} not decodable ({error_text(exc)}); answered "
                            "ILLEGAL_VALUE")
                 self._answer(frame[7], ExcCodes.ILLEGAL_VALUE, unit, tid)
         return used
@@ -111,7 +107,7 @@ class GuardedHandler(ServerRequestHandler):
             self._warn(f"unit {unit} is not served here; answered GATEWAY_NO_RESPONSE")
             self._answer(fc, ExcCodes.GATEWAY_NO_RESPONSE, unit, tid)
         except Exception as exc:  # pymodbus's own code failed on this request
-            self._warn(f"function {fc} failed in pymodbus ({reason(exc)}); answered "
+            self._warn(f"function {fc} failed in pymodbus ({error_text(exc)}); answered "
                        "DEVICE_FAILURE")
             self._answer(fc, ExcCodes.DEVICE_FAILURE, unit, tid)
         else:

@@ -142,8 +142,3 @@ def test_peer_warnings_are_rate_limited_and_count_what_they_skipped(monkeypatch,
         "Modbus server: bad request from 10.0.0.9: bad",
         "Modbus server: bad request from 10.0.0.8: bad",
         "Modbus server: bad request from 10.0.0.9: worse (4 more since the last warning)"]
-
-
-def test_an_exception_with_empty_text_still_names_its_type():
-    assert guard.reason(KeyError(0)) == "KeyError: 0"
-    assert guard.reason(TimeoutError()) == "TimeoutError"
