@@ -3,7 +3,8 @@
 A template is a ``str.format`` string whose only fields are the numbers listed in :data:`FIELDS`
 for its event kind, so an event's text (messages, file names) can never become G-code. Each
 field is checked with a sample value of its type, so a bad format spec fails at config load,
-not at the first event.
+not at the first event, and its spec for what any value renders as (:mod:`.template_text`): a
+field never renders a line break (``{cycle:\\n>12}`` would split one command in two).
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import re
 import string
 
 from dropwatch.api import EventKind
+
+from .template_text import check_literal, check_spec
 
 COMMON_FIELDS = {"cycle": 1, "t_s": 1.0}  # name → a sample value of its type, for checking specs
 STEP_FIELDS = {f"d{a}_{u}": 1.0 for a in "xyz" for u in ("um", "mm")}  # the head step
@@ -40,6 +43,10 @@ def check_template(kind: EventKind, template: str) -> None:
         parsed = list(string.Formatter().parse(template))
     except ValueError as exc:  # a lone { or }
         raise ValueError(f"{kind.value}: {exc} in {template!r} (write {{{{ }}}} for braces)")
+    try:
+        check_literal("".join(literal for literal, _, _, _ in parsed))
+    except ValueError as exc:
+        raise ValueError(f"{kind.value}: {template!r} {exc}") from None
     for _, name, spec, conversion in parsed:
         if name is None:
             continue
@@ -49,9 +56,11 @@ def check_template(kind: EventKind, template: str) -> None:
         if conversion or "{" in spec:
             raise ValueError(f"{kind.value}: {{{name}}}: only a plain format spec is allowed")
         try:
+            check_spec(name, spec)  # no fill, type or width that renders a line break
             format(allowed[name], spec)
         except ValueError as exc:
-            raise ValueError(f"{kind.value}: {{{name}:{spec}}}: {exc}") from None
+            raise ValueError(f"{kind.value}: {exc}" if str(exc).startswith("{")
+                             else f"{kind.value}: {{{name}:{spec}}}: {exc}") from None
 
 
 def placeholders(template: str) -> set[str]:

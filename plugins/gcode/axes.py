@@ -16,7 +16,8 @@ def check_axes_map(mapping: Mapping[str, str]) -> dict[str, str]:
     for axis, target in mapping.items():
         text = str(target).strip().upper()
         if text.lstrip("-") not in ("X", "Y", "Z") or text.count("-") > 1:
-            raise ValueError(f"{axis}: {target!r} is not a printer axis; use X, Y, Z or -X, -Y, -Z")
+            raise ValueError(f"{axis}: {target!r} is not a printer axis; use X, Y, Z or -X, -Y, "
+                             "-Z")
         letters.append(text.lstrip("-"))
     if len(set(letters)) != 3:
         raise ValueError(f"two stage axes map to one printer axis: {dict(mapping)}")

@@ -3,7 +3,9 @@
 A template is checked when the config is loaded: its placeholders must be among the numeric
 fields below (never anything from an event's text), a format spec must fit a number, and the
 rendered lines must survive the wire: no ``*`` (it starts the checksum), no ``;`` (a comment
-would swallow the checksum), printable ASCII only, short enough for Marlin's line buffer.
+would swallow the checksum), printable ASCII only, short enough for Marlin's line buffer. The
+samples cannot show every value, so each format spec is also checked for what any number renders
+as (:mod:`..template_text`: no newline fill, no ``c`` type).
 A template may hold several lines (a YAML block); each is sent and acknowledged in turn.
 """
 
@@ -11,6 +13,8 @@ from __future__ import annotations
 
 import string
 from typing import Mapping
+
+from ..template_text import check_literal, check_spec
 
 EVENT_FIELDS: dict[str, object] = {"cycle": 123456, "tool": 0}
 # {seq}: the correction's number, counted across runs, for a printer-side macro that skips a
@@ -60,6 +64,7 @@ def check(template: str, fields: Mapping[str, object]) -> str:
     except ValueError as exc:
         raise ValueError(f"{exc} (write a literal brace as {{{{ or }}}})") from None
     allowed = ", ".join(sorted(fields))
+    check_literal("".join(literal for literal, _, _, _ in parts))
     for _, name, spec, conversion in parts:
         if name is None:
             continue
@@ -70,6 +75,8 @@ def check(template: str, fields: Mapping[str, object]) -> str:
                              f"format spec such as {{{name}:.4f}}")
         if spec and "{" in spec:
             raise ValueError(f"{{{name}:{spec}}}: nested placeholders are not allowed")
+        if spec:
+            check_spec(name, spec)  # no fill, type or width that renders a line break
     lines = []
     for sample in (fields, {name: type(v)(0) for name, v in fields.items()}):  # wide and narrow
         try:

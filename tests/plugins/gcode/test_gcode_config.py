@@ -10,7 +10,8 @@ from dropwatch_plugins.gcode.settings import GcodeAlarmSettings, GcodeStageSetti
 
 BASE = {
     "rig": {"name": "printer"},
-    "scene": {"polarity": "dark", "views": {"real": [0, 0, 320, 480], "mirror": [320, 0, 320, 480]}},
+    "scene": {"polarity": "dark", "views": {"real": [0, 0, 320, 480],
+                                            "mirror": [320, 0, 320, 480]}},
     "stage": {"type": "gcode", "port": "/dev/ttyACM0"},
     "strobe": {"type": "sim"},
     "camera": {"type": "sim"},
@@ -52,7 +53,7 @@ def test_an_unknown_placeholder_is_a_one_line_config_error(registry):
     ("M206 X{dx_mm.real}", "unknown placeholder {dx_mm.real}"),
     ("M206 X{dx_mm!r}", "conversions are not allowed"),
     ("M206 X{dx_mm:d}", "cannot be formatted with numbers"),
-    ("M206 X{dx_mm:*>9.4f}", "'*' starts the checksum"),
+    ("M206 X{dx_mm:*>9.4f}", "fill character '*' is not allowed"),
     ("M206 X{dx_mm} ; offset", "';' a comment"),
     ("N5 M206 X{dx_mm}", "carries its own line number"),
     ("M206 X{dx_mm", "write a literal brace"),
@@ -99,7 +100,7 @@ def test_the_drive_settings_default_to_no_template_and_documented_limits(registr
      "placeholders: cycle, d_drive_V, drive_offset_V, seq, tool"),
     ("M206 X{dx_mm:.4f}", "unknown placeholder {dx_mm}"),  # the drive line has no head values
     ("SET_DRIVE DELTA={d_drive_V:.3f} ; volts", "';' a comment"),
-    ("SET_DRIVE DELTA={d_drive_V:*>9.3f}", "'*' starts the checksum"),
+    ("SET_DRIVE DELTA={d_drive_V:*>9.3f}", "fill character '*' is not allowed"),
     ("SET_DRIVE DELTA={d_drive_V:.3f} " + "X" * 80, "longer than 80 characters"),
 ])
 def test_drive_templates_are_checked_at_load(registry, template, why):
