@@ -20,6 +20,17 @@ import yaml
 from hypothesis import strategies as st
 
 NAN, INF = float("nan"), float("inf")
+DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml's: the same text, faster
+LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def dump(data) -> str:
+    return yaml.dump(data, Dumper=DUMPER, sort_keys=False, allow_unicode=True)
+
+
+@functools.cache
+def _parsed(text: str):
+    return yaml.load(text, Loader=LOADER)
 VALUES = [NAN, INF, -INF, -1, 0, -1e-9, 1e308, 10 ** 30, 2 ** 63, True, None, "", "x",
           "1e400", "../../etc/passwd", "a" * 300, [], [1, 2], [NAN, 0, 0], {}, {"a": 1}]
 NUMBERS = [NAN, INF, -INF, -1, 0, 1e308, -1e-300]  # for a numeric leaf
@@ -109,7 +120,7 @@ BYTE_OPS = ["flip", "truncate", "insert", "utf16", "latin1", "nul", "bom", "cr",
 def yaml_mutation(draw, text: str, focus: tuple[str, ...] = ()):
     """(bytes, description) of ``text`` mutated once or twice, at the tree or the byte level;
     half the tree changes are under the top-level keys ``focus`` (when given)."""
-    data = yaml.safe_load(text)
+    data = copy.deepcopy(_parsed(text))
     what = []
     raw = None
     for _ in range(draw(st.integers(1, 2))):
@@ -131,11 +142,11 @@ def yaml_mutation(draw, text: str, focus: tuple[str, ...] = ()):
                 continue
         else:
             if raw is None:
-                raw = (yaml.safe_dump(data, sort_keys=False) if what else text).encode()
+                raw = (dump(data) if what else text).encode()
             raw, how = byte_op(draw, raw)
             what.append(how)
     if raw is None:
-        raw = yaml.safe_dump(data, sort_keys=False).encode()
+        raw = dump(data).encode()
     return raw, "; ".join(what)
 
 
@@ -245,7 +256,8 @@ FRAME_OPS = ["bomb", "truncate", "flip", "zero_bytes", "huge_declared", "small_d
 @st.composite
 def frame_mutation(draw, png: bytes):
     """(op, bytes or None, description) for one frame file of a dataset."""
-    op = draw(st.sampled_from(FRAME_OPS))
+    op = draw(st.sampled_from(FRAME_OPS[1:]))  # the bomb (seconds to decode) is run once, as
+    # an explicit example of the test
     if op == "truncate":
         at = draw(st.integers(0, len(png) - 1))
         return op, png[:at], f"PNG truncated to {at} bytes"

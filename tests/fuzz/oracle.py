@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import difflib
+import functools
 import io
 import logging
 import math
@@ -29,6 +30,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import mutate
 import yaml
 
 from dropwatch.cli.main import main
@@ -227,17 +229,24 @@ def judge(outcome: Outcome, honest) -> tuple[str, str] | None:
     return None
 
 
+@functools.cache
+def _baselines(original: bytes) -> list[list[str]]:
+    """The original's lines, and the lines the dumper writes for its tree."""
+    bases = [original.decode("utf-8", "replace").splitlines()]
+    try:
+        bases.append(mutate.dump(mutate._parsed(original.decode("utf-8"))).splitlines())
+    except (yaml.YAMLError, UnicodeDecodeError):  # a CSV that is no YAML mapping, say
+        pass
+    return bases
+
+
 def excerpt(original: bytes, mutated: bytes) -> str:
     """The first changed lines of the input, to show beside a failure: against the original
     text, or against it as the YAML dumper writes it (a tree mutation is dumped so)."""
     new = mutated.decode("utf-8", "replace").splitlines()
-    bases = [original.decode("utf-8", "replace")]
-    try:
-        bases.append(yaml.safe_dump(yaml.safe_load(original), sort_keys=False))
-    except yaml.YAMLError:  # a CSV that is no YAML mapping, say
-        pass
-    diffs = [[line for line in difflib.unified_diff(base.splitlines(), new, lineterm="", n=0)
-              if line.startswith("+") and not line.startswith("+++")] for base in bases]
+    diffs = [[line for line in difflib.unified_diff(base, new, lineterm="", n=0)
+              if line.startswith("+") and not line.startswith("+++")]
+             for base in _baselines(original)]
     added = min(diffs, key=len)
     text = " | ".join(added[:3]) if added else repr(mutated[:80])
     return text[:200]
