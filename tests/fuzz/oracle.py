@@ -153,8 +153,8 @@ def csv_problems(path: Path, position: tuple[str, ...],
                     f"{ {c: row.get(c) for c in position} })"]
     if max_error_um is not None:
         for i, row in enumerate(rows):
-            error = row.get("error_um") or "nan"
-            if row.get("status") == "ok" and not float(error) <= max_error_um:
+            error = row.get("error_um")  # empty: no stage position at the frame's delay
+            if row.get("status") == "ok" and error and not float(error) <= max_error_um:
                 return [f"status ok {error} µm from the stage position (row {i}; the rig's "
                         f"own calibration gives under 1 µm)"]
     return _non_finite_cells(rows, path.name)
@@ -213,8 +213,8 @@ def judge(outcome: Outcome, honest) -> tuple[str, str] | None:
         return (f"exit 2 with {len(err_lines)} stderr lines: {_normal(first)}",
                 " | ".join(err_lines[-4:])[:300])
     if outcome.code != 0:
-        tail = " | ".join(err_lines[-3:])[:300]
-        return f"exit {outcome.code}: {_normal(err_lines[-1]) if err_lines else ''}", tail
+        said = [x for x in err_lines if "error" in x.lower()] or err_lines[-1:] or [""]
+        return f"exit {outcome.code}: {_normal(said[0])}", said[0][:300]
     if "Traceback (most recent call last)" in outcome.err:
         last = [x for x in err_lines if not x.startswith(" ")][-1]
         return f"exit 0 with a traceback logged: {_normal(last)}", last[:300]

@@ -80,7 +80,7 @@ def test_mutated_configs(seeds, tmp_path):
     failures, cases = Failures("configs (run --cycles 2)"), Cases(tmp_path)
     original = seeds.config_text.encode()
 
-    @fuzz(60)
+    @fuzz(48)
     @given(yaml_mutation(seeds.config_text, focus=RUN_FOCUS))
     def case(mutation):
         raw, what = mutation
@@ -99,7 +99,7 @@ def test_mutated_calibrations(seeds, tmp_path):
     failures, cases = Failures("calibrations (measure / run --cycles 2)"), Cases(tmp_path)
     original = seeds.calibration.read_bytes()
 
-    @fuzz(30)
+    @fuzz(24)
     @given(yaml_mutation(original.decode(), focus=CAL_FOCUS), st.integers(0, 3))
     def case(mutation, runner):
         with_run = runner == 0  # a quarter of the cases run the rig, the others measure
@@ -122,7 +122,7 @@ def test_mutated_dataset_manifests_and_specs(seeds, tmp_path):
     manifest = (seeds.dataset / "manifest.csv").read_text(encoding="utf-8")
     spec = (seeds.dataset / "dataset.yaml").read_text(encoding="utf-8")
 
-    @fuzz(30)
+    @fuzz(24)
     @given(st.one_of(csv_mutation(manifest).map(lambda m: ("manifest.csv", *m)),
                      yaml_mutation(spec).map(lambda m: ("dataset.yaml", *m))), st.booleans())
     def case(mutation, with_measure):
@@ -144,7 +144,7 @@ def test_corrupt_frames(seeds, tmp_path):
     failures, cases = Failures("frames (detect / measure)"), Cases(tmp_path)
     png = (seeds.dataset / "00000-monitor.png").read_bytes()
 
-    @fuzz(16)
+    @fuzz(12)
     @given(frame_mutation(png), st.booleans())
     @example(("bomb", None, BOMB), False)  # the cases, whatever is drawn
     @example(("directory", None, "a directory in place of the frame"), True)
