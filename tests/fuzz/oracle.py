@@ -115,7 +115,10 @@ def run_subprocess(argv: list[str], cwd: Path, timeout_s: float = CASE_TIMEOUT_S
         return Outcome(None, str(exc.stdout or ""), str(exc.stderr or ""),
                        time.monotonic() - start, f"hang: still running after {timeout_s:g} s")
     crash = proc.stderr if "Traceback (most recent call last)" in proc.stderr else ""
-    return Outcome(proc.returncode, proc.stdout, proc.stderr, time.monotonic() - start, crash)
+    frames = re.findall(r'File "([^"]*(?:dropwatch|plugins)[^"]*)", line \d+, in (\S+)', crash)
+    where = f"{'/'.join(Path(frames[-1][0]).parts[-2:])}:{frames[-1][1]}" if frames else ""
+    return Outcome(proc.returncode, proc.stdout, proc.stderr, time.monotonic() - start, crash,
+                   where)
 
 
 # --- honest output --------------------------------------------------------------------------
