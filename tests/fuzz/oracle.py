@@ -216,7 +216,8 @@ def judge(outcome: Outcome, honest) -> tuple[str, str] | None:
         return (f"exit 2 with {len(err_lines)} stderr lines: {_normal(first)}",
                 " | ".join(err_lines[-4:])[:300])
     if outcome.code != 0:
-        said = [x for x in err_lines if "error" in x.lower()] or err_lines[-1:] or [""]
+        said = ([x for x in err_lines if x.startswith("dropwatch: ")]
+                or [x for x in err_lines if "error" in x.lower()] or err_lines[-1:] or [""])
         return f"exit {outcome.code}: {_normal(said[0])}", said[0][:300]
     if "Traceback (most recent call last)" in outcome.err:
         last = [x for x in err_lines if not x.startswith(" ")][-1]
