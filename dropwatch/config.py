@@ -6,17 +6,18 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, Field, ValidationError, field_validator
 
 from dropwatch.plugin_host import BLOCK_ENV, Registry
 from dropwatch.types import Polarity, ViewRect
-from dropwatch.validation import check_views, describe_validation_error, load_yaml_mapping
+from dropwatch.validation import (StrictModel, check_views, describe_validation_error,
+                                  load_yaml_mapping)
 
 ROLE_SECTIONS = ("stage", "strobe", "camera", "detector")  # one plugin each, all required
 DEFAULT_CONFIG_NAME = "sim.yaml"
@@ -26,15 +27,15 @@ class ConfigError(Exception):
     """A config problem, already phrased as the one line the user sees."""
 
 
-class _Section(BaseModel):
-    model_config = {"extra": "forbid", "frozen": True}
+class _Section(StrictModel):
+    """A core section: unknown keys are errors, numbers finite, true/false no number."""
 
 
 class RigSection(_Section):
     name: str = Field(description="Names the rig; calibrations record it and are checked "
                                   "against it.")
-    seed: int | None = Field(None, description="Random seed for simulating plugins (None: "
-                                               "a fresh one each run).")
+    seed: int | None = Field(None, ge=0, description="Random seed for simulating plugins "
+                                                     "(None: a fresh one each run).")
 
 
 class SceneSection(_Section):
@@ -64,6 +65,17 @@ class CalibrationSection(_Section):
     points_um: list[tuple[float, float, float]] | None = Field(
         None, description="Explicit calibration points (>= 6, not coplanar) instead of the "
                           "27-point cube.")
+
+    @field_validator("points_um")
+    @classmethod
+    def _enough_points(cls, points):
+        # A projection has 11 degrees of freedom: six points, not all in one plane, fix it.
+        if points is not None and (len(points) < 6 or np.linalg.matrix_rank(
+                np.asarray(points) - np.mean(points, axis=0), tol=1e-6) < 3):
+            raise ValueError(f"needs >= 6 points, not all in one plane; got {len(points)} "
+                             f"point{'s' * (len(points) != 1)}"
+                             + (" in one plane" if len(points) >= 6 else ""))
+        return points
     frames_per_point: int = Field(3, ge=1, description="Frames averaged at each point.")
     approach_um: float = Field(
         20.0, ge=0, description="Every point is approached from this far below it on every "
@@ -104,6 +116,27 @@ class ToleranceSection(_Section):
     speed_m_s: tuple[float, float] | None = Field(
         None, description="Allowed [min, max] droplet speed; None: not checked.")
 
+    @field_validator("box_um")
+    @classmethod
+    def _ordered_box(cls, box):
+        for axis, bounds in box.items():
+            _ordered(bounds, f"{axis}: ")
+        return box
+
+    @field_validator("speed_m_s")
+    @classmethod
+    def _ordered_speeds(cls, speeds):
+        if speeds is not None:
+            _ordered(speeds)
+            if speeds[0] < 0:  # a speed is a magnitude
+                raise ValueError(f"speeds must be >= 0 m/s; got {list(speeds)}")
+        return speeds
+
+
+def _ordered(bounds: tuple[float, float], what: str = "") -> None:
+    if not bounds[0] < bounds[1]:
+        raise ValueError(f"{what}[min, max] must have min < max; got {list(bounds)}")
+
 
 class MonitorSection(_Section):
     delays_us: tuple[float, float] = Field(
@@ -127,6 +160,8 @@ class MonitorSection(_Section):
     @field_validator("delays_us")
     @classmethod
     def _different(cls, delays):
+        if min(delays) < 0:
+            raise ValueError(f"delays must be >= 0 µs; got {list(delays)}")
         if delays[0] == delays[1]:
             raise ValueError("the two delays must differ to measure velocity")
         return delays
@@ -188,13 +223,6 @@ class ProcessSection(_Section):
                                        "fraction.")
     max_missing_fraction: float = Field(0.2, gt=0, le=1, description="Missing fraction over "
                                         "the window that raises nozzle_fault.")
-
-    @field_validator("target_um", "scan_velocity_mm_s")
-    @classmethod
-    def _finite(cls, value):
-        if value is not None and not all(math.isfinite(v) for v in value):
-            raise ValueError("must be finite numbers")
-        return value
 
 
 class RecordSection(_Section):
@@ -277,7 +305,8 @@ class Config:
 
     def rig_fingerprint(self) -> str:
         """Hash of what a calibration depends on: the camera section and the view rectangles."""
-        payload = {"camera": self.raw.get("camera"), "views": self.raw.get("scene", {}).get("views")}
+        payload = {"camera": self.raw.get("camera"),
+                   "views": self.raw.get("scene", {}).get("views")}
         text = json.dumps(payload, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 

@@ -19,20 +19,20 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import pluggy
-from pydantic import BaseModel
 
 from dropwatch.simulation import Simulation
 from dropwatch.types import Polarity, ViewRect
+from dropwatch.validation import StrictModel
 
 PROJECT = "dropwatch"
 hookspec = pluggy.HookspecMarker(PROJECT)
 hookimpl = pluggy.HookimplMarker(PROJECT)
 
 
-class Settings(BaseModel):
-    """Base class for a plugin's settings: unknown keys are errors, values are validated."""
-
-    model_config = {"extra": "forbid", "frozen": True}
+class Settings(StrictModel):
+    """Base class for a plugin's settings: unknown keys are errors, values are validated,
+    numbers are finite (a field that may be infinite says so: ``Field(allow_inf_nan=True)``)
+    and true/false is not taken for a number."""
 
 
 @dataclass

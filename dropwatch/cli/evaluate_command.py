@@ -29,7 +29,8 @@ CALIBRATION_FILE = "calibration.yaml"
 
 
 def add_parsers(sub) -> None:
-    p = sub.add_parser("evaluate", help="measure the rig as the paper's §4 does and write a report",
+    p = sub.add_parser("evaluate",
+                       help="measure the rig as the paper's §4 does and write a report",
                        description="Run the evaluation's sections on the rig a config names "
                                    "(default: the embedded simulated rig), or with --dataset on "
                                    "a recorded dataset's frames, and write DIR/report.html, "

@@ -20,7 +20,8 @@ def _commands():
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="dropwatch", description="Catadioptric stereo droplet monitor for inkjet 3D printers.")
+        prog="dropwatch",
+        description="Catadioptric stereo droplet monitor for inkjet 3D printers.")
     parser.add_argument("--version", action="version", version=f"dropwatch {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more log output (-vv for debug)")
@@ -32,10 +33,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
+        args = parser.parse_args(argv)  # a NumberArg option checks its number here
+        level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
+        logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
         return int(args.func(args) or 0)
     except INPUT_ERRORS as exc:
         print(f"dropwatch: error: {exc}", file=sys.stderr)

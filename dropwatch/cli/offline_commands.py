@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from rich.console import Console
 
-from dropwatch.cli.common import EXIT_INPUT, EXIT_RUNTIME
+from dropwatch.cli.common import EXIT_INPUT, EXIT_RUNTIME, NumberArg
 from dropwatch.cli.console import progress_bar
 from dropwatch.config import Config, ConfigError, load_config, load_yaml, parse_config
 from dropwatch.geometry.calibration import load_calibration, save_calibration
@@ -27,8 +27,9 @@ from dropwatch.storage.datasets import MANIFEST, DatasetError, load_dataset
 
 
 def _config_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", dest="config_opt", metavar="CONFIG", help="rig config YAML whose detector (and "
-                   "calibration and monitor settings) to use (default: the embedded sim.yaml)")
+    p.add_argument("--config", dest="config_opt", metavar="CONFIG",
+                   help="rig config YAML whose detector (and calibration and monitor settings) "
+                        "to use (default: the embedded sim.yaml)")
 
 
 def _detector_arg(p: argparse.ArgumentParser) -> None:
@@ -45,17 +46,18 @@ def add_parsers(sub) -> None:
     p.add_argument("--calibration-cube", action="store_true",
                    help="record the 27-point calibration cube, frames_per_point frames each "
                         "(the default when nothing else is asked for)")
-    p.add_argument("--grid", type=int, default=0, metavar="N",
+    p.add_argument("--grid", action=NumberArg, kind=int, ge=0, default=0, metavar="N",
                    help="record an N×N×N grid of stage positions")
-    p.add_argument("--span-um", type=float, default=None,
+    p.add_argument("--span-um", action=NumberArg, kind=float, gt=0, default=None,
                    help="edge of the grid's cube, µm (default: the calibration cube_um)")
-    p.add_argument("--grid-frames", type=int, default=1, metavar="N",
+    p.add_argument("--grid-frames", action=NumberArg, kind=int, ge=1, default=1, metavar="N",
                    help="frames per grid position (default 1)")
-    p.add_argument("--frames", type=int, default=0, metavar="N",
+    p.add_argument("--frames", action=NumberArg, kind=int, ge=0, default=0, metavar="N",
                    help="frames per delay at the monitoring position")
     p.add_argument("--delays", metavar="US,US,...", help="strobe delays of the monitoring "
                    "frames, µs (default: the config's monitor.delays_us)")
-    p.add_argument("--seed", type=int, help="random seed (default: the config's rig.seed)")
+    p.add_argument("--seed", action=NumberArg, kind=int, ge=0,
+                   help="random seed (default: the config's rig.seed)")
     p.add_argument("--format", choices=("png", "tiff"), default="png", help="frame file format")
     p.add_argument("--force", action="store_true", help="replace DIR if it exists")
     p.set_defaults(func=simulate_command)
@@ -69,8 +71,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--out", required=True, metavar="CAL", help="calibration file to write")
     _config_arg(p)
     _detector_arg(p)
-    p.add_argument("--delay-us", type=float, help="with --dataset: use the frames at this delay "
-                   "(default: the commonest delay of the positioned frames)")
+    p.add_argument("--delay-us", action=NumberArg, kind=float, ge=0,
+                   help="with --dataset: use the frames at this delay (default: the commonest "
+                        "delay of the positioned frames)")
     p.set_defaults(func=calibrate_command)
 
     p = sub.add_parser("detect", help="run the detector on every frame of a dataset",
@@ -124,10 +127,9 @@ def _delays(text: str | None) -> tuple[float, ...] | None:
 
 
 def simulate_command(args: argparse.Namespace) -> int:
-    for name in ("grid", "grid_frames", "frames"):
-        if getattr(args, name) < 0 or (name == "grid" and args.grid == 1):
-            raise ConfigError(f"--{name.replace('_', '-')}: {getattr(args, name)} is invalid; "
-                              "must be >= 0" + (" and not 1" if name == "grid" else ""))
+    if args.grid == 1:  # the others are checked as parsed (NumberArg)
+        raise ConfigError("--grid: 1 is invalid: must be >= 0 and not 1 (a grid needs two "
+                          "positions an axis)")
     delays = _delays(args.delays)
     if delays and not args.frames:
         raise ConfigError("--delays: the delays are those of the monitoring frames; give "

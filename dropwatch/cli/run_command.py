@@ -12,7 +12,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from dropwatch.cli.common import EXIT_RUNTIME
+from dropwatch.cli.common import EXIT_RUNTIME, NumberArg
 from dropwatch.cli.console import StatusLine, print_summary, progress_bar
 from dropwatch.config import ROLE_SECTIONS, ConfigError, load_config
 from dropwatch.geometry import calibration as cal_mod
@@ -35,7 +35,7 @@ def add_parsers(sub) -> None:
                        description="Monitor droplets on the rig a config names; with no CONFIG, "
                                    "the embedded simulated rig.")
     p.add_argument("config", nargs="?", help="rig config YAML (default: the embedded sim.yaml)")
-    p.add_argument("--cycles", type=int, default=None,
+    p.add_argument("--cycles", action=NumberArg, kind=int, ge=0, default=None,
                    help="cycles to run (default: until Ctrl-C); each cycle is one droplet per "
                         "strobe delay")
     p.add_argument("--calibration", help="calibration file to use instead of calibrating first")
@@ -59,8 +59,6 @@ def run_command(args: argparse.Namespace) -> int:
     config = load_config(args.config, registry)
     section = config.core
     record_path = Path(args.record or section.record.path)
-    if args.cycles is not None and args.cycles < 0:
-        raise SystemExit("dropwatch: error: --cycles must be >= 0")
     if args.report and section.process is None:  # before calibrating, not after the run
         raise ConfigError(f"--report needs a process section in {config.source}")
     cal_path = args.calibration or args.save_calibration or \

@@ -177,6 +177,6 @@ def test_bad_process_options_name_their_key(policy_registry):
     assert msg.startswith("rig.yaml: process.subgroup: unknown setting")
     assert "subgroup_cycles" in msg  # among the valid ones
     msg = error_of(edited(process={"target_um": [1.0, float("nan")]}), policy_registry)
-    assert msg.startswith("rig.yaml: process.target_um:") and "finite" in msg
+    assert msg == "rig.yaml: process.target_um[1]: nan is invalid: must be a finite number"
     msg = error_of(edited(process={"max_missing_fraction": 0}), policy_registry)
     assert msg.startswith("rig.yaml: process.max_missing_fraction: 0 is invalid")
