@@ -9,10 +9,10 @@ import json
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, Field, ValidationError, field_validator
 
 from dropwatch.plugin_host import BLOCK_ENV, Registry
 from dropwatch.types import Polarity, ViewRect
@@ -108,38 +108,28 @@ class CalibrationSection(_Section):
         return radial_terms
 
 
+def _ordered(bounds: tuple[float, float]) -> tuple[float, float]:
+    if not bounds[0] < bounds[1]:
+        raise ValueError("must be [min, max] with min < max")
+    return bounds
+
+
+NonNegative = Annotated[float, Field(ge=0)]
+Bounds = Annotated[tuple[float, float], AfterValidator(_ordered)]
+SpeedBounds = Annotated[tuple[NonNegative, NonNegative], AfterValidator(_ordered)]  # magnitudes
+
+
 class ToleranceSection(_Section):
-    box_um: dict[Literal["x", "y", "z"], tuple[float, float]] = Field(
+    box_um: dict[Literal["x", "y", "z"], Bounds] = Field(
         default_factory=dict,
         description="Allowed [min, max] stage position per axis of the droplet at the first "
                     "delay; an axis left out is not checked.")
-    speed_m_s: tuple[float, float] | None = Field(
+    speed_m_s: SpeedBounds | None = Field(
         None, description="Allowed [min, max] droplet speed; None: not checked.")
-
-    @field_validator("box_um")
-    @classmethod
-    def _ordered_box(cls, box):
-        for axis, bounds in box.items():
-            _ordered(bounds, f"{axis}: ")
-        return box
-
-    @field_validator("speed_m_s")
-    @classmethod
-    def _ordered_speeds(cls, speeds):
-        if speeds is not None:
-            _ordered(speeds)
-            if speeds[0] < 0:  # a speed is a magnitude
-                raise ValueError(f"speeds must be >= 0 m/s; got {list(speeds)}")
-        return speeds
-
-
-def _ordered(bounds: tuple[float, float], what: str = "") -> None:
-    if not bounds[0] < bounds[1]:
-        raise ValueError(f"{what}[min, max] must have min < max; got {list(bounds)}")
 
 
 class MonitorSection(_Section):
-    delays_us: tuple[float, float] = Field(
+    delays_us: tuple[NonNegative, NonNegative] = Field(
         (400.0, 700.0), description="The two strobe delays of a cycle; velocity is measured "
                                     "between them.")
     pulse_width_us: float = Field(2.0, gt=0, description="LED flash width.")
@@ -160,8 +150,6 @@ class MonitorSection(_Section):
     @field_validator("delays_us")
     @classmethod
     def _different(cls, delays):
-        if min(delays) < 0:
-            raise ValueError(f"delays must be >= 0 µs; got {list(delays)}")
         if delays[0] == delays[1]:
             raise ValueError("the two delays must differ to measure velocity")
         return delays

@@ -100,6 +100,26 @@ def _choices(model: type[BaseModel], loc: tuple) -> list[str]:
 _BOUNDS = (("gt", "> {}"), ("ge", ">= {}"), ("lt", "< {}"), ("le", "<= {}"))
 
 
+def _bounds(metadata) -> list[str]:
+    # pydantic keeps Field(gt=…) as annotated_types' Gt(gt=…) and kin
+    return [text.format(getattr(m, attr)) for m in metadata for attr, text in _BOUNDS
+            if getattr(m, attr, None) is not None]
+
+
+def _element_bounds(ann) -> list[str]:
+    """The bounds an element type of ``ann`` carries (``tuple[Annotated[float, Field(ge=0)],
+    …]``), the first found."""
+    if typing.get_origin(ann) is typing.Annotated:
+        base, *extra = typing.get_args(ann)
+        return (_bounds(extra) or _bounds([m for e in extra for m in getattr(e, "metadata", [])])
+                or _element_bounds(base))
+    for arg in typing.get_args(ann):
+        found = _element_bounds(arg)
+        if found:
+            return found
+    return []
+
+
 def _valid_range(model: type[BaseModel], loc: tuple) -> str:
     """The bounds on the field ``loc`` is in (``> 0, <= 1``), or "" when it has none."""
     for end in range(len(loc), 0, -1):
@@ -107,9 +127,9 @@ def _valid_range(model: type[BaseModel], loc: tuple) -> str:
         field = owner.model_fields.get(loc[end - 1]) if owner and \
             isinstance(loc[end - 1], str) else None
         if field is not None:
-            # pydantic keeps Field(gt=…) as annotated_types' Gt(gt=…) and kin
-            return ", ".join(text.format(getattr(m, attr)) for m in field.metadata
-                             for attr, text in _BOUNDS if getattr(m, attr, None) is not None)
+            within = end < len(loc)  # an element of the field: its element type's bounds
+            return ", ".join(_bounds(field.metadata) or
+                             (_element_bounds(field.annotation) if within else []))
     return ""
 
 

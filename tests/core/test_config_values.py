@@ -40,9 +40,9 @@ def error_of(registry, key: str, value) -> str:
     ("monitor.tolerance.box_um.x", [NAN, 150],
      "monitor.tolerance.box_um.x[0]: nan is invalid: must be a finite number"),
     ("monitor.delays_us", [NAN, 700], "monitor.delays_us[0]: nan is invalid: must be a finite "
-                                      "number"),
+                                      "number >= 0"),
     ("monitor.delays_us", [400, INF], "monitor.delays_us[1]: inf is invalid: must be a finite "
-                                      "number"),
+                                      "number >= 0"),
     ("monitor.pulse_width_us", INF, "monitor.pulse_width_us: inf is invalid: must be a finite "
                                     "number > 0"),
     ("calibration.centre_um", [NAN, 0, 0], "calibration.centre_um[0]: nan is invalid: must be a "
@@ -76,18 +76,14 @@ def test_non_finite_plugin_settings_are_refused(registry, key, value, expected):
 
 
 @pytest.mark.parametrize("key, value, expected", [
-    ("monitor.tolerance.box_um.x", [150, -150],
-     "monitor.tolerance.box_um: {'x': [150, -150], 'y': [-150, 150], 'z': [-150, 150]} is "
-     "invalid: Value error, x: [min, max] must have min < max; got [150.0, -150.0]"),
-    ("monitor.tolerance.speed_m_s", [1.2, 0.8],
-     "monitor.tolerance.speed_m_s: [1.2, 0.8] is invalid: Value error, [min, max] must have "
-     "min < max; got [1.2, 0.8]"),
-    ("monitor.tolerance.speed_m_s", [-1.2, -0.8],
-     "monitor.tolerance.speed_m_s: [-1.2, -0.8] is invalid: Value error, speeds must be >= 0 "
-     "m/s; got [-1.2, -0.8]"),
-    ("monitor.delays_us", [-400, 700],
-     "monitor.delays_us: [-400, 700] is invalid: Value error, delays must be >= 0 µs; got "
-     "[-400.0, 700.0]"),
+    ("monitor.tolerance.box_um.x", [150, -150], "monitor.tolerance.box_um.x: [150, -150] is "
+     "invalid: Value error, must be [min, max] with min < max"),
+    ("monitor.tolerance.speed_m_s", [1.2, 0.8], "monitor.tolerance.speed_m_s: [1.2, 0.8] is "
+     "invalid: Value error, must be [min, max] with min < max"),
+    ("monitor.tolerance.speed_m_s", [-1.2, -0.8], "monitor.tolerance.speed_m_s[0]: -1.2 is "
+     "invalid: Input should be greater than or equal to 0"),
+    ("monitor.delays_us", [-400, 700], "monitor.delays_us[0]: -400 is invalid: Input should be "
+     "greater than or equal to 0"),
 ])
 def test_reversed_bounds_and_negative_speeds_or_delays_are_refused(registry, key, value,
                                                                    expected):
