@@ -49,6 +49,13 @@ class _BoundedLoader(yaml.SafeLoader):
             raise _Refused(f"more than {MAX_NODES:,} values with aliases expanded (an alias "
                            f"bomb?); {LIMITS}", mark)
 
+    def fetch_flow_collection_start(self, TokenClass):
+        # The scanner looks ahead over every open `[`/`{` (possible simple keys): refuse deep
+        # flow nesting here, before that lookahead costs seconds, not only when composing.
+        if self.flow_level >= MAX_DEPTH:
+            raise _Refused(f"nested deeper than {MAX_DEPTH} levels; {LIMITS}", self.get_mark())
+        super().fetch_flow_collection_start(TokenClass)
+
     def compose_node(self, parent, index):
         if self.check_event(AliasEvent):
             event = self.peek_event()

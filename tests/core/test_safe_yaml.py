@@ -133,9 +133,14 @@ def test_recursive_alias_is_refused(tmp_path):
         ": alias *r refers to a node that contains it (a recursive structure)")
 
 
-def test_deep_nesting_is_refused_not_a_recursion_error(tmp_path):
+def test_deep_nesting_is_refused_fast_not_a_recursion_error(tmp_path):
     path = tmp_path / "rig.yaml"
-    path.write_text(SIM + "deep: " + "[" * 5000 + "]" * 5000 + "\n")
+    path.write_text(SIM + "deep: " + "[" * 500_000 + "]" * 500_000 + "\n")
+    start = time.perf_counter()
+    assert one_line(ConfigError, load_yaml, path) == (
+        f"{path}: line 55: nested deeper than 64 levels; {LIMITS}")  # the line of deep:
+    assert time.perf_counter() - start < 0.5  # not the scanner's lookahead over every `[`
+    path.write_text(SIM + "deep:\n" + "- " * 5000 + "1\n")  # block nesting too
     assert one_line(ConfigError, load_yaml, path).endswith(
         f": nested deeper than 64 levels; {LIMITS}")
 
