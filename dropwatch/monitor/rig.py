@@ -79,6 +79,26 @@ def check_corrections(config: Config, alarms: list[tuple[str, Any]], policy) -> 
                            "for its interval would expire; lower one or raise the other")
 
 
+def check_timings(config: Config, strobe, strobe_type: str) -> None:
+    """Every timing the config will ask of the strobe (each monitor delay, the calibration
+    delay, with the monitor's flash width) is tried once at start: a strobe refuses what it
+    cannot produce (ValueError, see the strobe hookspec), and that is a config error now, not
+    a fault every cycle or a traceback while calibrating."""
+    m, c = config.core.monitor, config.core.calibration
+    asks = [(f"monitor.delays_us[{i}]", d) for i, d in enumerate(m.delays_us)]
+    asks.append(("calibration.delay_us", c.delay_us))
+    for key, delay_us in asks:
+        try:
+            strobe.set_timing(delay_us, m.pulse_width_us)
+        except ValueError as exc:
+            raise RigError(f"{config.source}: {key} {delay_us:g} with monitor.pulse_width_us "
+                           f"{m.pulse_width_us:g}: the strobe ({strobe_type}) "
+                           f"refuses it: {error_text(exc, typed=False)}") from None
+        except Exception as exc:  # a link fault is the loop's to handle, not the config's
+            log.warning("strobe: timing check for %s skipped: %s", key, error_text(exc))
+            return
+
+
 def build_rig(config: Config, registry: Registry, overrides: dict[str, PluginChoice] | None = None,
               context: RigContext | None = None) -> Rig:
     """Build the config's plugins in role order (stage, strobe, camera, detector, alarms);
@@ -94,6 +114,8 @@ def build_rig(config: Config, registry: Registry, overrides: dict[str, PluginCho
     try:
         for role in ("stage", "strobe", "camera", "detector"):
             built[role] = _build(choices[role], registry, context)
+            if role == "strobe":
+                check_timings(config, built[role], choices[role].type)
         for choice in config.alarms:
             alarms.append((choice.name, _build(choice, registry, context)))
         policy = _build(config.policy, registry, context) if config.policy else None

@@ -83,3 +83,25 @@ def test_run_refuses_a_latin1_config_and_an_alias_bomb_in_one_line(capsys, tmp_p
     code, _, err = run(capsys, "run", path, "--cycles", "1")
     assert code == EXIT_INPUT and len(err.splitlines()) == 1
     assert "more than 100,000 values with aliases expanded (an alias bomb?)" in err
+
+
+@pytest.mark.parametrize("edit, expected", [
+    (lambda text: text.replace("pulse_width_us: 2", "pulse_width_us: 100000"),
+     "monitor.delays_us[0] 400 with monitor.pulse_width_us 100000: the strobe (sim) refuses it: "
+     "sim strobe: pulse_width_us=100000.0 exceeds the controller's maximum 100.0"),
+    (lambda text: text.replace("delays_us: [400, 700]", "delays_us: [400, 1e9]"),
+     "monitor.delays_us[1] 1e+09 with monitor.pulse_width_us 2: the strobe (sim) refuses it: "
+     "sim strobe: delay_us=1000000000.0 exceeds the controller's maximum 20000.0"),
+])
+def test_a_timing_the_strobe_cannot_make_is_refused_at_start(capsys, tmp_path, repo_root, edit,
+                                                             expected):
+    """Once a traceback while calibrating (the flash width) or a camera fault every cycle and
+    exit 0 (a delay of 1000 s): each timing the config asks for is tried on the strobe at
+    start."""
+    path = tmp_path / "rig.yaml"
+    text = (repo_root / "configs" / "sim.yaml").read_text()
+    path.write_text(edit(text))
+    assert path.read_text() != text
+    code, _, err = run(capsys, "run", path, "--cycles", "1", "--record", tmp_path / "r.sqlite")
+    assert code == EXIT_INPUT
+    assert err.splitlines() == [f"dropwatch: error: {path}: {expected}"]
