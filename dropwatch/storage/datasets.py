@@ -29,13 +29,14 @@ from typing import Any, Iterable, Literal, Mapping, Sequence
 import cv2
 import numpy as np
 import yaml
-from pydantic import BaseModel, Field, ValidationError, field_validator
+from pydantic import Field, ValidationError, field_validator
 
 from dropwatch.pixels import BAYER_PATTERNS, FrameError
 from dropwatch.storage.frame_files import read_image  # noqa: F401 (re-exported: api, tests)
 from dropwatch.storage.paths import resolve_inside
 from dropwatch.types import Polarity, ViewRect
-from dropwatch.validation import check_views, describe_validation_error, load_yaml_mapping
+from dropwatch.validation import (StrictModel, check_views, describe_validation_error,
+                                  load_yaml_mapping)
 
 MANIFEST = "manifest.csv"
 SPEC = "dataset.yaml"
@@ -51,17 +52,16 @@ class DatasetError(ValueError):
 log = logging.getLogger(__name__)
 
 
-class RecordedRig(BaseModel):
-    model_config = {"extra": "forbid", "frozen": True}
+class RecordedRig(StrictModel):
     name: str = Field(description="Name of the rig the dataset was recorded on.")
     fingerprint: str = Field(description="That rig's calibration fingerprint, so a calibration "
                                          "made live on it can measure this dataset.")
 
 
-class DatasetSpec(BaseModel):
-    """The contents of ``dataset.yaml``. Unknown keys are errors, so a typo is not ignored."""
+class DatasetSpec(StrictModel):
+    """The contents of ``dataset.yaml``. Unknown keys are errors, so a typo is not ignored;
+    numbers are finite and true/false is no number (:class:`StrictModel`)."""
 
-    model_config = {"extra": "forbid", "frozen": True}
     polarity: Polarity = Field(description="dark: backlit shadowgraph; bright: front-lit.")
     views: dict[str, tuple[int, int, int, int]] = Field(
         description="Pixel rectangles [x, y, w, h]: `real` and `mirror`, or a single view of "
