@@ -64,9 +64,13 @@ class StatusLine:
 
 
 def print_summary(console: Console, stats: RunStats, record_path, dispatcher=None,
-                  process=None, record_note: str = "") -> None:
-    """The end-of-run table; ``record_note``: what the record lacks, if anything."""
-    table = Table(title="dropwatch run summary", show_header=False)
+                  process=None, record_note: str = "", interrupted: str = "") -> None:
+    """The end-of-run table; ``record_note``: what the record lacks, if anything;
+    ``interrupted``: how a signal stopped the run ("" if none did)."""
+    title = "dropwatch run summary" + (" (interrupted)" if interrupted else "")
+    table = Table(title=title, show_header=False)
+    if interrupted:
+        table.add_row("ended", interrupted)
     table.add_row("cycles", str(stats.cycles))
     table.add_row("droplets located", f"{stats.located} of {stats.droplets}")
     table.add_row("elapsed", f"{stats.elapsed_s:.2f} s ({stats.droplets_per_s:.0f} drops/s)")

@@ -8,6 +8,7 @@ import os
 import sys
 
 from dropwatch import __version__
+from dropwatch.cli import interrupts
 from dropwatch.cli.common import EXIT_INPUT, INPUT_ERRORS
 
 
@@ -36,13 +37,17 @@ def main(argv: list[str] | None = None) -> int:
     level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args) or 0)
+        with interrupts.sigterm_raises():
+            return int(args.func(args) or 0)
     except INPUT_ERRORS as exc:
         print(f"dropwatch: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
-    except KeyboardInterrupt:
-        print("dropwatch: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (interrupts.Terminated)
+        # A command notes on the exception what it leaves behind (a partial file, say).
+        name = interrupts.signal_name(exc)
+        print("; ".join([f"dropwatch: {interrupts.describe(name)}",
+                         *getattr(exc, "__notes__", ())]), file=sys.stderr)
+        return interrupts.exit_status(name)
     except BrokenPipeError:
         # The reader went away (`dropwatch plugins | head`): stop quietly, as a filter does; the
         # pipe is pointed at devnull so the interpreter's final flush cannot fail again.

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import shutil
 import sys
 from collections import Counter
 from pathlib import Path
@@ -20,15 +19,17 @@ from dropwatch.geometry.calibration import load_calibration, save_calibration
 from dropwatch.monitor.calibration_procedure import calibrate_rig
 from dropwatch.monitor.rig import build_rig
 from dropwatch.offline import measure_dataset, measure_dataset_pooled
-from dropwatch.offline.record_dataset import plan, record
+from dropwatch.offline.record_dataset import plan, publish, record, recording_folder
 from dropwatch.offline.worker_pool import WorkerCrashed, add_jobs_arg, parse_jobs
 from dropwatch.plugin_host import Registry, build_registry, make_plugin_manager
 from dropwatch.storage.datasets import MANIFEST, DatasetError, load_dataset
+from dropwatch.storage.partial_files import partial_path
 
 
 def _config_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", dest="config_opt", metavar="CONFIG", help="rig config YAML whose detector (and "
-                   "calibration and monitor settings) to use (default: the embedded sim.yaml)")
+    p.add_argument("--config", dest="config_opt", metavar="CONFIG",
+                   help="rig config YAML whose detector (and calibration and monitor settings) "
+                        "to use (default: the embedded sim.yaml)")
 
 
 def _detector_arg(p: argparse.ArgumentParser) -> None:
@@ -150,14 +151,16 @@ def simulate_command(args: argparse.Namespace) -> int:
         if not (out / MANIFEST).exists():
             raise DatasetError(f"{out}: not a dataset folder (no {MANIFEST}); refusing to "
                                "replace it")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    # Recorded under DIR.partial, renamed to DIR when complete (the old dataset is replaced
+    # only then); one stopped early stays DIR.partial.
     rig = build_rig(config, registry)
     try:
+        work = recording_folder(out)
         with progress_bar(_console(), "recording") as advance:
-            written, lost = record(rig, config, shots, out, ext=args.format, progress=advance)
+            written, lost = record(rig, config, shots, work, ext=args.format, progress=advance)
     finally:
         rig.close()
+    publish(work, out)
     kinds = Counter(s.kind for s in shots)
     _print(f"wrote {written} frames ({', '.join(f'{n} {k} positions' for k, n in kinds.items())})"
            f" to {out}" + (f"; {lost} frames lost" if lost else ""))
@@ -208,8 +211,10 @@ def calibrate_command(args: argparse.Namespace) -> int:
 
 
 def _crashed(exc: WorkerCrashed, out: str) -> int:
-    """A dead worker: one line naming the rows lost (the CSV keeps the rows before them)."""
-    print(f"dropwatch: error: {exc}; {out} holds the rows before them", file=sys.stderr)
+    """A dead worker: one line naming the rows lost (the partial CSV keeps the rows before
+    them)."""
+    print(f"dropwatch: error: {exc}; {partial_path(out)} holds the rows before them, {out} was "
+          "not written", file=sys.stderr)
     return EXIT_RUNTIME
 
 

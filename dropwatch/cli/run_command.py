@@ -5,13 +5,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import enum
-import signal
 import sys
-import threading
 from pathlib import Path
 
 from rich.console import Console
 
+from dropwatch.cli import interrupts
 from dropwatch.cli.common import EXIT_RUNTIME
 from dropwatch.cli.console import StatusLine, print_summary, progress_bar
 from dropwatch.config import ROLE_SECTIONS, ConfigError, load_config
@@ -104,38 +103,55 @@ def _calibrate_and_monitor(args, console: Console, config, registry, recorder: R
         monitor = Monitor(rig, calibration, section.monitor, recorder, dispatcher,
                           process=process_for_config(section, rig.policy))
         status = StatusLine(console)
+        stop = interrupts.StopRequest()
+        end = "error"  # what the record says if the loop raises
         try:
-            with status, stop_on_first_interrupt() as stop:
+            with status, interrupts.stop_on_first_signal() as stop:
                 stats = monitor.run(args.cycles, on_cycle=status.update, should_stop=stop)
-        except KeyboardInterrupt:  # the second Ctrl-C: stop now, mid-cycle
+            end = stop.signal or "completed"
+        except KeyboardInterrupt as exc:  # the second signal: stop now, mid-cycle
             stats = monitor.stats
+            end = stop.signal or interrupts.signal_name(exc)
         finally:
-            finish(console, dispatcher, monitor, recorder, section.record.close_timeout_s)
+            finish(console, dispatcher, monitor, recorder, section.record.close_timeout_s, end)
         loss = record_loss(recorder.health(), stats.cycles)
+        stopped = interrupted_note(end, stats.cycles, args.cycles)
         print_summary(console, stats, record_path, dispatcher, monitor.process,
-                      record_note=loss or "")
+                      record_note=loss or "", interrupted=stopped)
         if args.report:
             write_process_report(console, config, record_path, recorder.run_id, args.report)
     finally:
         rig.close()
+    if stopped:  # its own status, whatever else is said below (a signal was asked for)
+        print(f"dropwatch: {stopped}; {record_path} holds every cycle counted", file=sys.stderr)
     if stats.every_frame_failed:  # partial failures are counted in the summary; none is a run
         print(f"dropwatch: error: {config.source}: no usable frame in {stats.cycles} cycles "
               f"({stats.no_frame} of {stats.droplets} frames failed; last: "
               f"{stats.last_fault or 'no frame'}); {record_path} holds them", file=sys.stderr)
-        return EXIT_RUNTIME
+        return interrupts.exit_status(end) if stopped else EXIT_RUNTIME
     if loss:  # as with frames: some cycles lost is a warning, all of them a failed run
         nothing = 0 < stats.cycles <= recorder.lost_cycles
         print(f"dropwatch: {'error' if nothing else 'warning'}: record {record_path}: {loss}",
               file=sys.stderr)
-        return EXIT_RUNTIME if nothing else 0
-    return 0
+        if not stopped:
+            return EXIT_RUNTIME if nothing else 0
+    return interrupts.exit_status(end) if stopped else 0
+
+
+def interrupted_note(end: str, cycles: int, asked: int | None) -> str:
+    """How a run stopped by a signal says so (summary, last line); "" for any other end."""
+    if end not in ("SIGINT", "SIGTERM"):
+        return ""
+    of = f" of the {asked} asked" if asked is not None else ""
+    return f"{interrupts.describe(end)} after {cycles} cycles{of}"
 
 
 def finish(console: Console, dispatcher: Dispatcher, monitor: Monitor, recorder: Recorder,
-           close_timeout_s: float) -> None:
+           close_timeout_s: float, end_reason: str = "completed") -> None:
     """The end of a run, bounded: the alarm queues drained (for up to their drain_timeout_s),
     the record committed (a failing one retried for up to ``close_timeout_s``, then what is
-    left is counted as lost). A Ctrl-C here cuts the waiting short, never the closing."""
+    left is counted as lost) and told how the run ended (``end_reason``, see
+    :data:`.recorder.END_REASONS`). A Ctrl-C here cuts the waiting short, never the closing."""
     interrupted = False
     for step in (dispatcher.close, monitor.flush):  # flush: never waits on a failing disk
         try:
@@ -151,7 +167,7 @@ def finish(console: Console, dispatcher: Dispatcher, monitor: Monitor, recorder:
                       f"for up to {timeout_s:g} s to save {health.pending_rows} rows; Ctrl-C "
                       "gives up", highlight=False, soft_wrap=True)
     try:
-        recorder.close(timeout_s)
+        recorder.close(timeout_s, end_reason)
     except KeyboardInterrupt:
         pass  # it gave up at once and logged what it left; the summary says it too
 
@@ -178,29 +194,13 @@ def write_process_report(console: Console, config, record_path: Path, run_id: in
         raise SystemExit(f"dropwatch: error: --report: {exc}") from None
     process = config.core.process
     section = run_report.report_section(run, process.landing_tolerance_um)
-    path = write_report([section], out_dir, {"config": config.source,
-                                             "rig": config.core.rig.name,
-                                             "record": str(record_path), "run_id": run_id})
+    meta = {"config": config.source, "rig": config.core.rig.name, "record": str(record_path),
+            "run_id": run_id, "end_reason": run.end_reason}
+    if run.end_reason in run_report.INTERRUPTS:
+        meta["interrupted"] = f"Interrupted: {run.end_reason} stopped this run."
+    path = write_report([section], out_dir, meta)
     console.print(f"process report: {path}")
     return path
-
-
-@contextlib.contextmanager
-def stop_on_first_interrupt():
-    """The first Ctrl-C lets the cycle in progress finish and be recorded; a second one
-    interrupts at once."""
-    requested = threading.Event()
-
-    def handler(signum, frame):
-        if requested.is_set():
-            raise KeyboardInterrupt
-        requested.set()
-
-    previous = signal.signal(signal.SIGINT, handler)
-    try:
-        yield requested.is_set
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def _plain(value):

@@ -25,6 +25,7 @@ from dropwatch.monitor.locate import detect_views, locate
 from dropwatch.monitor.rig import Rig, build_rig
 from dropwatch.plugin_host import PluginError, Registry
 from dropwatch.storage.datasets import MANIFEST, Dataset, DatasetError, Row, format_number
+from dropwatch.storage.partial_files import renamed_when_complete
 from dropwatch.types import DetectStatus, DropletStatus, ViewResult
 
 log = logging.getLogger(__name__)
@@ -149,7 +150,8 @@ def calibrate_dataset(rig: Rig, dataset: Dataset, config: Config, detector: Plug
             "detector": {"type": detector.type,
                          "settings": detector.settings.model_dump(mode="json")}}
     try:
-        return procedure.fit_targets(targets, config.core.calibration, rig_name=f"dataset:{dataset.name}",
+        return procedure.fit_targets(targets, config.core.calibration,
+                                     rig_name=f"dataset:{dataset.name}",
                                      rig_fingerprint=dataset.fingerprint(), delay_us=delay,
                                      config=meta)
     except CalibrationError as exc:
@@ -280,16 +282,23 @@ def detect_columns(dataset: Dataset) -> list[str]:
 
 
 def write_table(path: str | Path, columns: Sequence[str], rows) -> list[dict[str, str]]:
-    """Stream ``rows`` into a CSV (flushed per row, so a crash keeps what was done); returns
-    them."""
+    """Stream ``rows`` into a CSV; returns them. Written as ``PATH.partial`` (flushed per row,
+    so a crash keeps what was done) and renamed to ``path`` once every row is in: a CSV under
+    its own name is complete, one cut short (Ctrl-C, SIGTERM, a dead worker) stays
+    ``PATH.partial``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     kept = []
-    with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore", restval="")
-        writer.writeheader()
-        for row in rows:
-            writer.writerow(row)
-            fh.flush()
-            kept.append(row)
+    try:
+        with renamed_when_complete(path, newline="", keep_partial=True) as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore",
+                                    restval="")
+            writer.writeheader()
+            for row in rows:
+                writer.writerow(row)
+                fh.flush()
+                kept.append(row)
+    finally:
+        # A generator over worker processes ends them now, not when the exception is dropped.
+        getattr(rows, "close", lambda: None)()
     return kept

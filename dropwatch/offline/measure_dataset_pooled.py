@@ -46,8 +46,8 @@ def _chunk(start: int, stop: int, one_row: Callable) -> tuple[list[list[dict]], 
     w = _worker
     rows = w["dataset"].rows[start:stop]
     rig = w["rig"]
-    previous, rig.camera = rig.camera, measure_dataset.replay_camera(rig, w["dataset"], w["registry"],
-                                                              rows)
+    previous, rig.camera = rig.camera, measure_dataset.replay_camera(rig, w["dataset"],
+                                                                     w["registry"], rows)
     previous.close()
     out: list[list[dict]] = []
     try:

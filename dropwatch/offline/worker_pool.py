@@ -6,6 +6,14 @@ which a forked child would inherit half-copied. Each worker is held to one threa
 and OpenCV: N workers on N cores would otherwise each start N threads, and on the small matrices
 this code uses those threads cost more than they give (measured: a quick ``targets`` section
 took 14.1 s with OpenBLAS's threads, 11.3 s without).
+
+Every worker ends with the parent. On an error, Ctrl-C or SIGTERM (raised in the parent as a
+KeyboardInterrupt by :mod:`dropwatch.cli.interrupts`) the parent terminates its workers, waits
+:data:`STOP_JOIN_S` for them and kills any still there; multiprocessing's resource tracker,
+which waits for the last process holding its pipe, then exits with the parent. A parent killed
+outright (``kill -9``, the OOM killer) runs no code: each worker watches for that itself and
+exits within :data:`ORPHAN_CHECK_S`. Workers ignore SIGINT (see :func:`_start_worker`) but not
+SIGTERM, so a worker killed from outside is a :class:`WorkerCrashed` in the parent, never a hang.
 """
 
 from __future__ import annotations
@@ -15,6 +23,8 @@ import contextlib
 import multiprocessing
 import os
 import signal
+import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterator, Sequence
@@ -23,6 +33,8 @@ from dropwatch.config import ConfigError
 
 # Read by the thread pools of the numeric libraries when they load, i.e. in a fresh worker.
 ONE_THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+STOP_JOIN_S = 2.0  # after terminate(): how long the workers have to exit before they are killed
+ORPHAN_CHECK_S = 0.5  # how often a worker checks that its parent is still there
 
 
 class WorkerCrashed(RuntimeError):
@@ -60,7 +72,17 @@ def parse_jobs(text: str | None) -> int:
     return jobs
 
 
-def _start_worker(initializer: Callable | None, initargs: tuple) -> None:
+def _exit_when_orphaned(parent_pid: int) -> None:
+    # Reparented (to init or a subreaper): the parent is gone and nobody will read our work.
+    while os.getppid() == parent_pid:
+        time.sleep(ORPHAN_CHECK_S)
+    os._exit(1)
+
+
+def _start_worker(parent_pid: int, initializer: Callable | None, initargs: tuple) -> None:
+    # The parent's pid from the parent: one killed while this worker started is already gone.
+    threading.Thread(target=_exit_when_orphaned, args=(parent_pid,), daemon=True,
+                     name="orphan-watch").start()
     import cv2
 
     # Ctrl-C reaches the whole process group: the parent alone handles it (and ends the workers),
@@ -93,17 +115,32 @@ def process_pool(jobs: int, initializer: Callable | None = None,
     is cancelled and the workers are joined."""
     with _one_thread_env():
         pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_start_worker, initargs=(initializer, initargs))
+                                   initializer=_start_worker,
+                                   initargs=(os.getpid(), initializer, initargs))
         try:
             yield pool
         except BaseException:
-            # Nobody will read the work still running (an error, Ctrl-C): end it now rather than
-            # wait for it. _processes is private, but shutdown() has no way to stop running work.
-            for process in list((getattr(pool, "_processes", None) or {}).values()):
-                process.terminate()
+            # Nobody will read the work still running (an error, Ctrl-C, SIGTERM): end it now
+            # rather than wait for it.
+            stop_workers(pool)
             raise
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+def stop_workers(pool: ProcessPoolExecutor, join_s: float = STOP_JOIN_S) -> None:
+    """Terminate the pool's workers, wait up to ``join_s`` for them all, kill those left.
+    (``_processes`` is private, but shutdown() has no way to stop running work.)"""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for process in processes:
+        process.terminate()
+    deadline = time.monotonic() + join_s
+    for process in processes:
+        process.join(max(0.0, deadline - time.monotonic()))
+    for process in processes:
+        if process.is_alive():  # SIGTERM caught or blocked (a plugin's handler, native code)
+            process.kill()
+            process.join(join_s)
 
 
 def in_order(futures: Sequence[Future], describe: Callable[[int], str]) -> Iterator[Any]:

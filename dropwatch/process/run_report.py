@@ -24,6 +24,7 @@ TITLE = "Process: landing error, corrections and nozzle health"
 NUMERIC = tuple(c for c in PROCESS_COLUMNS if c != "nozzle")
 LANDING = ("landing_x", "landing_y")  # the charts' quantities that are landing errors
 COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple")  # one per overlaid run
+INTERRUPTS = ("SIGINT", "SIGTERM")  # the end_reason of a run a signal stopped
 
 
 class ProcessReportError(Exception):
@@ -39,6 +40,8 @@ class ProcessRun:
     speed_m_s: np.ndarray
     columns: dict[str, np.ndarray]  # NUMERIC columns of the cycles table
     events: dict[str, list[dict[str, Any]]]  # kind → [{cycle, message, details}], in order
+    # How the run ended (recorder.END_REASONS); None: still going, killed, or an older record.
+    end_reason: str | None = None
 
     @property
     def error_um(self) -> np.ndarray:
@@ -64,6 +67,10 @@ def load_run(path: str | Path, run_id: int | None = None) -> ProcessRun:
                 raise ProcessReportError(f"{path}: the record holds no run")
         elif db.execute("SELECT 1 FROM runs WHERE run_id = ?", (run_id,)).fetchone() is None:
             raise ProcessReportError(f"{path}: no run {run_id} in the record")
+        end_reason = None
+        if "end_reason" in {row[1] for row in db.execute("PRAGMA table_info(runs)")}:
+            end_reason = db.execute("SELECT end_reason FROM runs WHERE run_id = ?",
+                                    (run_id,)).fetchone()[0]
         have = {row[1] for row in db.execute("PRAGMA table_info(cycles)")}
         if "landing_x_um" not in have:
             raise ProcessReportError(f"{path}: the record predates process data (no landing "
@@ -81,7 +88,8 @@ def load_run(path: str | Path, run_id: int | None = None) -> ProcessRun:
     # SQLite holds "not measured" as NULL; as floats those are NaN.
     data = np.array(rows, dtype=float).reshape(-1, 2 + len(NUMERIC))
     return ProcessRun(int(run_id), data[:, 0].astype(int), data[:, 1],
-                      {name: data[:, 2 + k] for k, name in enumerate(NUMERIC)}, events)
+                      {name: data[:, 2 + k] for k, name in enumerate(NUMERIC)}, events,
+                      end_reason)
 
 
 # -- figures (pure) -------------------------------------------------------------------------------
@@ -127,7 +135,9 @@ def figures(run: ProcessRun, tolerance_um: float | None) -> dict[str, Any]:
     mask = scored(run)
     miss = np.hypot(err[mask, 0], err[mask, 1])
     n = len(miss)
-    f: dict[str, Any] = {"cycles": len(run.cycle),
+    f: dict[str, Any] = {"end_reason": run.end_reason,
+                         "interrupted": run.end_reason in INTERRUPTS,
+                         "cycles": len(run.cycle),
                          "landed_cycles": int(np.isfinite(run.columns["landing_x_um"]).sum()),
                          "scored_cycles": n, "tolerance_um": tolerance_um}
     f["error_rms_um"] = _num(np.sqrt(np.mean(miss ** 2))) if n else None
@@ -181,6 +191,9 @@ def report_section(run: ProcessRun, tolerance_um: float | None, key: str = "proc
     """The report section of one run: its figures, the three plots and how to read them."""
     section = Section(key, TITLE, figures=figures(run, tolerance_um))
     f = section.figures
+    if f["interrupted"]:  # first: every figure below is of a run cut short
+        section.notes.append(f"Interrupted: {run.end_reason} stopped the run after "
+                             f"{f['cycles']} cycles; the figures are of those cycles.")
     if not f["scored_cycles"]:
         section.notes.append("No cycle has a landing error: the run ended before the baseline "
                              "set the target, or no droplet landed.")

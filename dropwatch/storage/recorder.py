@@ -33,7 +33,10 @@ drops whole cycles, the newest, and counts them (``lost_cycles``, ``lost_rows``)
 :meth:`Recorder.record` for why the newest. ``close(timeout_s)`` stops retrying after that long
 and counts what is left as lost, in one logged line.
 
-One file may hold several runs (``run_id``), one after the other.
+One file may hold several runs (``run_id``), one after the other. A run's row in ``runs`` gets
+its end when the recorder is closed with one: ``ended_s`` (wall clock) and ``end_reason`` (one of
+:data:`END_REASONS`: it ran its cycles, SIGINT or SIGTERM stopped it, or an error did); both
+stay NULL for a run still going or one whose process was killed before it could say.
 """
 
 from __future__ import annotations
@@ -55,7 +58,8 @@ log = logging.getLogger(__name__)
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
-    run_id INTEGER PRIMARY KEY, started_s REAL, config TEXT, rig_name TEXT, calibration TEXT
+    run_id INTEGER PRIMARY KEY, started_s REAL, config TEXT, rig_name TEXT, calibration TEXT,
+    ended_s REAL, end_reason TEXT
 );
 CREATE TABLE IF NOT EXISTS droplets (
     run_id INTEGER, cycle INTEGER, frame_index INTEGER, t_s REAL, delay_us REAL, status TEXT,
@@ -82,7 +86,8 @@ PROCESS_COLUMNS = ("nozzle", "landing_x_um", "landing_y_um", "landing_sigma_x_um
                    "landing_sigma_y_um", "landing_error_x_um", "landing_error_y_um", "flight_us",
                    "angle_x_deg", "angle_y_deg", "angle_deg", "offset_x_um", "offset_y_um",
                    "drive_offset_V", "settling")
-ADDED_COLUMNS = {"droplets": {"search": "TEXT"},
+ADDED_COLUMNS = {"runs": {"ended_s": "REAL", "end_reason": "TEXT"},
+                 "droplets": {"search": "TEXT"},
                  "cycles": {c: {"nozzle": "TEXT", "settling": "INTEGER"}.get(c, "REAL")
                             for c in PROCESS_COLUMNS}}
 WIDTH = {"droplets": 20, "cycles": 12 + len(PROCESS_COLUMNS), "events": 6}
@@ -161,6 +166,8 @@ def _event_rows(run_id: int, events) -> list[tuple]:
 class RecorderError(RuntimeError):
     """The recorder is closed, or its writer thread is gone."""
 
+
+END_REASONS = ("completed", "SIGINT", "SIGTERM", "error")
 
 # How long one statement waits for another connection's lock before it fails: short, so a
 # locked record shows in health() within a second; the writer then retries with backoff.
@@ -420,11 +427,15 @@ class Recorder:
                 self._check_usable()
             return self._committed >= target
 
-    def close(self, timeout_s: float | None = None) -> bool:
+    def close(self, timeout_s: float | None = None, end_reason: str | None = None) -> bool:
         """Commit everything queued, stop the writer and close the file; True if nothing was
         left. With ``timeout_s``, retry a failing disk for that long at most; a Ctrl-C
         (KeyboardInterrupt) during the wait ends it at once (and is raised again). What is
-        left then is counted as lost and logged in one line. Idempotent."""
+        left then is counted as lost and logged in one line. ``end_reason`` (one of
+        :data:`END_REASONS`): written to the run's row, with the time, before the file is
+        closed. Idempotent."""
+        if end_reason is not None and end_reason not in END_REASONS:
+            raise ValueError(f"end_reason {end_reason!r}: not one of {END_REASONS}")
         with self._cond:
             if self._closed:
                 return not self._abandon
@@ -445,12 +456,23 @@ class Recorder:
                     pass
             self._thread.join(timeout=None if done else CLOSE_JOIN_S)
             if not self._thread.is_alive():
+                if end_reason is not None:
+                    self._write_end(end_reason)
                 self._db.close()
             if not done:
                 self._give_up(error)
             if not self._thread.is_alive():  # a writer stuck in the kernel keeps its lock
                 self._owner.release()
         return done
+
+    def _write_end(self, reason: str) -> None:
+        """The run's end on its row: once, after the writer stopped (the connection is free)."""
+        try:
+            self._db.execute("UPDATE runs SET ended_s = ?, end_reason = ? WHERE run_id = ?",
+                             (time.time(), reason, self.run_id))
+        except sqlite3.Error as exc:  # the disk that failed the rows fails this too: said once
+            log.error("%s: cannot write how run %d ended (%s: %s): %s", self.path, self.run_id,
+                      reason, type(exc).__name__, exc)
 
     def _give_up(self, error) -> None:
         """Count what close() leaves unwritten as lost; one line says how much and why."""

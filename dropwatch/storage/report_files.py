@@ -1,6 +1,11 @@
 """A report's sections and their files: ``report.json`` (every figure), one PNG per plot, and
 ``report.html`` (self-contained: the plots are embedded, so the file can be mailed or archived
-alone). Written by ``dropwatch evaluate`` and ``dropwatch run --report``."""
+alone). Written by ``dropwatch evaluate`` and ``dropwatch run --report``.
+
+Every file is made in memory first (rendering the plots is the slow part), then each is
+written under a temporary name and renamed when whole (:mod:`.partial_files`), ``report.html``
+last: a report cut short (Ctrl-C, SIGTERM) leaves no half-written file, and while it is made
+the previous report's files stay as they were."""
 
 from __future__ import annotations
 
@@ -14,6 +19,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import matplotlib
+
+from dropwatch.storage.partial_files import write_bytes_whole, write_text_whole
 
 matplotlib.use("Agg")  # no display: the report is files
 
@@ -65,9 +72,12 @@ def write_report(sections: Sequence[Section], out_dir: str | Path, meta: dict[st
     out.mkdir(parents=True, exist_ok=True)
     created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     doc = {"created": created, **meta, "sections": {}}
+    pngs: dict[str, bytes] = {}
     parts = [f"<h1>dropwatch evaluation: {html.escape(str(meta.get('rig', '')))}</h1>",
              f"<p>{html.escape(str(meta.get('config', '')))} — {created}"
              f"{' — quick mode' if meta.get('quick') else ''}</p>"]
+    if meta.get("interrupted"):  # a run a signal stopped: said before any figure
+        parts.append(f"<p><strong>{html.escape(str(meta['interrupted']))}</strong></p>")
     if meta.get("dataset"):
         parts.append(f"<p>measured from the recorded dataset "
                      f"{html.escape(str(meta['dataset']))}</p>")
@@ -97,18 +107,21 @@ def write_report(sections: Sequence[Section], out_dir: str | Path, meta: dict[st
                          f"{body}</table>")
         for name, fig in section.plots.items():
             data = png(fig)
-            (out / f"{section.key}-{name}.png").write_bytes(data)
+            pngs[f"{section.key}-{name}.png"] = data
             if not isinstance(fig, bytes):
                 plt.close(fig)
             parts.append(f"<figure><img alt='{html.escape(name)}' src='data:image/png;base64,"
                          f"{base64.b64encode(data).decode()}'><figcaption>"
                          f"{html.escape(name)}</figcaption></figure>")
-    (out / "report.json").write_text(json.dumps(doc, indent=2, default=float))
+    text = json.dumps(doc, indent=2, default=float)
     style = ("body{font-family:sans-serif;max-width:60em;margin:auto}table{border-collapse:"
              "collapse;margin:1em 0}td,th{border:1px solid #999;padding:2px 6px;text-align:right}"
              "caption{font-weight:bold;text-align:left}img{max-width:100%}")
     page = (f"<!doctype html><html><head><meta charset='utf-8'><title>dropwatch evaluation"
             f"</title><style>{style}</style></head><body>{''.join(parts)}</body></html>")
+    for name, data in pngs.items():
+        write_bytes_whole(out / name, data)
+    write_text_whole(out / "report.json", text)
     path = out / "report.html"
-    path.write_text(page)
+    write_text_whole(path, page)
     return path

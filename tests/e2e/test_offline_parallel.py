@@ -107,13 +107,16 @@ def test_a_dead_worker_is_one_line_naming_the_rows_lost(recorded, small_chunks, 
     assert code == EXIT_RUNTIME
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("dropwatch: error: a worker process died")
-    # Chunks finished before the crash are written; the message names everything after them.
+    # Chunks finished before the crash are written, under a name that says the CSV is partial;
+    # the message names everything after them.
     last = recorded["rows"] + 1  # manifest lines start at 2, after the header
-    written = read_csv(out)
+    assert not out.exists()
+    written = read_csv(tmp_path / "m.csv.partial")
     first_lost = len(written) + 2
     assert first_lost <= CRASH_LINE
     assert f"manifest lines {first_lost}–{last} ({last - first_lost + 1} rows" in lines[0]
-    assert "were not measured" in lines[0] and str(out) in lines[0]
+    assert "were not measured" in lines[0]
+    assert lines[0].endswith(f"{out}.partial holds the rows before them, {out} was not written")
 
 
 @pytest.mark.parametrize("jobs", ["0", "-1", "two", "1.5", ""])

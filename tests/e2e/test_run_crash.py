@@ -130,8 +130,8 @@ def test_ctrl_c_ends_the_run_with_a_summary(tmp_path, sim_calibration):
     wait_for_cycles(record, 3, proc)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
-    assert "dropwatch run summary" in err
+    assert proc.returncode == 130, err  # its own status: the run was interrupted
+    assert "dropwatch run summary (interrupted)" in err
     db = sqlite3.connect(record)
     n = db.execute("SELECT count(*) FROM cycles").fetchone()[0]
     assert re.search(rf"cycles\s*│\s*{n}\s", err)

@@ -119,11 +119,12 @@ def test_report_after_ctrl_c_holds_the_cycles_run(reported, tmp_path, capsys):
                        "--calibration", cwd / "cal.yaml", "--record", record,
                        "--report", tmp_path / "r")
     thread.join()
-    assert code == 0, err
+    assert code == 130, err  # interrupted: its own status, and the report says so
     recorded = sqlite3.connect(record).execute("SELECT COUNT(*) FROM cycles").fetchone()[0]
     assert 30 <= recorded < 5000
     doc = json.loads((tmp_path / "r" / "report.json").read_text())
     assert doc["sections"]["process"]["figures"]["cycles"] == recorded
+    assert doc["end_reason"] == "SIGINT" and doc["sections"]["process"]["figures"]["interrupted"]
 
 
 def test_report_without_a_process_section_fails_before_calibrating(tmp_path, capsys):

@@ -191,3 +191,36 @@ def test_the_owner_lock_is_shared_within_a_process_and_released_by_its_last_hold
         os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
     assert (tmp_path / "outbox.sqlite.lock").exists()  # left, never removed
+
+
+def test_an_old_runs_table_gains_how_each_run_ended(tmp_path):
+    """A record from before runs had ended_s/end_reason: its runs keep NULL there (not known),
+    the new run gets its end."""
+    path = tmp_path / "old.sqlite"
+    with sqlite3.connect(path) as db:
+        db.execute("CREATE TABLE runs (run_id INTEGER PRIMARY KEY, started_s REAL, config TEXT, "
+                   "rig_name TEXT, calibration TEXT)")
+        db.execute("INSERT INTO runs VALUES (1, 0.5, 'old.yaml', 'rig', 'cal.yaml')")
+    rec = Recorder(path)
+    rec.record(cycle_record(0))
+    rec.close(end_reason="SIGTERM")
+    with sqlite3.connect(path) as db:
+        have = [r[1] for r in db.execute("PRAGMA table_info(runs)")]
+        rows = db.execute("SELECT run_id, config, end_reason FROM runs ORDER BY run_id").fetchall()
+        ended_s = db.execute("SELECT ended_s FROM runs WHERE run_id = 2").fetchone()[0]
+    assert have == recorder_module.COLUMNS["runs"]
+    assert have[-2:] == ["ended_s", "end_reason"]
+    assert rows == [(1, "old.yaml", None), (2, "", "SIGTERM")]
+    assert ended_s > time.time() - 60
+
+
+def test_a_recorder_closed_without_an_end_leaves_it_unknown(tmp_path):
+    path = tmp_path / "r.sqlite"
+    rec = Recorder(path)
+    rec.close()
+    with sqlite3.connect(path) as db:
+        assert db.execute("SELECT ended_s, end_reason FROM runs").fetchone() == (None, None)
+    other = Recorder(tmp_path / "s.sqlite")
+    with pytest.raises(ValueError, match="end_reason 'stopped'"):
+        other.close(end_reason="stopped")
+    other.close()
