@@ -73,8 +73,10 @@ def run_command(args: argparse.Namespace) -> int:
         recorder = Recorder(record_path, config_source=config.source, rig_name=section.rig.name,
                             calibration=cal_path,
                             max_pending_rows=section.record.max_pending_rows)
-        # Closed by the run itself; this is for an error before it (nothing queued: at once).
-        owned.callback(recorder.close, section.record.close_timeout_s)
+        # Closed by the run itself; this is for an error or a signal before it (nothing
+        # queued: at once), which the run's row then names.
+        owned.push(lambda kind, exc, tb: recorder.close(section.record.close_timeout_s,
+                                                        _end_reason(exc)) and False)
         Outbox(section.delivery.outbox_path).close()  # not a database, unreadable: now
         return _calibrate_and_monitor(args, console, config, registry, recorder, cal_path)
 
@@ -136,6 +138,12 @@ def _calibrate_and_monitor(args, console: Console, config, registry, recorder: R
         if not stopped:
             return EXIT_RUNTIME if nothing else 0
     return interrupts.exit_status(end) if stopped else 0
+
+
+def _end_reason(exc: BaseException | None) -> str:
+    if isinstance(exc, KeyboardInterrupt):
+        return interrupts.signal_name(exc)
+    return "completed" if exc is None else "error"
 
 
 def interrupted_note(end: str, cycles: int, asked: int | None) -> str:

@@ -233,3 +233,26 @@ def test_a_run_that_ran_its_cycles_records_that_it_completed(tmp_path, sim_calib
     assert "interrupted" not in err and "│ ended" not in err
     row = sqlite3.connect(record).execute("SELECT ended_s, end_reason FROM runs").fetchone()
     assert row[0] > 0 and row[1] == "completed"
+
+
+def test_a_run_terminated_while_calibrating_records_why_it_ended(tmp_path):
+    record = tmp_path / "run.sqlite"
+    proc = start_run(sim_run_config(tmp_path))  # calibrates first: seconds
+    deadline = time.monotonic() + STARTUP_S
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        try:
+            with sqlite3.connect(record) as db:
+                if db.execute("SELECT count(*) FROM runs").fetchone()[0]:
+                    break
+        except sqlite3.Error:
+            pass  # not created yet
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = ended(proc, descendants(proc.pid))
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "dropwatch: terminated (SIGTERM)"
+    db = sqlite3.connect(record)
+    assert db.execute("SELECT end_reason FROM runs").fetchone() == ("SIGTERM",)
+    assert db.execute("SELECT count(*) FROM cycles").fetchone() == (0,)
+    assert not (tmp_path / "run.calibration.yaml").exists()
