@@ -125,7 +125,8 @@ def _calibrate_and_monitor(args, console: Console, config, registry, recorder: R
     finally:
         rig.close()
     if stopped:  # its own status, whatever else is said below (a signal was asked for)
-        print(f"dropwatch: {stopped}; {record_path} holds every cycle counted", file=sys.stderr)
+        kept = "" if loss else f"; {record_path} holds every cycle counted"
+        print(f"dropwatch: {stopped}{kept}", file=sys.stderr)
     if stats.every_frame_failed:  # partial failures are counted in the summary; none is a run
         print(f"dropwatch: error: {config.source}: no usable frame in {stats.cycles} cycles "
               f"({stats.no_frame} of {stats.droplets} frames failed; last: "

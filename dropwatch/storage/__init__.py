@@ -5,7 +5,8 @@ keeps undelivered events across restarts, the correction ledger beside it (what 
 holds because of dropwatch, and the correction in doubt), the owner lock that keeps a second dropwatch off
 them and the errors and health their writers report (``faults``), the recorded-dataset format
 (frames, manifest and ``dataset.yaml``), and the report files (JSON, PNG, self-contained HTML)
-that ``run --report`` and ``evaluate`` write. Formats and their readers and writers only: no
+that ``run --report`` and ``evaluate`` write, and ``partial_files``: output renamed into place
+only when complete, or left under a name that says it is partial. Formats and their readers and writers only: no
 monitoring logic.
 
 May import: the contracts (``dropwatch.types``, ``validation``). Nothing from ``geometry``,
