@@ -161,7 +161,8 @@ def test_a_recording_cut_short_is_left_as_a_partial_dataset(tmp_path):
     work = tmp_path / "ds.partial"
     proc = dropwatch("simulate", sim_run_config(tmp_path), "--out", out, "--frames", 400)
     deadline = time.monotonic() + STARTUP_S
-    while len(list(work.glob("*.png"))) < 5 and time.monotonic() < deadline:
+    # A frame's file appears before its row is kept: the 6th file means 5 rows.
+    while len(list(work.glob("*.png"))) < 6 and time.monotonic() < deadline:
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
