@@ -6,8 +6,10 @@ holds because of dropwatch, and the correction in doubt), the owner lock that ke
 dropwatch off them and the errors and health their writers report (``faults``), the
 recorded-dataset format (manifest and ``dataset.yaml``; the frame files, checked before they are
 decoded, in ``frame_files`` and ``frame_headers``), the checks of paths before they are read or
-written (``paths``), and the report files (JSON, PNG, self-contained HTML) that ``run --report``
-and ``evaluate`` write. Formats and their readers and writers only: no monitoring logic.
+written (``paths``), ``partial_files`` (output renamed into place only when complete, or left
+under a name that says it is partial), and the report files (JSON, PNG, self-contained HTML)
+that ``run --report`` and ``evaluate`` write. Formats and their readers and writers only: no
+monitoring logic.
 
 May import: the contracts (``dropwatch.types``, ``validation``). Nothing from ``geometry``,
 ``process``, ``monitor`` or above.
