@@ -25,7 +25,8 @@ first-party plugin and fails when one imports anything else of the core.
   :class:`Condition` to set); the truth its frames carry is keyed by :class:`TruthKey`.
 - **Recorded datasets** for cameras and stages that replay them: :func:`load_dataset`,
   :class:`Dataset`, :class:`Row`, :data:`MANIFEST`, :func:`read_image`, and :class:`FrameError`
-  for a frame that cannot be read.
+  for a frame that cannot be read; :func:`check_frame_file` for a camera that decodes frame
+  files itself (the header checked against the frame-size limit before any decoding).
 - **Pixels**: :func:`to_luminance`, whatever a camera decodes (colour, a Bayer mosaic, 8 to 16
   bits) as the 2-D grey image a frame holds, with :data:`BAYER_PATTERNS` and :data:`CHANNELS`.
 """
@@ -42,6 +43,7 @@ from dropwatch.reasons import error_text
 from dropwatch.roles import Alarm, Camera, Detector, Policy, Stage, Strobe
 from dropwatch.simulation import Condition, ErrorSource, Simulation
 from dropwatch.storage.datasets import MANIFEST, Dataset, FrameError, Row, load_dataset, read_image
+from dropwatch.storage.frame_files import check_frame_file
 from dropwatch.types import (CorrectionCommand, CorrectionProposal, CorrectionSpec, CycleRecord,
                              DetectStatus, Droplet, DropletStatus, Event, EventKind, Frame,
                              OffsetReading, Polarity, ProcessSample, ProcessState, TargetRefused,
@@ -67,7 +69,7 @@ __all__ = [
     # simulation
     "Simulation", "ErrorSource", "Condition", "TruthKey",
     # recorded datasets
-    "MANIFEST", "Dataset", "FrameError", "Row", "load_dataset", "read_image",
+    "MANIFEST", "Dataset", "FrameError", "Row", "load_dataset", "read_image", "check_frame_file",
     # pixels
     "to_luminance", "BAYER_PATTERNS", "CHANNELS",
 ]

@@ -24,7 +24,7 @@ import cv2
 from pydantic import Field, field_validator
 
 from dropwatch.api import (BAYER_PATTERNS, Frame, FrameError, Registration, RigContext, Settings,
-                           hookimpl, to_luminance)
+                           check_frame_file, hookimpl, to_luminance)
 
 from .device_thread import Worker
 
@@ -161,6 +161,8 @@ class OpenCVCamera:
             if self.kind in ("device", "stream"):  # a reopened camera starts from its defaults
                 self.refused = self._apply_properties()
         pos = self._pos
+        if self.kind == "sequence" and self.backend == "CV_IMAGES":
+            self._check_file(pos)
         ok, raw = self._cap.read()
         if ok and raw is not None:
             self._pos += 1
@@ -181,6 +183,20 @@ class OpenCVCamera:
         end = f"end of the {self.kind} after {pos} frames"
         raise EndOfStream(f"{self.name}: {end}" + ("" if self.settings.loop else
                                                    " (loop: true starts it again)"))
+
+    def _check_file(self, pos: int) -> None:
+        """The sequence's next file, checked before OpenCV decodes it: a file that declares a
+        frame over the size limit (a few kB can declare gigabytes) costs its frame only."""
+        first = 0 if Path(self.source % 0).exists() else 1  # OpenCV numbers from 0 or 1
+        path = Path(self.source % (first + pos))
+        if not path.exists() and pos >= self._frames:
+            return  # past the end: read() says so
+        try:
+            check_frame_file(path)
+        except FrameError as exc:
+            self._pos += 1
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, self._pos)  # step past it, as read() would
+            raise FrameError(f"{self.name}: frame {pos} of {self._frames}: {exc}") from None
 
     def _checked(self, raw, pos: int):
         where = f"{self.name} frame {pos}"

@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from image_bombs import declaring_png
 from pydantic import ValidationError
 
 from dropwatch import RigContext
@@ -127,9 +128,26 @@ def test_a_corrupt_file_in_a_sequence_costs_one_frame(registry, tmp_path):
     (tmp_path / "f002.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 40)
     camera = build(registry, tmp_path, source="f%03d.png")
     assert [int(camera.grab(1.0).image[0, -1]) for _ in range(2)] == [10, 35]
-    with pytest.raises(FrameError, match=r"f%03d\.png: frame 2 of 4 cannot be decoded"):
+    # its header is corrupt: refused before OpenCV decodes it
+    with pytest.raises(FrameError, match=r"f%03d\.png: frame 2 of 4: .*f002\.png: corrupt"):
         camera.grab(1.0)
     assert int(camera.grab(1.0).image[0, -1]) == 85
+
+
+def test_a_sequence_file_declaring_a_huge_frame_costs_that_frame_undecoded(registry, tmp_path,
+                                                                           monkeypatch):
+    """A 2 MB PNG declaring 20000² px once decoded to ~400 MB inside VideoCapture: its header
+    is checked first (issue 15, item 4), and the sequence goes on after it."""
+    monkeypatch.delenv("DROPWATCH_MAX_FRAME_MB", raising=False)
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"f{i:03d}.png"), scene(i))
+    declaring_png(tmp_path / "f001.png", 20000, 20000, 8, 0)
+    camera = build(registry, tmp_path, source="f%03d.png")
+    assert int(camera.grab(1.0).image[0, -1]) == 10
+    with pytest.raises(FrameError, match=r"f%03d\.png: frame 1 of 3: .*f001\.png: PNG declares "
+                       r"20000×20000 px, 1 channel of 8 bits: 400 MB decoded, over the 256 MB"):
+        camera.grab(1.0)
+    assert int(camera.grab(1.0).image[0, -1]) == 60
 
 
 def test_a_truncated_video_names_the_first_frame_it_lost(registry, tmp_path):
