@@ -114,7 +114,7 @@ def build_rig(config: Config, registry: Registry, overrides: dict[str, PluginCho
     try:
         for role in ("stage", "strobe", "camera", "detector"):
             built[role] = _build(choices[role], registry, context)
-            if role == "strobe":
+            if role == "strobe" and role not in (overrides or {}):  # a replay times nothing
                 check_timings(config, built[role], choices[role].type)
         for choice in config.alarms:
             alarms.append((choice.name, _build(choice, registry, context)))
