@@ -30,9 +30,11 @@ CAL_FOCUS = ("P", "Q", "lens", "view_sigma_px", "model", "delay_us", "mirror_pla
 
 def fuzz(examples: int):
     """Hypothesis settings of a fuzz test: fixed cases (the explicit ones, then ``examples``
-    drawn), no shrinking (every failure is kept and reported, not minimised), no example
-    database, no deadline per case."""
-    return settings(max_examples=examples, derandomize=True, database=None, deadline=None,
+    drawn, times ``$DROPWATCH_FUZZ_SCALE`` for a deeper search by hand), no shrinking (every
+    failure is kept and reported, not minimised), no example database, no deadline per
+    case."""
+    scale = int(os.environ.get("DROPWATCH_FUZZ_SCALE") or 1)
+    return settings(max_examples=examples * scale, derandomize=True, database=None, deadline=None,
                     phases=[Phase.explicit, Phase.generate],
                     suppress_health_check=list(HealthCheck))
 
