@@ -41,16 +41,28 @@ def _normalised(M: np.ndarray, world_um: np.ndarray, uv_px: np.ndarray) -> np.nd
             @ np.linalg.inv(stereo.hartley_normalisation(world_um)))
 
 
-def _rank_ratio(M: np.ndarray) -> float:
-    s = np.linalg.svd(M, compute_uv=False)
-    return float(s[-1] / s[0]) if s[0] > 0 else 0.0
+def _rank_ratio(name: str, M: np.ndarray) -> float:
+    """Smallest over largest singular value of the normalised ``M``; GeometryError when a huge
+    entry (1e308 is finite) overflowed the normalisation, where no SVD converges."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        finite = bool(np.all(np.isfinite(M)))
+    if finite:
+        try:
+            s = np.linalg.svd(M, compute_uv=False)
+            return float(s[-1] / s[0]) if s[0] > 0 else 0.0
+        except np.linalg.LinAlgError:
+            pass
+    raise GeometryError(f"{name} holds numbers too large to be a camera's projection (they "
+                        "overflow once normalised); calibrate again")
 
 
 def check_projection(name: str, M: np.ndarray, world_um: np.ndarray, uv_px: np.ndarray) -> None:
     """Raise unless the 3×4 ``M`` (finite, as read) has rank 3: a camera images a point, while a
     rank-deficient matrix (a row repeated, zero or a multiple of another) sends the whole space
     to a line or a point of the image."""
-    ratio = _rank_ratio(_normalised(M, world_um, uv_px))
+    with np.errstate(over="ignore", invalid="ignore"):
+        normalised = _normalised(M, world_um, uv_px)
+    ratio = _rank_ratio(name, normalised)
     if ratio < RANK_TOL:
         rank = int(np.linalg.matrix_rank(M)) if ratio > 0 else 0
         raise GeometryError(f"{name} has rank {rank}, not 3 (smallest/largest singular value "
@@ -62,10 +74,11 @@ def check_pair(P: np.ndarray, Q: np.ndarray, world_um: np.ndarray, uv_real_px: n
     """Raise unless P and Q, stacked, have rank 4: two views from different centres, whose
     rays meet in one point. Q = P (or any Q whose rows P's span) leaves depth undetermined."""
     U_inv = np.linalg.inv(stereo.hartley_normalisation(world_um))
-    stacked = np.vstack([stereo.hartley_normalisation(uv_real_px) @ P,
-                         stereo.hartley_normalisation(uv_mirror_px) @ Q]) @ U_inv
-    stacked /= np.linalg.norm(stacked, axis=1, keepdims=True)
-    ratio = _rank_ratio(stacked)
+    with np.errstate(over="ignore", invalid="ignore"):
+        stacked = np.vstack([stereo.hartley_normalisation(uv_real_px) @ P,
+                             stereo.hartley_normalisation(uv_mirror_px) @ Q]) @ U_inv
+        stacked /= np.linalg.norm(stacked, axis=1, keepdims=True)
+    ratio = _rank_ratio("P and Q", stacked)
     if ratio < RANK_TOL:
         raise GeometryError(f"P and Q do not form a stereo pair (stacked, smallest/largest "
                             f"singular value {ratio:.1e}): they view the stage from one centre, "

@@ -79,6 +79,15 @@ def test_a_nan_lens_term_is_refused(tmp_path, doc):
     assert msg == "lens.real.k[0] is nan: must be a finite number"
 
 
+@pytest.mark.parametrize("name", ["P", "Q"])
+def test_a_huge_finite_entry_is_refused_not_an_svd_traceback(tmp_path, doc, name):
+    """Found by the fuzz test at 8× its CI cases: Q[2][2] = 1e308 overflowed the rank check's
+    normalisation, and numpy's SVD raised LinAlgError."""
+    msg = refused(tmp_path, doc, lambda d: d[name][2].__setitem__(2, 1e308))
+    assert msg == (f"{name} holds numbers too large to be a camera's projection (they overflow "
+                   "once normalised); calibrate again")
+
+
 def test_rank_1_matrices_are_refused(tmp_path, doc):
     def rank1(d):
         for key in ("P", "Q"):
