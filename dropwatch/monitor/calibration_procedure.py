@@ -12,7 +12,8 @@ from dropwatch.config import CalibrationSection, Config
 from dropwatch.geometry.calibration import (Calibration, CalibrationError, cube_points_um,
                                             fit_calibration)
 from dropwatch.monitor.locate import detect_views, locate
-from dropwatch.monitor.rig import Rig
+from dropwatch.monitor.rig import Rig, RigError
+from dropwatch.reasons import error_text
 from dropwatch.types import DetectStatus, Droplet
 
 log = logging.getLogger(__name__)
@@ -56,21 +57,29 @@ def calibration_points(section: CalibrationSection) -> np.ndarray:
 
 def visit(rig: Rig, point_um: np.ndarray, approach_um: float, settle_timeout_s: float) -> None:
     """Move to a point from ``approach_um`` below it on every axis, so that backlash is always
-    taken up in the same direction."""
+    taken up in the same direction. A target the stage refuses (ValueError: outside its
+    travel) is a :class:`RigError` naming the point and the settings that put it there."""
     point_um = np.asarray(point_um, dtype=float)
-    if approach_um:
-        rig.stage.move_to(*(point_um - approach_um))
+    targets = ([point_um - approach_um] if approach_um else []) + [point_um]
+    for target in targets:
+        try:
+            rig.stage.move_to(*target)
+        except ValueError as exc:
+            where = ", ".join(f"{v:g}" for v in point_um)
+            below = f" (approached from {approach_um:g} µm below)" if approach_um else ""
+            raise RigError(f"the stage refuses to go to ({where}) µm{below}: "
+                           f"{error_text(exc, typed=False)}; that point comes from "
+                           "monitor.stage_um, calibration.centre_um, cube_um or points_um"
+                           ) from None
         rig.stage.wait_settled(settle_timeout_s)
-    rig.stage.move_to(*point_um)
-    rig.stage.wait_settled(settle_timeout_s)
 
 
 def collect_targets(rig: Rig, points_um: np.ndarray, *, frames_per_point: int, approach_um: float,
                     delay_us: float, pulse_width_us: float, settle_timeout_s: float,
                     grab_timeout_s: float, trigger: str = "fire",
                     progress: Callable[[int, int], None] | None = None) -> Targets:
-    """Visit every point (see :func:`_visit`), grab ``frames_per_point`` frames and average the centroids of
-    the frames in which both views found the droplet."""
+    """Visit every point (see :func:`visit`), grab ``frames_per_point`` frames and average the
+    centroids of the frames in which both views found the droplet."""
     views = rig.views
     n = len(points_um)
     world = np.full((n, 3), np.nan)
@@ -171,7 +180,8 @@ def fit_targets(targets: Targets, section: CalibrationSection | None = None,
     if not ok.any():
         statuses = ", ".join(f"{k}: {v}" for k, v in sorted(targets.last_status.items()))
         raise CalibrationError(
-            f"no calibration point was detected in both views (last statuses {statuses or 'n/a'}); "
+            "no calibration point was detected in both views (last statuses "
+            f"{statuses or 'n/a'}); "
             "check the views, polarity and that the droplet is in the field")
     if not ok.all():
         log.warning("calibration: %d of %d points had no frame with the droplet in both views "
@@ -192,7 +202,8 @@ def calibrate_rig(rig: Rig, config: Config, progress=None) -> Calibration:
         rig, calibration_points(section), frames_per_point=section.frames_per_point,
         approach_um=section.approach_um, delay_us=section.delay_us,
         pulse_width_us=config.core.monitor.pulse_width_us,
-        settle_timeout_s=section.settle_timeout_s, grab_timeout_s=config.core.monitor.grab_timeout_s,
+        settle_timeout_s=section.settle_timeout_s,
+        grab_timeout_s=config.core.monitor.grab_timeout_s,
         trigger=config.core.monitor.trigger, progress=progress)
     return fit_targets(targets, section, rig_name=config.core.rig.name,
                        rig_fingerprint=config.rig_fingerprint(), delay_us=section.delay_us,

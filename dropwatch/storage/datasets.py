@@ -183,6 +183,8 @@ def _number(text: str, where: str, column: str) -> float:
 def _image_name(text: str, where: str) -> str:
     if not text:
         raise DatasetError(f"{where}: image is empty")
+    if not text.isprintable():  # a NUL no path can hold; a control character no frame name has
+        raise DatasetError(f"{where}: image {text!r} holds a control character")
     pure = PurePosixPath(text.replace("\\", "/"))
     if pure.is_absolute() or ".." in pure.parts:
         raise DatasetError(f"{where}: image {text!r} must be a file inside the dataset folder")

@@ -64,8 +64,9 @@ class StageMechanics:
         if target.shape != (3,) or not np.all(np.isfinite(target)):
             raise ValueError(f"stage target must be three finite numbers, got {target_um!r}")
         if np.any(np.abs(target) > self.travel_um):
-            raise ValueError(f"stage target {tuple(target)} µm is outside the travel "
-                             f"±{self.travel_um} µm")
+            where = ", ".join(f"{v:g}" for v in target)
+            raise ValueError(f"sim stage: target ({where}) µm is outside the travel "
+                             f"±{self.travel_um:g} µm")
         half = self.backlash_um / 2.0
         gap = target - self._carriage_um
         self._carriage_um = np.where(gap > half, target - half,

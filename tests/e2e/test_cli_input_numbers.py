@@ -105,3 +105,18 @@ def test_a_timing_the_strobe_cannot_make_is_refused_at_start(capsys, tmp_path, r
     code, _, err = run(capsys, "run", path, "--cycles", "1", "--record", tmp_path / "r.sqlite")
     assert code == EXIT_INPUT
     assert err.splitlines() == [f"dropwatch: error: {path}: {expected}"]
+
+
+def test_a_point_outside_the_stage_travel_is_one_line(capsys, tmp_path, repo_root):
+    """Found by the fuzz test at 20× its CI cases (centre_um 1e308): the stage's refusal of a
+    target outside its travel was a traceback, while calibrating or parking for the run."""
+    path = tmp_path / "rig.yaml"
+    text = (repo_root / "configs" / "sim.yaml").read_text()
+    path.write_text(text.replace("centre_um: [0, 0, 0]", "centre_um: [30000, 0, 0]"))
+    assert path.read_text() != text
+    code, _, err = run(capsys, "run", path, "--cycles", "1", "--record", tmp_path / "r.sqlite")
+    assert code == EXIT_INPUT
+    assert err.splitlines() == [
+        "dropwatch: error: the stage refuses to go to (29800, -200, -200) µm (approached from "
+        "20 µm below): sim stage: target (29780, -220, -220) µm is outside the travel ±25000 µm; "
+        "that point comes from monitor.stage_um, calibration.centre_um, cube_um or points_um"]

@@ -70,6 +70,8 @@ def test_extra_columns_in_any_order_blank_lines_and_bom(tmp_path):
     ("a.png,1,2,3", "row 3: has 4 fields, the header has 5"),
     (",1,2,3,400", "row 3: image is empty"),
     ("../escape.png,1,2,3,400", "must be a file inside the dataset folder"),
+    # found by the fuzz test at 20x: a NUL made os.path.realpath raise (a traceback)
+    ("a\x00.png,1,2,3,400", "row 3: image 'a\\x00.png' holds a control character"),
 ])
 def test_manifest_errors_name_file_row_and_column(tmp_path, line, expected):
     message = error_of(make(tmp_path, HEADER + "ok.png,0,0,0,400\n" + line + "\n"))
