@@ -96,7 +96,12 @@ def check_lens_range(where: str, k, centre_px, scale_px: float, uv_px: np.ndarra
     :func:`dropwatch.geometry.refinement.undistort_px` divides by that slope."""
     k1, k2 = float(k[0]), float(k[1])
     d = np.asarray(uv_px, dtype=float).reshape(-1, 2) - np.asarray(centre_px, dtype=float)
-    t_max = float(np.max(np.sum(d**2, axis=1))) / scale_px**2  # ρ² of the farthest point
+    with np.errstate(over="ignore", invalid="ignore"):
+        t_max = float(np.max(np.sum(d**2, axis=1))) / scale_px**2  # ρ² of the farthest point
+    if not math.isfinite(t_max):  # a centre or scale of 1e308: finite, yet no lens
+        raise GeometryError(f"{where}: centre_px {tuple(map(float, centre_px))} and scale_px "
+                            f"{scale_px:g} are too far from the image to be a lens; calibrate "
+                            "again")
     t_fold = fold_radius_squared(k1, k2)
     if t_fold <= t_max:
         raise GeometryError(

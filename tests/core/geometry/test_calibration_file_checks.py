@@ -88,6 +88,11 @@ def test_a_huge_finite_entry_is_refused_not_an_svd_traceback(tmp_path, doc, name
                    "once normalised); calibrate again")
 
 
+def test_a_lens_centre_too_far_to_square_is_refused_naming_it(tmp_path, doc):
+    msg = refused(tmp_path, doc, lambda d: d["lens"]["real"]["centre_px"].__setitem__(0, 1e308))
+    assert msg.startswith("lens.real: centre_px (1e+308, ") and "too far from the image" in msg
+
+
 def test_rank_1_matrices_are_refused(tmp_path, doc):
     def rank1(d):
         for key in ("P", "Q"):
