@@ -2,7 +2,8 @@
 
 What belongs here: the projective geometry of the catadioptric pair (the paper's DLT, Eq. 8-9,
 triangulation, Eq. 10, and velocity, Eq. 11), the non-linear refinement and lens terms, the
-mirror-constrained model, their compiled kernels, and the calibration that fits them to
+mirror-constrained model, their compiled kernels, the droplet's size (each view's local scale
+and the volume of two silhouettes), and the calibration that fits them to
 stage-driven targets and reads and writes the calibration file. Everything here is a pure
 function of arrays (the calibration file aside): no rig, no plugins, no clock.
 
