@@ -1,0 +1,253 @@
+"""Silhouettes: one view's droplet outline measured from its image patch, corrected for blur.
+
+A droplet's image is a sharp shape blurred by the view's point-spread function, a Gaussian of
+σ px (the mirror view is often strongly defocused), and integrated over each pixel. The 50 %
+contour of that image is not the shape's edge: it lies inside a disk of radius r by about
+σ²/(2r) (exactly: the r₅₀ where ``ncx2.cdf(r²/σ², 2, r₅₀²/σ²) = ½``), 18 % of the diameter at
+r = 10 px, σ = 6 px. :func:`measure_silhouette` therefore fits the image itself: an
+axis-aligned ellipse (centre, semi-axes) blurred by σ and pixel-integrated, over a background
+and a contrast, by :func:`scipy.optimize.least_squares`. σ is estimated from the image, never
+assumed. The fitted model is evaluated exactly up to quadrature: the blur of each horizontal
+chord is a difference of two Gaussian CDFs, integrated over the pixel's width in closed form,
+and the chords are summed over the ellipse's height with the rows' own Gaussian weights.
+
+Per-row widths (what a volume integral needs) are each row's own 50 % crossings, interpolated
+to sub-pixel, each corrected by the fitted model's bias at that row (its true chord minus its
+own 50 % crossings, measured the same way): exact for an ellipse, and for a droplet that is not
+one (a tail, an oscillation) the correction is still the local blur-and-curvature shift.
+
+A patch that cannot be measured returns a :class:`Silhouette` whose ``status`` says why (the
+droplet touches the window's border, no contrast, clipped pixels, several blobs, no fit) and
+whose numbers are NaN. Pure functions of arrays; a wrong argument (not a 2-D image, a window
+under 8 px, a centroid that is not finite) raises a one-line :class:`ValueError`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy import ndimage
+from scipy.optimize import least_squares
+from scipy.special import ndtr
+
+from dropwatch.types import Polarity
+
+MIN_WINDOW_PX = 8
+NOISE_CONTRAST_RATIO = 6.0  # a droplet fainter than this many noise σ is not measured
+CLIPPED_FRACTION = 0.01  # more clipped pixels than this in the fit region: saturated
+MIN_BLOB_AREA_PX = 3  # a smaller second blob above half contrast is noise, not a droplet
+SIGMA_MIN_PX = 0.02  # the fit's floor for σ: a sharp edge is still integrated over the pixel
+NODES_PER_PX = 4  # quadrature nodes over the ellipse's height, per pixel of height
+MIN_NODES = 48
+
+
+class SilhouetteStatus(str, enum.Enum):
+    """Whether the silhouette was measured, and if not, why."""
+
+    OK = "ok"
+    BORDER = "border"  # the droplet (above half contrast) touches the window's border
+    NO_CONTRAST = "no_contrast"  # no droplet stands out of the background noise
+    SATURATED = "saturated"  # too many pixels at the sensor's top code or at zero
+    SEVERAL = "several"  # more than one blob above half contrast
+    NO_FIT = "no_fit"  # the blurred-ellipse fit did not converge to a shape inside the window
+
+
+@dataclass(frozen=True)
+class Silhouette:
+    """One view's droplet outline. Lengths in px of the image; ``u_px``, ``v_px`` the fitted
+    centre in the image's coordinates (pixel centres at integers). ``width_px``/``height_px``
+    are the shape's true extents (blur removed), ``blur_px`` the Gaussian σ of the edge,
+    ``naive_width_px``/``naive_height_px`` the uncorrected 50 %-contour extents beside them.
+    ``row_heights_px`` are pixel rows' heights relative to ``v_px`` (down positive, as v), and
+    ``row_widths_px`` the blur-corrected width at each; rows near the poles whose profile never
+    reaches half contrast are left out. ``background``/``contrast`` are grey levels of the
+    input (contrast > 0 whatever the polarity: the droplet's full step from the background)."""
+
+    status: SilhouetteStatus
+    why: str
+    u_px: float = math.nan
+    v_px: float = math.nan
+    width_px: float = math.nan
+    height_px: float = math.nan
+    blur_px: float = math.nan
+    naive_width_px: float = math.nan
+    naive_height_px: float = math.nan
+    row_heights_px: tuple[float, ...] = ()
+    row_widths_px: tuple[float, ...] = ()
+    background: float = math.nan
+    contrast: float = math.nan
+
+    @property
+    def ok(self) -> bool:
+        return self.status is SilhouetteStatus.OK
+
+
+def measure_silhouette(image: np.ndarray, u_px: float, v_px: float, polarity: Polarity,
+                       window_px: int = 96) -> Silhouette:
+    """The blur-corrected silhouette of the droplet near (``u_px``, ``v_px``) in a 2-D grey
+    ``image`` (uint8, uint16 or float), from a ``window_px`` square around it."""
+    img = np.asarray(image)
+    if img.ndim != 2 or img.size == 0:
+        raise ValueError(f"silhouette: image must be a non-empty 2-D grey array, got shape "
+                         f"{img.shape}")
+    if not (img.dtype.kind in "uif"):
+        raise ValueError(f"silhouette: image must be integer or float, got {img.dtype}")
+    if not (math.isfinite(u_px) and math.isfinite(v_px)):
+        raise ValueError(f"silhouette: centroid ({u_px}, {v_px}) is not finite")
+    if int(window_px) != window_px or window_px < MIN_WINDOW_PX:
+        raise ValueError(f"silhouette: window_px {window_px} must be an integer >= "
+                         f"{MIN_WINDOW_PX}")
+    polarity = Polarity(polarity)
+    half = int(window_px) // 2
+    c0, r0 = int(round(u_px)) - half, int(round(v_px)) - half
+    rows = slice(max(r0, 0), max(min(r0 + int(window_px), img.shape[0]), 0))
+    cols = slice(max(c0, 0), max(min(c0 + int(window_px), img.shape[1]), 0))
+    patch = img[rows, cols].astype(np.float64)
+    if patch.shape[0] < MIN_WINDOW_PX or patch.shape[1] < MIN_WINDOW_PX:
+        return Silhouette(SilhouetteStatus.BORDER, "the window lies outside the image")
+    sil = _measure_patch(patch, u_px - cols.start, v_px - rows.start, polarity, _top_code(img))
+    if not sil.ok:
+        return sil
+    return _shift(sil, cols.start, rows.start)
+
+
+def _top_code(img: np.ndarray) -> float | None:
+    return float(np.iinfo(img.dtype).max) if img.dtype.kind in "ui" else None
+
+
+def _measure_patch(patch, u0, v0, polarity, top) -> Silhouette:
+    sign = -1.0 if polarity is Polarity.DARK else 1.0
+    ring = np.concatenate([patch[0], patch[-1], patch[1:-1, 0], patch[1:-1, -1]])
+    bg0 = float(np.median(ring))
+    noise = 1.4826 * float(np.median(np.abs(ring - bg0)))
+    signal = sign * (patch - bg0)
+    smooth = ndimage.uniform_filter(signal, 3)
+    peak = float(smooth.max())
+    if not peak > max(NOISE_CONTRAST_RATIO * noise, 1e-9 * max(abs(bg0), 1.0)):
+        return Silhouette(SilhouetteStatus.NO_CONTRAST,
+                          f"peak contrast {peak:.3g} is within {NOISE_CONTRAST_RATIO:g} noise σ "
+                          f"({noise:.3g}) of the background")
+    labels, n = ndimage.label(smooth > 0.5 * peak)
+    areas = np.bincount(labels.ravel())[1:]
+    iv, iu = int(round(min(max(v0, 0), patch.shape[0] - 1))), int(
+        round(min(max(u0, 0), patch.shape[1] - 1)))
+    main = labels[iv, iu] or 1 + int(np.argmax(areas))
+    others = [k + 1 for k in range(n) if k + 1 != main and areas[k] >= MIN_BLOB_AREA_PX]
+    if others:
+        return Silhouette(SilhouetteStatus.SEVERAL, f"{len(others) + 1} blobs above half "
+                          "contrast in the window")
+    vs, us = np.nonzero(labels == main)
+    h, w = patch.shape
+    if vs.min() == 0 or us.min() == 0 or vs.max() == h - 1 or us.max() == w - 1:
+        return Silhouette(SilhouetteStatus.BORDER, "the droplet touches the window's border")
+    if top is not None:
+        clipped = float(np.mean((patch >= top) | (patch <= 0)))
+        if clipped > CLIPPED_FRACTION:
+            return Silhouette(SilhouetteStatus.SATURATED,
+                              f"{100 * clipped:.1f} % of the window's pixels are clipped")
+    # Start: the half-contrast blob's centre and extents, a moderate blur.
+    uc, vc = float(us.mean()), float(vs.mean())
+    a0 = max(0.5 * (us.max() - us.min() + 1), 1.0)
+    b0 = max(0.5 * (vs.max() - vs.min() + 1), 1.0)
+    x0 = np.array([uc, vc, a0, b0, 1.0, bg0, peak])
+    lo = np.array([0.0, 0.0, 0.3, 0.3, SIGMA_MIN_PX, -np.inf, 0.0])
+    hi = np.array([w - 1.0, h - 1.0, float(w), float(h), 0.25 * min(w, h), np.inf, np.inf])
+    yy, xx = np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64)
+
+    def residual(p):
+        return (p[5] + sign * p[6] * blurred_ellipse(xx, yy, *p[:5]) - patch).ravel()
+
+    try:
+        fit = least_squares(residual, x0, bounds=(lo, hi), x_scale="jac", method="trf")
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        return Silhouette(SilhouetteStatus.NO_FIT, f"the blurred-ellipse fit failed: {exc}")
+    uf, vf, a, b, sigma, bg, amp = (float(t) for t in fit.x)
+    if not fit.success or amp <= 0 or a > min(uf, w - 1 - uf) + 1 or b > min(vf, h - 1 - vf) + 1:
+        return Silhouette(SilhouetteStatus.NO_FIT, "the blurred-ellipse fit left the window or "
+                          "did not converge")
+    measured = sign * (patch - bg) / amp
+    model = blurred_ellipse(xx, yy, uf, vf, a, b, sigma)
+    heights, widths = _row_widths(measured, model, uf, vf, a, b)
+    naive_w, naive_h = _naive_extents(measured, uf, vf)
+    return Silhouette(SilhouetteStatus.OK, "", uf, vf, 2 * a, 2 * b, sigma, naive_w, naive_h,
+                      heights, widths, bg, amp)
+
+
+def blurred_ellipse(xx: np.ndarray, yy: np.ndarray, u0: float, v0: float, a: float, b: float,
+                    sigma: float) -> np.ndarray:
+    """Coverage (0…1) of pixel rows ``yy`` × columns ``xx`` by the axis-aligned ellipse of
+    centre (u0, v0), semi-axes a (along u) and b (along v), blurred by a Gaussian σ and averaged
+    over each pixel. Chords at heights v0 + b·sin θ on a midpoint grid in θ (smooth at the
+    poles), each blurred across in closed form, weighted by each row's Gaussian."""
+    sigma = max(sigma, SIGMA_MIN_PX)
+    n = max(MIN_NODES, int(math.ceil(NODES_PER_PX * 2 * b)))
+    theta = (np.arange(n) + 0.5) * (math.pi / n) - math.pi / 2
+    ys = v0 + b * np.sin(theta)
+    half = a * np.cos(theta)
+    weight = b * np.cos(theta) * (math.pi / n)
+    # Across: the pixel-averaged blurred chord [u0 - half, u0 + half] at each node.
+    across = _box_cdf(xx[None, :] - (u0 - half[:, None]), sigma) - \
+        _box_cdf(xx[None, :] - (u0 + half[:, None]), sigma)
+    # Along: the part of each node's line that the Gaussian puts into each pixel row.
+    d = yy[:, None] - ys[None, :]
+    along = ndtr((d + 0.5) / sigma) - ndtr((d - 0.5) / sigma)
+    return (along * weight[None, :]) @ across
+
+
+def _box_cdf(t: np.ndarray, sigma: float) -> np.ndarray:
+    """The mean of Φ(s/σ) over s in [t - ½, t + ½]: ∫Φ = zΦ(z) + φ(z)."""
+    z1, z0 = (t + 0.5) / sigma, (t - 0.5) / sigma
+    return sigma * (_int_cdf(z1) - _int_cdf(z0))
+
+
+def _int_cdf(z: np.ndarray) -> np.ndarray:
+    return z * ndtr(z) + np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
+
+
+def _crossings(profile: np.ndarray, centre: float) -> tuple[float, float] | None:
+    """The 50 % crossings left and right of ``centre`` in a normalised 1-D profile, linearly
+    interpolated; None when the profile is under half at the centre."""
+    k = int(round(centre))
+    if k < 0 or k >= profile.size or profile[k] < 0.5:
+        return None
+    below = profile < 0.5
+    left = np.nonzero(below[:k])[0]
+    right = np.nonzero(below[k:])[0]
+    if left.size == 0 or right.size == 0:
+        return None
+    i = left[-1]  # profile[i] < 0.5 <= profile[i + 1]
+    xl = i + (0.5 - profile[i]) / (profile[i + 1] - profile[i])
+    j = k + right[0]  # profile[j - 1] >= 0.5 > profile[j]
+    xr = j - 1 + (profile[j - 1] - 0.5) / (profile[j - 1] - profile[j])
+    return float(xl), float(xr)
+
+
+def _row_widths(measured, model, u0, v0, a, b):
+    heights, widths = [], []
+    for i in range(measured.shape[0]):
+        h = i - v0
+        if abs(h) >= b:
+            continue
+        got, ref = _crossings(measured[i], u0), _crossings(model[i], u0)
+        if got is None or ref is None:
+            continue
+        true = 2 * a * math.sqrt(1 - (h / b) ** 2)
+        widths.append((got[1] - got[0]) + (true - (ref[1] - ref[0])))
+        heights.append(h)
+    return tuple(heights), tuple(widths)
+
+
+def _naive_extents(measured, u0, v0) -> tuple[float, float]:
+    """The 50 % contour's width through the centre row and height through the centre column."""
+    row = _crossings(measured[int(round(v0))], u0)
+    col = _crossings(measured[:, int(round(u0))], v0)
+    width = row[1] - row[0] if row else math.nan
+    height = col[1] - col[0] if col else math.nan
+    return width, height
+
+
+def _shift(sil: Silhouette, du: float, dv: float) -> Silhouette:
+    return replace(sil, u_px=sil.u_px + du, v_px=sil.v_px + dv)
