@@ -29,6 +29,9 @@ first-party plugin and fails when one imports anything else of the core.
   files itself (the header checked against the frame-size limit before any decoding).
 - **Pixels**: :func:`to_luminance`, whatever a camera decodes (colour, a Bayer mosaic, 8 to 16
   bits) as the 2-D grey image a frame holds, with :data:`BAYER_PATTERNS` and :data:`CHANNELS`.
+- **Silhouettes**: :func:`measure_silhouette`, a droplet's blur-corrected width, height,
+  per-row widths and blur σ from one view's patch, as a :class:`Silhouette` whose
+  :class:`SilhouetteStatus` says why when it cannot measure.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ from dropwatch.process.controllers import IntegralController, Proposal
 from dropwatch.process.correction_limits import correction_numbers
 from dropwatch.reasons import error_text
 from dropwatch.roles import Alarm, Camera, Detector, Policy, Stage, Strobe
+from dropwatch.silhouettes import Silhouette, SilhouetteStatus, measure_silhouette
 from dropwatch.simulation import Condition, ErrorSource, Simulation
 from dropwatch.storage.datasets import MANIFEST, Dataset, FrameError, Row, load_dataset, read_image
 from dropwatch.storage.frame_files import check_frame_file
@@ -72,4 +76,6 @@ __all__ = [
     "MANIFEST", "Dataset", "FrameError", "Row", "load_dataset", "read_image", "check_frame_file",
     # pixels
     "to_luminance", "BAYER_PATTERNS", "CHANNELS",
+    # silhouettes
+    "measure_silhouette", "Silhouette", "SilhouetteStatus",
 ]

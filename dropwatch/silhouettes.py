@@ -40,8 +40,8 @@ NOISE_CONTRAST_RATIO = 6.0  # a droplet fainter than this many noise σ is not m
 CLIPPED_FRACTION = 0.01  # more clipped pixels than this in the fit region: saturated
 MIN_BLOB_AREA_PX = 3  # a smaller second blob above half contrast is noise, not a droplet
 SIGMA_MIN_PX = 0.02  # the fit's floor for σ: a sharp edge is still integrated over the pixel
-NODES_PER_PX = 4  # quadrature nodes over the ellipse's height, per pixel of height
-MIN_NODES = 48
+NODES_PER_PX = 2  # quadrature nodes over the ellipse's height, per pixel of height
+MIN_NODES = 32
 
 
 class SilhouetteStatus(str, enum.Enum):
@@ -148,23 +148,36 @@ def _measure_patch(patch, u0, v0, polarity, top) -> Silhouette:
         if clipped > CLIPPED_FRACTION:
             return Silhouette(SilhouetteStatus.SATURATED,
                               f"{100 * clipped:.1f} % of the window's pixels are clipped")
-    # Start: the half-contrast blob's centre and extents, a moderate blur.
+    # Start: the half-contrast blob's centre and extents; σ from the band between the 25 % and
+    # 75 % contours (its area is the perimeter times 1.349 σ for a Gaussian edge).
     uc, vc = float(us.mean()), float(vs.mean())
     a0 = max(0.5 * (us.max() - us.min() + 1), 1.0)
     b0 = max(0.5 * (vs.max() - vs.min() + 1), 1.0)
-    x0 = np.array([uc, vc, a0, b0, 1.0, bg0, peak])
+    band = float(np.count_nonzero((smooth > 0.25 * peak) & (smooth <= 0.75 * peak)))
+    sigma0 = min(max(band / (2 * math.pi * math.sqrt(a0 * b0) * 1.349), 0.3), 0.2 * min(a0, b0)
+                 + 3.0)
+    # Fit on the droplet's neighbourhood only: its blob, its blur's reach and a margin.
+    reach = int(math.ceil(4 * sigma0)) + 3
+    fr = slice(max(vs.min() - reach, 0), min(vs.max() + reach + 1, h))
+    fc = slice(max(us.min() - reach, 0), min(us.max() + reach + 1, w))
+    sub = patch[fr, fc]
+    x0 = np.array([uc - fc.start, vc - fr.start, a0, b0, sigma0, bg0, peak])
+    sh, sw = sub.shape
     lo = np.array([0.0, 0.0, 0.3, 0.3, SIGMA_MIN_PX, -np.inf, 0.0])
-    hi = np.array([w - 1.0, h - 1.0, float(w), float(h), 0.25 * min(w, h), np.inf, np.inf])
-    yy, xx = np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64)
+    hi = np.array([sw - 1.0, sh - 1.0, float(sw), float(sh), 0.25 * min(w, h), np.inf, np.inf])
+    yy, xx = np.arange(sh, dtype=np.float64), np.arange(sw, dtype=np.float64)
 
     def residual(p):
-        return (p[5] + sign * p[6] * blurred_ellipse(xx, yy, *p[:5]) - patch).ravel()
+        return (p[5] + sign * p[6] * blurred_ellipse(xx, yy, *p[:5]) - sub).ravel()
 
     try:
-        fit = least_squares(residual, x0, bounds=(lo, hi), x_scale="jac", method="trf")
+        fit = least_squares(residual, x0, bounds=(lo, hi), x_scale="jac", method="trf",
+                            xtol=1e-6, ftol=1e-6)
     except (ValueError, np.linalg.LinAlgError) as exc:
         return Silhouette(SilhouetteStatus.NO_FIT, f"the blurred-ellipse fit failed: {exc}")
     uf, vf, a, b, sigma, bg, amp = (float(t) for t in fit.x)
+    uf, vf = uf + fc.start, vf + fr.start
+    yy, xx = np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64)
     if not fit.success or amp <= 0 or a > min(uf, w - 1 - uf) + 1 or b > min(vf, h - 1 - vf) + 1:
         return Silhouette(SilhouetteStatus.NO_FIT, "the blurred-ellipse fit left the window or "
                           "did not converge")
