@@ -29,9 +29,9 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import ndimage
-from scipy.optimize import least_squares
-from scipy.special import ndtr
+
+# scipy is imported where it is used: this module is imported by every plugin (dropwatch.api),
+# and scipy.ndimage and scipy.optimize cost ~0.7 s of start-up that most plugins never use.
 
 from dropwatch.types import Polarity
 
@@ -119,6 +119,9 @@ def _top_code(img: np.ndarray) -> float | None:
 
 
 def _measure_patch(patch, u0, v0, polarity, top) -> Silhouette:
+    from scipy import ndimage
+    from scipy.optimize import least_squares
+
     sign = -1.0 if polarity is Polarity.DARK else 1.0
     ring = np.concatenate([patch[0], patch[-1], patch[1:-1, 0], patch[1:-1, -1]])
     bg0 = float(np.median(ring))
@@ -195,6 +198,8 @@ def blurred_ellipse(xx: np.ndarray, yy: np.ndarray, u0: float, v0: float, a: flo
     centre (u0, v0), semi-axes a (along u) and b (along v), blurred by a Gaussian σ and averaged
     over each pixel. Chords at heights v0 + b·sin θ on a midpoint grid in θ (smooth at the
     poles), each blurred across in closed form, weighted by each row's Gaussian."""
+    from scipy.special import ndtr
+
     sigma = max(sigma, SIGMA_MIN_PX)
     n = max(MIN_NODES, int(math.ceil(NODES_PER_PX * 2 * b)))
     theta = (np.arange(n) + 0.5) * (math.pi / n) - math.pi / 2
@@ -217,6 +222,8 @@ def _box_cdf(t: np.ndarray, sigma: float) -> np.ndarray:
 
 
 def _int_cdf(z: np.ndarray) -> np.ndarray:
+    from scipy.special import ndtr
+
     return z * ndtr(z) + np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
 
 
