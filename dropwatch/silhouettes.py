@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 # scipy is imported where it is used: this module is imported by every plugin (dropwatch.api),
-# and scipy.ndimage and scipy.optimize cost ~0.7 s of start-up that most plugins never use.
+# and scipy.ndimage and scipy.optimize add ~0.7 s to its import that most plugins never use.
 
 from dropwatch.types import Polarity
 
