@@ -33,15 +33,14 @@ import numpy as np
 # scipy is imported where it is used: this module is imported by every plugin (dropwatch.api),
 # and scipy.ndimage and scipy.optimize add ~0.7 s to its import that most plugins never use.
 
+from dropwatch.silhouette_model import (SIGMA_MIN_PX, blurred_ellipse,  # noqa: F401
+                                       ellipse_and_jacobian)
 from dropwatch.types import Polarity
 
 MIN_WINDOW_PX = 8
 NOISE_CONTRAST_RATIO = 6.0  # a droplet fainter than this many noise σ is not measured
 CLIPPED_FRACTION = 0.01  # more clipped pixels than this in the fit region: saturated
 MIN_BLOB_AREA_PX = 3  # a smaller second blob above half contrast is noise, not a droplet
-SIGMA_MIN_PX = 0.02  # the fit's floor for σ: a sharp edge is still integrated over the pixel
-NODES_PER_PX = 2  # quadrature nodes over the ellipse's height, per pixel of height
-MIN_NODES = 32
 
 
 class SilhouetteStatus(str, enum.Enum):
@@ -170,12 +169,10 @@ def _measure_patch(patch, u0, v0, polarity, top) -> Silhouette:
     hi = np.array([sw - 1.0, sh - 1.0, float(sw), float(sh), 0.25 * min(w, h), np.inf, np.inf])
     yy, xx = np.arange(sh, dtype=np.float64), np.arange(sw, dtype=np.float64)
 
-    def residual(p):
-        return (p[5] + sign * p[6] * blurred_ellipse(xx, yy, *p[:5]) - sub).ravel()
-
+    fitted = _Residual(xx, yy, sub, sign)
     try:
-        fit = least_squares(residual, x0, bounds=(lo, hi), x_scale="jac", method="trf",
-                            xtol=1e-6, ftol=1e-6)
+        fit = least_squares(fitted.residual, x0, jac=fitted.jacobian, bounds=(lo, hi),
+                            x_scale="jac", method="trf", xtol=1e-6, ftol=1e-6)
     except (ValueError, np.linalg.LinAlgError) as exc:
         return Silhouette(SilhouetteStatus.NO_FIT, f"the blurred-ellipse fit failed: {exc}")
     uf, vf, a, b, sigma, bg, amp = (float(t) for t in fit.x)
@@ -192,39 +189,31 @@ def _measure_patch(patch, u0, v0, polarity, top) -> Silhouette:
                       heights, widths, bg, amp)
 
 
-def blurred_ellipse(xx: np.ndarray, yy: np.ndarray, u0: float, v0: float, a: float, b: float,
-                    sigma: float) -> np.ndarray:
-    """Coverage (0…1) of pixel rows ``yy`` × columns ``xx`` by the axis-aligned ellipse of
-    centre (u0, v0), semi-axes a (along u) and b (along v), blurred by a Gaussian σ and averaged
-    over each pixel. Chords at heights v0 + b·sin θ on a midpoint grid in θ (smooth at the
-    poles), each blurred across in closed form, weighted by each row's Gaussian."""
-    from scipy.special import ndtr
+class _Residual:
+    """The fit's residual and its analytic Jacobian, sharing one evaluation of the model
+    (least_squares asks for both at each accepted point)."""
 
-    sigma = max(sigma, SIGMA_MIN_PX)
-    n = max(MIN_NODES, int(math.ceil(NODES_PER_PX * 2 * b)))
-    theta = (np.arange(n) + 0.5) * (math.pi / n) - math.pi / 2
-    ys = v0 + b * np.sin(theta)
-    half = a * np.cos(theta)
-    weight = b * np.cos(theta) * (math.pi / n)
-    # Across: the pixel-averaged blurred chord [u0 - half, u0 + half] at each node.
-    across = _box_cdf(xx[None, :] - (u0 - half[:, None]), sigma) - \
-        _box_cdf(xx[None, :] - (u0 + half[:, None]), sigma)
-    # Along: the part of each node's line that the Gaussian puts into each pixel row.
-    d = yy[:, None] - ys[None, :]
-    along = ndtr((d + 0.5) / sigma) - ndtr((d - 0.5) / sigma)
-    return (along * weight[None, :]) @ across
+    def __init__(self, xx, yy, sub, sign):
+        self.xx, self.yy, self.sub, self.sign = xx, yy, sub, sign
+        self._p = None
 
+    def _eval(self, p):
+        if self._p is None or not np.array_equal(p, self._p):
+            self._model, self._jac = ellipse_and_jacobian(self.xx, self.yy, *p[:5])
+            self._p = np.array(p, dtype=np.float64)
+        return self._model, self._jac
 
-def _box_cdf(t: np.ndarray, sigma: float) -> np.ndarray:
-    """The mean of Φ(s/σ) over s in [t - ½, t + ½]: ∫Φ = zΦ(z) + φ(z)."""
-    z1, z0 = (t + 0.5) / sigma, (t - 0.5) / sigma
-    return sigma * (_int_cdf(z1) - _int_cdf(z0))
+    def residual(self, p):
+        model, _ = self._eval(p)
+        return (p[5] + self.sign * p[6] * model - self.sub).ravel()
 
-
-def _int_cdf(z: np.ndarray) -> np.ndarray:
-    from scipy.special import ndtr
-
-    return z * ndtr(z) + np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
+    def jacobian(self, p):
+        model, jac = self._eval(p)
+        out = np.empty((model.size, 7))
+        out[:, :5] = (self.sign * p[6]) * jac.reshape(5, -1).T
+        out[:, 5] = 1.0
+        out[:, 6] = self.sign * model.ravel()
+        return out
 
 
 def _crossings(profile: np.ndarray, centre: float) -> tuple[float, float] | None:
