@@ -21,12 +21,18 @@ import numpy as np
 
 SIGMA_MIN_PX = 0.02  # the fit's floor for σ: a sharp edge is still integrated over the pixel
 NODES_PER_PX = 2  # quadrature nodes over the ellipse's height, per pixel of height
-MIN_NODES = 32
+MIN_NODES = 16
 _SQRT_2PI = math.sqrt(2 * math.pi)
 
 
-def n_nodes(b: float) -> int:
-    return max(MIN_NODES, int(math.ceil(NODES_PER_PX * 2 * b)))
+def n_nodes(b: float, sigma: float) -> int:
+    """Nodes over the height: NODES_PER_PX per px of height, or a spacing of σ at the equator
+    when that is coarser. The sum
+    converges exponentially once the spacing is under the blur (a spacing of σ is within 1e-8
+    of the exact coverage, measured at b = 10 and 30 px), so a blurred droplet needs far fewer
+    nodes than a sharp one."""
+    spacing = max(math.pi / (2 * NODES_PER_PX), float(sigma))  # at the equator, px
+    return max(MIN_NODES, int(math.ceil(math.pi * b / spacing)))
 
 
 def blurred_ellipse(xx: np.ndarray, yy: np.ndarray, u0: float, v0: float, a: float, b: float,
@@ -36,13 +42,14 @@ def blurred_ellipse(xx: np.ndarray, yy: np.ndarray, u0: float, v0: float, a: flo
     return ellipse_and_jacobian(xx, yy, u0, v0, a, b, sigma, jacobian=False)[0]
 
 
-def ellipse_and_jacobian(xx, yy, u0, v0, a, b, sigma, jacobian=True):
+def ellipse_and_jacobian(xx, yy, u0, v0, a, b, sigma, jacobian=True, nodes=None):
     """The coverage (rows × columns) and, with ``jacobian``, its derivatives with respect to
-    (u0, v0, a, b, σ), a (5, rows, columns) array (else None)."""
+    (u0, v0, a, b, σ), a (5, rows, columns) array (else None). ``nodes`` fixes the quadrature
+    (a fit keeps it constant: a node count that jumps with b or σ makes the model jump)."""
     from scipy.special import ndtr
 
     sigma = max(float(sigma), SIGMA_MIN_PX)
-    n = n_nodes(b)
+    n = int(nodes) if nodes else n_nodes(b, sigma)
     theta = (np.arange(n) + 0.5) * (math.pi / n) - math.pi / 2
     sin, cos = np.sin(theta), np.cos(theta)
     half = a * cos

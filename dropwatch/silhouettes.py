@@ -34,7 +34,7 @@ import numpy as np
 # and scipy.ndimage and scipy.optimize add ~0.7 s to its import that most plugins never use.
 
 from dropwatch.silhouette_model import (SIGMA_MIN_PX, blurred_ellipse,  # noqa: F401
-                                       ellipse_and_jacobian)
+                                       ellipse_and_jacobian, n_nodes)
 from dropwatch.types import Polarity
 
 MIN_WINDOW_PX = 8
@@ -169,10 +169,18 @@ def _measure_patch(patch, u0, v0, polarity, top) -> Silhouette:
     hi = np.array([sw - 1.0, sh - 1.0, float(sw), float(sh), 0.25 * min(w, h), np.inf, np.inf])
     yy, xx = np.arange(sh, dtype=np.float64), np.arange(sw, dtype=np.float64)
 
-    fitted = _Residual(xx, yy, sub, sign)
     try:
-        fit = least_squares(fitted.residual, x0, jac=fitted.jacobian, bounds=(lo, hi),
-                            x_scale="jac", method="trf", xtol=1e-6, ftol=1e-6)
+        # The quadrature is fixed for a fit (from the start's b and a σ under the start's);
+        # when the fitted shape needs more nodes, the fit goes on from there with them.
+        nodes = n_nodes(1.1 * b0 + 1, 0.7 * sigma0)
+        for _ in range(3):
+            fitted = _Residual(xx, yy, sub, sign, nodes)
+            fit = least_squares(fitted.residual, x0, jac=fitted.jacobian, bounds=(lo, hi),
+                                x_scale="jac", method="trf", xtol=1e-6, ftol=1e-6)
+            need = n_nodes(fit.x[3], fit.x[4])
+            if need <= 1.1 * nodes:  # 10 % fewer nodes than asked: still converged
+                break
+            nodes, x0 = need, fit.x
     except (ValueError, np.linalg.LinAlgError) as exc:
         return Silhouette(SilhouetteStatus.NO_FIT, f"the blurred-ellipse fit failed: {exc}")
     uf, vf, a, b, sigma, bg, amp = (float(t) for t in fit.x)
@@ -193,13 +201,14 @@ class _Residual:
     """The fit's residual and its analytic Jacobian, sharing one evaluation of the model
     (least_squares asks for both at each accepted point)."""
 
-    def __init__(self, xx, yy, sub, sign):
-        self.xx, self.yy, self.sub, self.sign = xx, yy, sub, sign
+    def __init__(self, xx, yy, sub, sign, nodes):
+        self.xx, self.yy, self.sub, self.sign, self.nodes = xx, yy, sub, sign, nodes
         self._p = None
 
     def _eval(self, p):
         if self._p is None or not np.array_equal(p, self._p):
-            self._model, self._jac = ellipse_and_jacobian(self.xx, self.yy, *p[:5])
+            self._model, self._jac = ellipse_and_jacobian(self.xx, self.yy, *p[:5],
+                                                             nodes=self.nodes)
             self._p = np.array(p, dtype=np.float64)
         return self._model, self._jac
 
