@@ -89,3 +89,44 @@ def ellipse_and_jacobian(xx, yy, u0, v0, a, b, sigma, jacobian=True, nodes=None)
     jac[3] = down[sh:2 * sh]
     jac[4] = down[2 * sh:] + right[:, sw:]
     return model, jac
+
+
+def fit_bounded(fun_jac, x0, lo, hi, xtol=1e-6, ftol=1e-6, max_iter=60):
+    """Levenberg–Marquardt on the normal equations, for the few parameters of a silhouette,
+    within bounds (a parameter at a bound that the gradient pushes out of is held there).
+    ``fun_jac(x)`` gives (residuals, Jacobian). scipy's least_squares spends most of its time
+    on an SVD of the m × 7 Jacobian and its scaling at every step; with 7 parameters, JᵀJ is
+    7 × 7 and each step costs one product. Returns (x, converged, evaluations)."""
+    x = np.clip(np.asarray(x0, dtype=np.float64), lo, hi)
+    r, jac = fun_jac(x)
+    cost = float(r @ r)
+    lam, evals = 1e-3, 1
+    for _ in range(max_iter):
+        g = jac.T @ r
+        a = jac.T @ jac
+        free = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
+        af, gf = a[np.ix_(free, free)], g[free]
+        diag = np.maximum(np.diag(af), 1e-12 * max(float(np.diag(af).max()), 1e-300))
+        while True:
+            try:
+                step_f = np.linalg.solve(af + lam * np.diag(diag), -gf)
+            except np.linalg.LinAlgError:
+                step_f = None
+            if step_f is not None and np.all(np.isfinite(step_f)):
+                step = np.zeros_like(x)
+                step[free] = step_f
+                xn = np.clip(x + step, lo, hi)
+                rn, jn = fun_jac(xn)
+                evals += 1
+                cn = float(rn @ rn)
+                if np.isfinite(cn) and cn <= cost:
+                    break
+            lam *= 4.0
+            if lam > 1e12:
+                return x, True, evals  # no step lowers the cost: at the minimum
+        dx, dcost = xn - x, cost - cn
+        x, r, jac, cost = xn, rn, jn, cn
+        lam = max(lam / 3.0, 1e-9)
+        if np.all(np.abs(dx) <= xtol * (xtol + np.abs(x))) or dcost <= ftol * cost:
+            return x, True, evals
+    return x, False, evals

@@ -34,7 +34,7 @@ import numpy as np
 # and scipy.ndimage and scipy.optimize add ~0.7 s to its import that most plugins never use.
 
 from dropwatch.silhouette_model import (SIGMA_MIN_PX, blurred_ellipse,  # noqa: F401
-                                       ellipse_and_jacobian, n_nodes)
+                                       ellipse_and_jacobian, fit_bounded, n_nodes)
 from dropwatch.types import Polarity
 
 MIN_WINDOW_PX = 8
@@ -119,7 +119,6 @@ def _top_code(img: np.ndarray) -> float | None:
 
 def _measure_patch(patch, u0, v0, polarity, top) -> Silhouette:
     from scipy import ndimage
-    from scipy.optimize import least_squares
 
     sign = -1.0 if polarity is Polarity.DARK else 1.0
     ring = np.concatenate([patch[0], patch[-1], patch[1:-1, 0], patch[1:-1, -1]])
@@ -175,18 +174,17 @@ def _measure_patch(patch, u0, v0, polarity, top) -> Silhouette:
         nodes = n_nodes(1.1 * b0 + 1, 0.7 * sigma0)
         for _ in range(3):
             fitted = _Residual(xx, yy, sub, sign, nodes)
-            fit = least_squares(fitted.residual, x0, jac=fitted.jacobian, bounds=(lo, hi),
-                                x_scale="jac", method="trf", xtol=1e-6, ftol=1e-6)
-            need = n_nodes(fit.x[3], fit.x[4])
+            x, success, _ = fit_bounded(fitted.both, x0, lo, hi)
+            need = n_nodes(x[3], x[4])
             if need <= 1.1 * nodes:  # 10 % fewer nodes than asked: still converged
                 break
-            nodes, x0 = need, fit.x
+            nodes, x0 = need, x
     except (ValueError, np.linalg.LinAlgError) as exc:
         return Silhouette(SilhouetteStatus.NO_FIT, f"the blurred-ellipse fit failed: {exc}")
-    uf, vf, a, b, sigma, bg, amp = (float(t) for t in fit.x)
+    uf, vf, a, b, sigma, bg, amp = (float(t) for t in x)
     uf, vf = uf + fc.start, vf + fr.start
     yy, xx = np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64)
-    if not fit.success or amp <= 0 or a > min(uf, w - 1 - uf) + 1 or b > min(vf, h - 1 - vf) + 1:
+    if not success or amp <= 0 or a > min(uf, w - 1 - uf) + 1 or b > min(vf, h - 1 - vf) + 1:
         return Silhouette(SilhouetteStatus.NO_FIT, "the blurred-ellipse fit left the window or "
                           "did not converge")
     measured = sign * (patch - bg) / amp
@@ -211,6 +209,9 @@ class _Residual:
                                                              nodes=self.nodes)
             self._p = np.array(p, dtype=np.float64)
         return self._model, self._jac
+
+    def both(self, p):
+        return self.residual(p), self.jacobian(p)
 
     def residual(self, p):
         model, _ = self._eval(p)
