@@ -6,7 +6,8 @@ contour of that image is not the shape's edge: it lies inside a disk of radius r
 σ²/(2r) (exactly: the r₅₀ where ``ncx2.cdf(r²/σ², 2, r₅₀²/σ²) = ½``), 18 % of the diameter at
 r = 10 px, σ = 6 px. :func:`measure_silhouette` therefore fits the image itself: an
 axis-aligned ellipse (centre, semi-axes) blurred by σ and pixel-integrated, over a background
-and a contrast, by :func:`scipy.optimize.least_squares`. σ is estimated from the image, never
+and a contrast, by a bounded Levenberg–Marquardt fit with an exact Jacobian
+(:mod:`dropwatch.silhouette_model`). σ is estimated from the image, never
 assumed. The fitted model is evaluated exactly up to quadrature: the blur of each horizontal
 chord is a difference of two Gaussian CDFs, integrated over the pixel's width in closed form,
 and the chords are summed over the ellipse's height with the rows' own Gaussian weights.

@@ -165,3 +165,28 @@ def test_wrong_arguments_are_one_line_errors(args, words):
         measure_silhouette(*args, Polarity.DARK)
     with pytest.raises(ValueError, match="window_px"):
         measure_silhouette(np.zeros((50, 50)), 1, 1, Polarity.DARK, 4)
+
+
+@pytest.mark.parametrize("p", [(20.3, 17.2, 10.0, 8.0, 2.0), (20.3, 17.2, 10.0, 11.0, 0.3),
+                               (19.0, 16.0, 6.0, 5.0, 5.0)])
+def test_the_fits_analytic_jacobian_is_the_models_derivative(p):
+    from dropwatch.silhouette_model import ellipse_and_jacobian, n_nodes
+    xx, yy = np.arange(40.0), np.arange(35.0)
+    nodes = n_nodes(p[3], p[4])  # fixed, as in a fit
+    _, jac = ellipse_and_jacobian(xx, yy, *p, nodes=nodes)
+    for k in range(5):
+        hi, lo = list(p), list(p)
+        hi[k] += 1e-6
+        lo[k] -= 1e-6
+        fd = (ellipse_and_jacobian(xx, yy, *hi, jacobian=False, nodes=nodes)[0]
+              - ellipse_and_jacobian(xx, yy, *lo, jacobian=False, nodes=nodes)[0]) / 2e-6
+        assert np.abs(fd - jac[k]).max() <= 1e-6 * max(np.abs(fd).max(), 1e-3), k
+
+
+@pytest.mark.parametrize("b, sigma", [(10.0, 1.0), (30.0, 1.0), (30.0, 3.0), (30.0, 6.0)])
+def test_fewer_quadrature_nodes_for_a_blurred_droplet_keep_the_model_exact(b, sigma):
+    from dropwatch.silhouette_model import blurred_ellipse, ellipse_and_jacobian, n_nodes
+    xx = yy = np.arange(90.0)
+    dense = ellipse_and_jacobian(xx, yy, 45.3, 44.6, b, b, sigma, False, nodes=4000)[0]
+    assert n_nodes(b, sigma) <= max(16, 4 * b)  # never more than 2 per px of height
+    assert np.abs(blurred_ellipse(xx, yy, 45.3, 44.6, b, b, sigma) - dense).max() <= 1e-6
