@@ -21,6 +21,7 @@ from dropwatch.config import Config, ConfigError, PluginChoice
 from dropwatch.geometry.calibration import Calibration, CalibrationError
 from dropwatch.hookspecs import RigContext
 from dropwatch.monitor import calibration_procedure as procedure
+from dropwatch.monitor.droplet_sizing import droplet_size, view_silhouette
 from dropwatch.monitor.locate import detect_views, locate, unlocated_reason
 from dropwatch.monitor.rig import Rig, build_rig
 from dropwatch.plugin_host import PluginError, Registry
@@ -37,6 +38,10 @@ STAGE_OUT = ("stage_x_um", "stage_y_um", "stage_z_um")
 MEASURE_COLUMNS = ("image", "x_um", "y_um", "z_um", "status", "residual_px", "u_real_px",
                    "v_real_px", "u_mirror_px", "v_mirror_px", "status_real", "status_mirror",
                    "delay_us", "message")
+# The droplet's size (issue 16), after every other column so older readers keep their columns.
+SIZE_COLUMNS = ("diameter_um", "volume_pl", "volume_se_pl", "blur_real_px", "blur_mirror_px")
+# What ``detect`` adds per view from the silhouette at the detector's centroid.
+DETECT_SIZE_COLUMNS = ("width_px", "height_px", "blur_px")
 # Every field a detector reports, so a field added to ViewResult reaches the table too.
 DETECT_FIELDS = tuple(f.name for f in dataclasses.fields(ViewResult) if f.name != "view")
 
@@ -198,7 +203,7 @@ def measure_row(rig: Rig, row: Row, cal: Calibration, pair, timeout_s: float) ->
     """The output row of one manifest row (``pair``: ``cal.pair()``, made once): the
     triangulated position, or why there is none."""
     frame, why = grab_row(rig, row, timeout_s)
-    out = {c: "" for c in MEASURE_COLUMNS}
+    out = {c: "" for c in (*MEASURE_COLUMNS, *SIZE_COLUMNS)}
     out.update(image=row.image, delay_us=format_number(row.delay_us))
     out.update(_stage_cells(row))
     if frame is None:
@@ -223,7 +228,23 @@ def measure_row(rig: Rig, row: Row, cal: Calibration, pair, timeout_s: float) ->
         if row.stage_um is not None and same_delay(row.delay_us, cal.delay_us):
             out["error_um"] = format_number(float(np.linalg.norm(
                 d.position_um - np.asarray(row.stage_um))))
+        _size_cells(out, rig, frame.image, results, cal, d.position_um)
     return out
+
+
+def _size_cells(out: dict[str, str], rig: Rig, image, results, cal: Calibration,
+                position_um) -> None:
+    """The size columns of an ``ok`` droplet, or its reason appended to ``message`` (the
+    status stays the position's); a view's blur is written whenever its silhouette was."""
+    size = droplet_size(image, rig.views, results, rig.polarity, cal, position_um)
+    for name in ("real", "mirror"):
+        out[f"blur_{name}_px"] = format_number(size.blur_px(name))
+    if size.ok:
+        out.update(diameter_um=format_number(size.diameter_um),
+                   volume_pl=format_number(size.volume_pl),
+                   volume_se_pl=format_number(size.volume_se_pl))
+    else:
+        out["message"] = "; ".join(m for m in (out["message"], size.why) if m)
 
 
 def measure_rows(rig: Rig, dataset: Dataset, cal: Calibration, timeout_s: float,
@@ -245,12 +266,14 @@ def detect_row(rig: Rig, row: Row, timeout_s: float) -> list[dict[str, str]]:
     if frame is None:
         results = [{"status": NO_FRAME, "message": why, "view": v.name} for v in rig.views]
     else:
-        results = [{"view": r.view, **{f: getattr(r, f) for f in DETECT_FIELDS}}
+        views = {v.name: v for v in rig.views}
+        results = [{"view": r.view, **{f: getattr(r, f) for f in DETECT_FIELDS},
+                    **_silhouette_cells(frame.image, views.get(r.view), r, rig.polarity)}
                    for r in detect_views(rig.detector, frame.image, rig.views, rig.polarity)]
     out = []
     for r in results:
         cells = {"image": row.image, "view": r["view"], "delay_us": format_number(row.delay_us)}
-        for f in DETECT_FIELDS:
+        for f in (*DETECT_FIELDS, *DETECT_SIZE_COLUMNS):
             value = r.get(f, "")
             if isinstance(value, DetectStatus):
                 value = value.value
@@ -260,6 +283,17 @@ def detect_row(rig: Rig, row: Row, timeout_s: float) -> list[dict[str, str]]:
         cells.update(_stage_cells(row))
         out.append(cells)
     return out
+
+
+def _silhouette_cells(image, view, result: ViewResult, polarity) -> dict[str, float]:
+    """The view's blur-corrected width, height and blur (px) at an ``ok`` centroid; empty
+    otherwise (not found, or the silhouette could not be measured)."""
+    if view is None or not result.ok:
+        return {}
+    sil = view_silhouette(image, view, result, polarity)
+    if not sil.ok:
+        return {}
+    return {"width_px": sil.width_px, "height_px": sil.height_px, "blur_px": sil.blur_px}
 
 
 def detect_rows(rig: Rig, dataset: Dataset, timeout_s: float,
@@ -274,12 +308,12 @@ def detect_rows(rig: Rig, dataset: Dataset, timeout_s: float,
 
 def measure_columns(dataset: Dataset) -> list[str]:
     extra = [*STAGE_OUT, "error_um"] if dataset.positioned_rows() else []
-    return [*MEASURE_COLUMNS, *extra]
+    return [*MEASURE_COLUMNS, *extra, *SIZE_COLUMNS]
 
 
 def detect_columns(dataset: Dataset) -> list[str]:
     extra = list(STAGE_OUT) if dataset.positioned_rows() else []
-    return ["image", "view", *DETECT_FIELDS, "delay_us", *extra]
+    return ["image", "view", *DETECT_FIELDS, "delay_us", *extra, *DETECT_SIZE_COLUMNS]
 
 
 def write_table(path: str | Path, columns: Sequence[str], rows) -> list[dict[str, str]]:

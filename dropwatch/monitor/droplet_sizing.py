@@ -1,0 +1,139 @@
+"""A located droplet's size from one frame: each view's blur-corrected silhouette at its
+centroid, scaled to µm by that view's local scale at the triangulated point, and the volume of
+the solid the two silhouettes span.
+
+Pure apart from the silhouette fit's cost (20–200 ms a view): the offline commands use it; the
+loop does not yet. Nothing here raises for a frame that cannot be measured: the result's
+``why`` says what stopped it, and its numbers are NaN.
+
+Width uncertainty (the volume's standard error): a model from the image noise, since the
+silhouette fit reports no covariance of its own. A row's width is two 50 % crossings; each
+crossing moves by σ_noise / slope, where the slope of a Gaussian-blurred edge at its half point
+is contrast / (σ_blur·√(2π)), and never steeper than the contrast over one pixel (a sharp edge
+is spread over the pixel it falls in). So σ_width = √2 · σ_noise · max(σ_blur·√(2π), 1 px) /
+contrast, with σ_noise the robust (MAD) σ of the silhouette window's border pixels. Errors
+common to all rows (the scale, a misjudged blur) are not in it (see
+:func:`dropwatch.geometry.droplet_size.droplet_volume`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Sequence
+
+import numpy as np
+
+from dropwatch.geometry.droplet_size import calibration_scales, droplet_volume
+from dropwatch.silhouettes import Silhouette, SilhouetteStatus, measure_silhouette
+from dropwatch.types import Polarity, ViewRect, ViewResult
+
+VIEWS = ("real", "mirror")
+WINDOW_PX = 96  # the silhouette window: a 60 µm droplet is ~24 px, its blur reach ~15 px more
+MAD_TO_SIGMA = 1.4826
+_NAN = math.nan
+
+
+@dataclass(frozen=True)
+class DropletSize:
+    """A droplet's size: ``diameter_um`` of the equivalent sphere, ``volume_pl`` and its
+    standard error ``volume_se_pl``, the volume model (``method``), and each view's silhouette
+    (``silhouettes``, in full-frame pixels; a view may be missing when it was not measured).
+    ``why`` is "" when measured, else the reason the numbers are NaN."""
+
+    why: str
+    diameter_um: float = _NAN
+    volume_pl: float = _NAN
+    volume_se_pl: float = _NAN
+    method: str = ""
+    silhouettes: dict[str, Silhouette] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.why
+
+    def blur_px(self, view: str) -> float:
+        """The view's fitted blur σ (px), NaN when its silhouette was not measured."""
+        sil = self.silhouettes.get(view)
+        return sil.blur_px if sil is not None and sil.ok else _NAN
+
+
+def view_silhouette(image: np.ndarray, view: ViewRect, result: ViewResult, polarity: Polarity,
+                    window_px: int = WINDOW_PX) -> Silhouette:
+    """The silhouette of ``result``'s droplet in ``view``: the frame cropped to the view (so
+    the other view's droplet never enters the window), the centroid (full-frame px, as the
+    detectors report it) moved into the crop, and the answer moved back to full-frame px."""
+    if not (result.ok and math.isfinite(result.u_px) and math.isfinite(result.v_px)):
+        return Silhouette(SilhouetteStatus.NO_CONTRAST, f"no centroid ({result.status.value})")
+    patch = np.asarray(image)[view.slices()]
+    sil = measure_silhouette(patch, result.u_px - view.x_px, result.v_px - view.y_px, polarity,
+                             window_px)
+    return replace(sil, u_px=sil.u_px + view.x_px, v_px=sil.v_px + view.y_px) if sil.ok else sil
+
+
+def window_noise(image: np.ndarray, view: ViewRect, sil: Silhouette,
+                 window_px: int = WINDOW_PX) -> float:
+    """The robust σ (grey levels) of the border pixels of the window around ``sil``'s centre,
+    clipped to ``view``: the image noise the silhouette was measured in."""
+    patch = np.asarray(image)[view.slices()]
+    half = window_px // 2
+    u, v = int(round(sil.u_px)) - view.x_px, int(round(sil.v_px)) - view.y_px
+    win = patch[max(v - half, 0):max(v - half + window_px, 0),
+                max(u - half, 0):max(u - half + window_px, 0)].astype(np.float64)
+    if win.shape[0] < 2 or win.shape[1] < 2:
+        return _NAN
+    ring = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
+    return MAD_TO_SIGMA * float(np.median(np.abs(ring - np.median(ring))))
+
+
+def width_sigma_px(sil: Silhouette, noise: float) -> float:
+    """One row width's σ (px) from the image noise: see the module's docstring."""
+    spread_px = max(sil.blur_px * math.sqrt(2.0 * math.pi), 1.0)
+    return math.sqrt(2.0) * noise * spread_px / sil.contrast
+
+
+def droplet_size(image: np.ndarray, views: Sequence[ViewRect], results: Sequence[ViewResult],
+                 polarity: Polarity, cal, position_um, *,
+                 window_px: int = WINDOW_PX) -> DropletSize:
+    """The size of the droplet at ``position_um`` (triangulated from ``results``, one per view
+    of ``views``, ``real`` and ``mirror``) in the frame ``image``, with ``cal`` the calibration
+    that located it. A view whose silhouette cannot be measured, or a position with no scale,
+    gives a :class:`DropletSize` whose ``why`` names the view and the reason."""
+    rects = {v.name: v for v in views}
+    by_view = {r.view: r for r in results}
+    missing = [name for name in VIEWS if name not in rects or name not in by_view]
+    if missing:
+        return DropletSize(f"size: no {' or '.join(missing)} view")
+    if not np.isfinite(np.asarray(position_um, dtype=float)).all():
+        return DropletSize("size: the droplet has no position")
+    sils = {name: view_silhouette(image, rects[name], by_view[name], polarity, window_px)
+            for name in VIEWS}
+    bad = [f"{name} silhouette {s.status.value} ({s.why})" for name, s in sils.items()
+           if not s.ok]
+    if bad:
+        return DropletSize("size: " + "; ".join(bad), silhouettes=sils)
+    try:
+        scales = calibration_scales(cal, position_um)
+    except ValueError as exc:
+        return DropletSize(f"size: {exc}", silhouettes=sils)
+    profiles, sigmas = [], []
+    for name in VIEWS:
+        sil, scale = sils[name], scales[name]
+        if len(sil.row_heights_px) < 2:
+            return DropletSize(f"size: {name} silhouette has {len(sil.row_heights_px)} rows",
+                               silhouettes=sils)
+        profiles += [np.asarray(sil.row_heights_px) * scale.v_um_per_px,
+                     np.asarray(sil.row_widths_px) * scale.u_um_per_px]
+        noise = window_noise(image, rects[name], sil, window_px)
+        sigmas.append(width_sigma_px(sil, noise) * scale.u_um_per_px)
+    if not np.isfinite(sigmas).all():
+        sigmas = [0.0, 0.0]  # no noise estimate: the SE is unknown, not zero, so NaN below
+        unknown_se = True
+    else:
+        unknown_se = False
+    try:
+        est = droplet_volume(*profiles, width_sigma_um=sigmas)
+    except ValueError as exc:
+        return DropletSize(f"size: {exc}", silhouettes=sils)
+    return DropletSize("", est.diameter_um, est.volume_pl,
+                       _NAN if unknown_se else est.volume_se_pl, est.method, sils)
