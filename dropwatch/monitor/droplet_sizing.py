@@ -6,6 +6,13 @@ Pure apart from the silhouette fit's cost (20–200 ms a view): the offline comm
 loop does not yet. Nothing here raises for a frame that cannot be measured: the result's
 ``why`` says what stopped it, and its numbers are NaN.
 
+Profile completion: the silhouette leaves out the rows near the poles whose blurred profile never
+reaches half contrast (two of ~16 rows of a 40 µm droplet in a mirror view blurred by σ = 3 px),
+and the volume integral would lose those caps: −1.7 % in diameter there, measured on the
+simulated rig. :func:`completed_profile` puts the silhouette's own fitted ellipse's chord at each
+left-out row inside the ellipse and width 0 at its poles (mean diameter error then −0.5 %, the
+local scale's own share; see the tests).
+
 Width uncertainty (the volume's standard error): a model from the image noise, since the
 silhouette fit reports no covariance of its own. A row's width is two 50 % crossings; each
 crossing moves by σ_noise / slope, where the slope of a Gaussian-blurred edge at its half point
@@ -92,6 +99,19 @@ def width_sigma_px(sil: Silhouette, noise: float) -> float:
     return math.sqrt(2.0) * noise * spread_px / sil.contrast
 
 
+def completed_profile(sil: Silhouette) -> tuple[np.ndarray, np.ndarray]:
+    """``sil``'s row heights and widths (px), with the fitted ellipse's chord at every pixel row
+    inside the ellipse that the silhouette left out, and the poles (±height/2) at width 0: see
+    the module's docstring. Heights are relative to ``sil.v_px``, increasing."""
+    a, b = sil.width_px / 2.0, sil.height_px / 2.0
+    rows = np.arange(math.ceil(sil.v_px - b), math.floor(sil.v_px + b) + 1) - sil.v_px
+    rows = rows[np.abs(rows) < b]
+    measured = dict(zip(np.round(sil.row_heights_px, 6), sil.row_widths_px))
+    widths = [measured.get(round(float(h), 6), 2.0 * a * math.sqrt(1.0 - (h / b) ** 2))
+              for h in rows]
+    return (np.concatenate([[-b], rows, [b]]), np.concatenate([[0.0], widths, [0.0]]))
+
+
 def droplet_size(image: np.ndarray, views: Sequence[ViewRect], results: Sequence[ViewResult],
                  polarity: Polarity, cal, position_um, *,
                  window_px: int = WINDOW_PX) -> DropletSize:
@@ -119,11 +139,8 @@ def droplet_size(image: np.ndarray, views: Sequence[ViewRect], results: Sequence
     profiles, sigmas = [], []
     for name in VIEWS:
         sil, scale = sils[name], scales[name]
-        if len(sil.row_heights_px) < 2:
-            return DropletSize(f"size: {name} silhouette has {len(sil.row_heights_px)} rows",
-                               silhouettes=sils)
-        profiles += [np.asarray(sil.row_heights_px) * scale.v_um_per_px,
-                     np.asarray(sil.row_widths_px) * scale.u_um_per_px]
+        heights_px, widths_px = completed_profile(sil)
+        profiles += [heights_px * scale.v_um_per_px, widths_px * scale.u_um_per_px]
         noise = window_noise(image, rects[name], sil, window_px)
         sigmas.append(width_sigma_px(sil, noise) * scale.u_um_per_px)
     if not np.isfinite(sigmas).all():
