@@ -48,6 +48,17 @@ def test_cycles_zero_is_still_allowed(capsys, tmp_path):
     assert code == 0, err
 
 
+def run_edited_sim_config(capsys, tmp_path, repo_root, edit):
+    """``dropwatch run`` for one cycle on configs/sim.yaml changed by ``edit`` (which must
+    change it): (the config's path, exit status, stderr)."""
+    path = tmp_path / "rig.yaml"
+    text = (repo_root / "configs" / "sim.yaml").read_text()
+    path.write_text(edit(text))
+    assert path.read_text() != text
+    code, _, err = run(capsys, "run", path, "--cycles", "1", "--record", tmp_path / "r.sqlite")
+    return path, code, err
+
+
 @pytest.mark.parametrize("edit, expected", [
     (lambda text: text.replace("centre_um: [0, 0, 0]", "centre_um: [.nan, 0, 0]"),
      "calibration.centre_um[0]: nan is invalid: must be a finite number"),
@@ -60,11 +71,7 @@ def test_cycles_zero_is_still_allowed(capsys, tmp_path):
 ])
 def test_run_refuses_impossible_values_before_calibrating(capsys, tmp_path, repo_root, edit,
                                                           expected):
-    path = tmp_path / "rig.yaml"
-    text = (repo_root / "configs" / "sim.yaml").read_text()
-    path.write_text(edit(text))
-    assert path.read_text() != text
-    code, _, err = run(capsys, "run", path, "--cycles", "1", "--record", tmp_path / "r.sqlite")
+    path, code, err = run_edited_sim_config(capsys, tmp_path, repo_root, edit)
     assert code == EXIT_INPUT
     assert err.splitlines() == [f"dropwatch: error: {path}: {expected}"]
 
@@ -98,11 +105,7 @@ def test_a_timing_the_strobe_cannot_make_is_refused_at_start(capsys, tmp_path, r
     """Once a traceback while calibrating (the flash width) or a camera fault every cycle and
     exit 0 (a delay of 1000 s): each timing the config asks for is tried on the strobe at
     start."""
-    path = tmp_path / "rig.yaml"
-    text = (repo_root / "configs" / "sim.yaml").read_text()
-    path.write_text(edit(text))
-    assert path.read_text() != text
-    code, _, err = run(capsys, "run", path, "--cycles", "1", "--record", tmp_path / "r.sqlite")
+    path, code, err = run_edited_sim_config(capsys, tmp_path, repo_root, edit)
     assert code == EXIT_INPUT
     assert err.splitlines() == [f"dropwatch: error: {path}: {expected}"]
 
@@ -110,11 +113,9 @@ def test_a_timing_the_strobe_cannot_make_is_refused_at_start(capsys, tmp_path, r
 def test_a_point_outside_the_stage_travel_is_one_line(capsys, tmp_path, repo_root):
     """Found by the fuzz test at 20× its CI cases (centre_um 1e308): the stage's refusal of a
     target outside its travel was a traceback, while calibrating or parking for the run."""
-    path = tmp_path / "rig.yaml"
-    text = (repo_root / "configs" / "sim.yaml").read_text()
-    path.write_text(text.replace("centre_um: [0, 0, 0]", "centre_um: [30000, 0, 0]"))
-    assert path.read_text() != text
-    code, _, err = run(capsys, "run", path, "--cycles", "1", "--record", tmp_path / "r.sqlite")
+    _, code, err = run_edited_sim_config(
+        capsys, tmp_path, repo_root,
+        lambda text: text.replace("centre_um: [0, 0, 0]", "centre_um: [30000, 0, 0]"))
     assert code == EXIT_INPUT
     assert err.splitlines() == [
         "dropwatch: error: the stage refuses to go to (29800, -200, -200) µm (approached from "
