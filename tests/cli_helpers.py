@@ -87,3 +87,20 @@ def lock_when(path, ready_sql: str, proc, timeout_s: float = 60.0) -> sqlite3.Co
             db.close()
         time.sleep(0.005)
     raise AssertionError(f"the run never wrote {path}")
+
+
+def wait_for_cycles(db_path, n, proc, timeout_s=120.0):
+    """Return once the run ``proc`` has recorded ``n`` cycles in ``db_path``; fail if it ends
+    or takes longer than ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        if db_path.exists():
+            try:
+                with sqlite3.connect(db_path, timeout=1) as db:
+                    if db.execute("SELECT count(*) FROM cycles").fetchone()[0] >= n:
+                        return
+            except sqlite3.OperationalError:
+                pass  # the schema is being created
+        time.sleep(0.1)
+    pytest.fail(f"fewer than {n} cycles recorded in {timeout_s} s")

@@ -11,13 +11,12 @@ import subprocess
 import sys
 import time
 
-import pytest
 
 from dropwatch.process import run_report
 from dropwatch.storage.owner_lock import claim
 from dropwatch.storage.recorder import Recorder
 
-from cli_helpers import run, sim_run_config
+from cli_helpers import run, sim_run_config, wait_for_cycles
 
 MAX_DELAY_S = Recorder.__init__.__kwdefaults__["max_delay_s"]  # the README's "0.2 s"
 # Beyond max_delay_s and the cycle in progress: the commit itself (milliseconds), the writer
@@ -30,21 +29,6 @@ SLACK_S = 0.25
 def start_run(cwd, *extra):
     return subprocess.Popen([sys.executable, "-m", "dropwatch", "run", *map(str, extra)],
                             cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def wait_for_cycles(db_path, n, proc, timeout_s=120.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, proc.communicate()
-        if db_path.exists():
-            try:
-                with sqlite3.connect(db_path, timeout=1) as db:
-                    if db.execute("SELECT count(*) FROM cycles").fetchone()[0] >= n:
-                        return
-            except sqlite3.OperationalError:
-                pass  # the schema is being created
-        time.sleep(0.1)
-    pytest.fail(f"fewer than {n} cycles recorded in {timeout_s} s")
 
 
 def wait_for_a_commit(db_path, proc, timeout_s=30.0):

@@ -24,7 +24,7 @@ from dropwatch.cli.main import main
 from dropwatch.offline import measure_dataset_pooled, worker_pool
 from dropwatch.storage.datasets import load_dataset
 
-from cli_helpers import read_csv, sim_run_config, start_run
+from cli_helpers import read_csv, sim_run_config, start_run, wait_for_cycles
 from process_tree import cmdline, descendants, kill_all, wait_for_children, wait_gone
 
 WORKER = "multiprocessing.spawn"
@@ -191,16 +191,7 @@ def test_a_run_stopped_by_a_signal_says_so_in_its_summary_record_and_report(
     record = tmp_path / "run.sqlite"
     proc = start_run(demo_config(tmp_path), "--calibration", sim_calibration, "--record",
                      record, "--report", tmp_path / "report")
-    deadline = time.monotonic() + STARTUP_S
-    while time.monotonic() < deadline:
-        assert proc.poll() is None, proc.communicate()
-        try:
-            with sqlite3.connect(record) as db:
-                if db.execute("SELECT count(*) FROM cycles").fetchone()[0] >= 5:
-                    break
-        except sqlite3.Error:
-            pass  # not created yet
-        time.sleep(0.05)
+    wait_for_cycles(record, 5, proc, STARTUP_S)
     started = descendants(proc.pid)
     proc.send_signal(getattr(signal, name))
     _, err = ended(proc, started)
