@@ -52,6 +52,12 @@ class Cases:
         os.chdir(folder)
         return folder
 
+    def judge(self, failures: Failures, what: str, argv: list, folder: Path, shown: str,
+              max_error_um: float | None = None) -> None:
+        """Run this case's ``argv`` in process and judge it (:func:`honest_for` ``folder``)."""
+        failures.check(f"case{self.n:03d}: {what}", argv, run_in_process(argv),
+                       honest_for(argv, folder, max_error_um), shown)
+
 
 def run_argv(config, calibration, folder: Path) -> list:
     return ["run", config, "--cycles", "2", "--calibration", calibration, "--record",
@@ -90,8 +96,7 @@ def test_mutated_configs(seeds, tmp_path):
         config = folder / "rig.yaml"
         config.write_bytes(raw)
         argv = run_argv(config, seeds.calibration, folder)
-        failures.check(f"case{cases.n:03d}: {what}", argv, run_in_process(argv),
-                       honest_for(argv, folder), excerpt(original, raw))
+        cases.judge(failures, what, argv, folder, excerpt(original, raw))
 
     case()
     failures.assert_none()
@@ -111,8 +116,7 @@ def test_mutated_calibrations(seeds, tmp_path):
         calibration.write_bytes(raw)
         argv = (run_argv(seeds.config, calibration, folder) if with_run
                 else measure_argv(seeds.dataset, calibration, folder))
-        failures.check(f"case{cases.n:03d}: {what}", argv, run_in_process(argv),
-                       honest_for(argv, folder, MAX_ERROR_UM), excerpt(original, raw))
+        cases.judge(failures, what, argv, folder, excerpt(original, raw), MAX_ERROR_UM)
 
     case()
     failures.assert_none()
@@ -135,8 +139,7 @@ def test_mutated_dataset_manifests_and_specs(seeds, tmp_path):
         (dataset / name).write_bytes(raw)
         argv = (measure_argv(dataset, seeds.calibration, folder) if with_measure
                 else detect_argv(dataset, folder))
-        failures.check(f"case{cases.n:03d}: {name}: {what}", argv, run_in_process(argv),
-                       honest_for(argv, folder), excerpt(original, raw))
+        cases.judge(failures, f"{name}: {what}", argv, folder, excerpt(original, raw))
 
     case()
     failures.assert_none()
@@ -165,8 +168,7 @@ def test_corrupt_frames(seeds, tmp_path):
             frame.write_bytes(raw)
         argv = (measure_argv(dataset, seeds.calibration, folder) if with_measure
                 else detect_argv(dataset, folder))
-        failures.check(f"case{cases.n:03d}: {what}", argv, run_in_process(argv),
-                       honest_for(argv, folder), what)
+        cases.judge(failures, what, argv, folder, what)
 
     case()
     failures.assert_none()
