@@ -64,7 +64,8 @@ class Silhouette:
     ``row_heights_px`` are pixel rows' heights relative to ``v_px`` (down positive, as v), and
     ``row_widths_px`` the blur-corrected width at each; rows near the poles whose profile never
     reaches half contrast are left out. ``background``/``contrast`` are grey levels of the
-    input (contrast > 0 whatever the polarity: the droplet's full step from the background)."""
+    input (contrast > 0 whatever the polarity: the droplet's full step from the background),
+    ``noise`` the robust (MAD) σ of the window's border pixels, in grey levels too."""
 
     status: SilhouetteStatus
     why: str
@@ -79,6 +80,7 @@ class Silhouette:
     row_widths_px: tuple[float, ...] = ()
     background: float = math.nan
     contrast: float = math.nan
+    noise: float = math.nan
 
     @property
     def ok(self) -> bool:
@@ -193,7 +195,7 @@ def _measure_patch(patch, u0, v0, polarity, top) -> Silhouette:
     heights, widths = _row_widths(measured, model, uf, vf, a, b)
     naive_w, naive_h = _naive_extents(measured, uf, vf)
     return Silhouette(SilhouetteStatus.OK, "", uf, vf, 2 * a, 2 * b, sigma, naive_w, naive_h,
-                      heights, widths, bg, amp)
+                      heights, widths, bg, amp, noise)
 
 
 class _Residual:

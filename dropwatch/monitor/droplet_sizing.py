@@ -18,8 +18,8 @@ silhouette fit reports no covariance of its own. A row's width is two 50 % cross
 crossing moves by σ_noise / slope, where the slope of a Gaussian-blurred edge at its half point
 is contrast / (σ_blur·√(2π)), and never steeper than the contrast over one pixel (a sharp edge
 is spread over the pixel it falls in). So σ_width = √2 · σ_noise · max(σ_blur·√(2π), 1 px) /
-contrast, with σ_noise the robust (MAD) σ of the silhouette window's border pixels. Errors
-common to all rows (the scale, a misjudged blur) are not in it (see
+contrast, with σ_noise the silhouette's own ``noise`` (the MAD σ of its window's border).
+Errors common to all rows (the scale, a misjudged blur) are not in it (see
 :func:`dropwatch.geometry.droplet_size.droplet_volume`).
 """
 
@@ -37,7 +37,6 @@ from dropwatch.types import Polarity, ViewRect, ViewResult
 
 VIEWS = ("real", "mirror")
 WINDOW_PX = 96  # the silhouette window: a 60 µm droplet is ~24 px, its blur reach ~15 px more
-MAD_TO_SIGMA = 1.4826
 _NAN = math.nan
 
 
@@ -76,21 +75,6 @@ def view_silhouette(image: np.ndarray, view: ViewRect, result: ViewResult, polar
     sil = measure_silhouette(patch, result.u_px - view.x_px, result.v_px - view.y_px, polarity,
                              window_px)
     return replace(sil, u_px=sil.u_px + view.x_px, v_px=sil.v_px + view.y_px) if sil.ok else sil
-
-
-def window_noise(image: np.ndarray, view: ViewRect, sil: Silhouette,
-                 window_px: int = WINDOW_PX) -> float:
-    """The robust σ (grey levels) of the border pixels of the window around ``sil``'s centre,
-    clipped to ``view``: the image noise the silhouette was measured in."""
-    patch = np.asarray(image)[view.slices()]
-    half = window_px // 2
-    u, v = int(round(sil.u_px)) - view.x_px, int(round(sil.v_px)) - view.y_px
-    win = patch[max(v - half, 0):max(v - half + window_px, 0),
-                max(u - half, 0):max(u - half + window_px, 0)].astype(np.float64)
-    if win.shape[0] < 2 or win.shape[1] < 2:
-        return _NAN
-    ring = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
-    return MAD_TO_SIGMA * float(np.median(np.abs(ring - np.median(ring))))
 
 
 def width_sigma_px(sil: Silhouette, noise: float) -> float:
@@ -141,8 +125,7 @@ def droplet_size(image: np.ndarray, views: Sequence[ViewRect], results: Sequence
         sil, scale = sils[name], scales[name]
         heights_px, widths_px = completed_profile(sil)
         profiles += [heights_px * scale.v_um_per_px, widths_px * scale.u_um_per_px]
-        noise = window_noise(image, rects[name], sil, window_px)
-        sigmas.append(width_sigma_px(sil, noise) * scale.u_um_per_px)
+        sigmas.append(width_sigma_px(sil, sil.noise) * scale.u_um_per_px)
     if not np.isfinite(sigmas).all():
         sigmas = [0.0, 0.0]  # no noise estimate: the SE is unknown, not zero, so NaN below
         unknown_se = True
