@@ -87,6 +87,9 @@ class OpenCVCamera:
                  open_capture=cv2.VideoCapture) -> None:
         self.settings, self._context, self._open_capture = settings, context, open_capture
         self.source, self.kind, self.name = _resolve(settings.source, Path(context.config_dir))
+        # A sequence's first file number: OpenCV numbers from 0 or 1 (found once, not per grab)
+        self._first = (0 if Path(self.source % 0).exists() else 1) \
+            if self.kind == "sequence" else 0
         api = BACKENDS[settings.backend]
         self._api = (cv2.CAP_IMAGES if self.kind == "sequence" else cv2.CAP_ANY) \
             if api is None else api
@@ -187,8 +190,7 @@ class OpenCVCamera:
     def _check_file(self, pos: int) -> None:
         """The sequence's next file, checked before OpenCV decodes it: a file that declares a
         frame over the size limit (a few kB can declare gigabytes) costs its frame only."""
-        first = 0 if Path(self.source % 0).exists() else 1  # OpenCV numbers from 0 or 1
-        path = Path(self.source % (first + pos))
+        path = Path(self.source % (self._first + pos))
         if not path.exists() and pos >= self._frames:
             return  # past the end: read() says so
         try:
