@@ -1,6 +1,7 @@
 """The loop: faults in a frame, a detector or an alarm become events; every cycle is recorded."""
 
 import sqlite3
+import time
 
 import numpy as np
 
@@ -27,6 +28,14 @@ def test_faults_become_events_and_the_loop_goes_on(tmp_path):
     monitor, recorder, alarm = make_monitor(tmp_path, failures={3}, broken={6},
                                             box={"x": (-0.5, 0.5)})
     monitor.run(4)
+    # The failing target's first attempt runs on its own thread: on a loaded machine it may come
+    # after the run's last cycle, and a link_lost raised once the workers stop is recorded but
+    # reaches no other target (see the issue 15 note). Wait for it, then pass it on.
+    failing = monitor.dispatcher.workers[0]
+    deadline = time.monotonic() + 10.0
+    while failing.stats.failures < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    monitor.flush()
     monitor.dispatcher.close()
     monitor.flush()
     recorder.close()
@@ -37,7 +46,6 @@ def test_faults_become_events_and_the_loop_goes_on(tmp_path):
     assert kinds.count(EventKind.OUT_OF_TOLERANCE) == 3
     # The failing target's link loss is news for the other target, and recorded.
     assert [e.details["target"] for e in alarm.events if e.kind is EventKind.LINK_LOST] == ["bad"]
-    failing = monitor.dispatcher.workers[0]
     assert failing.stats.failures >= 1 and failing.stats.delivered == 0
     assert failing.outbox.pending("bad") == 5  # kept for when the link is back
     db = sqlite3.connect(tmp_path / "run.sqlite")
