@@ -242,7 +242,13 @@ def check_lenses(cal: Calibration) -> None:
     (:func:`dropwatch.geometry.calibration_checks.check_lens_range`)."""
     for view, lens in cal.lens.items():
         observed = cal.uv_real_px if view == "real" else cal.uv_mirror_px
+        name = "P" if view == "real" else "Q"
         ideal = stereo.project(cal.P if view == "real" else cal.Q, cal.world_um)
+        bad = np.flatnonzero(~np.isfinite(ideal).all(axis=1))
+        if bad.size:
+            raise stereo.GeometryError(
+                f"{name} sends stored point {int(bad[0])} to no finite pixel (it lies on the "
+                "view's principal plane): the matrix was changed after the fit; calibrate again")
         calibration_checks.check_lens_range(f"lens.{view}", lens.k, lens.centre_px,
                                             lens.scale_px, np.concatenate([observed, ideal]))
 
@@ -326,8 +332,11 @@ def load_calibration(path: str | Path) -> Calibration:
             calibration_checks.check_projection(name, M, cal.world_um, uv)
         calibration_checks.check_pair(cal.P, cal.Q, cal.world_um, cal.uv_real_px,
                                       cal.uv_mirror_px)
-        check_lenses(cal)
-        rms, error_3d_um = residuals(cal)
+        # An edited file may put a stored point on a view's principal plane: the division
+        # gives inf, which the checks refuse in their one line (no RuntimeWarning besides).
+        with np.errstate(divide="ignore", invalid="ignore"):
+            check_lenses(cal)
+            rms, error_3d_um = residuals(cal)
         calibration_checks.check_residuals(rms, cal.rms_px, error_3d_um, cal.error_3d_um,
                                            stored_mean_max)
     except stereo.GeometryError as exc:

@@ -5,6 +5,7 @@ with a CalibrationError of one line naming the file and what is wrong."""
 
 import copy
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -91,6 +92,15 @@ def test_a_huge_finite_entry_is_refused_not_an_svd_traceback(tmp_path, doc, name
 def test_a_lens_centre_too_far_to_square_is_refused_naming_it(tmp_path, doc):
     msg = refused(tmp_path, doc, lambda d: d["lens"]["real"]["centre_px"].__setitem__(0, 1e308))
     assert msg.startswith("lens.real: centre_px (1e+308, ") and "too far from the image" in msg
+
+
+def test_a_point_on_the_principal_plane_is_refused_without_a_warning(tmp_path, doc):
+    """Found by the fuzz test (P[2][3] = 0): a stored point projected by a division by zero,
+    and numpy's RuntimeWarning was printed beside the one-line error."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        msg = refused(tmp_path, doc, lambda d: d["P"][2].__setitem__(3, 0.0))
+    assert msg.startswith("P sends stored point ") and "principal plane" in msg
 
 
 def test_rank_1_matrices_are_refused(tmp_path, doc):
