@@ -137,3 +137,26 @@ def droplet_size(image: np.ndarray, views: Sequence[ViewRect], results: Sequence
         return DropletSize(f"size: {exc}", silhouettes=sils)
     return DropletSize("", est.diameter_um, est.volume_pl,
                        _NAN if unknown_se else est.volume_se_pl, est.method, sils)
+
+
+class DropletSizer:
+    """Each located droplet's size in the monitoring loop, one call per droplet.
+
+    The loop's interface to size: :meth:`size` gives a :class:`DropletSize` for every droplet
+    (NaN numbers and a ``why`` when it could not be measured), never raises for a frame. This
+    first version runs the full blur-aware fit (:func:`droplet_size`) on every droplet; the
+    hot-path estimator that replaces it keeps this interface."""
+
+    def __init__(self, polarity: Polarity, cal, *, window_px: int = WINDOW_PX) -> None:
+        self.polarity = Polarity(polarity)
+        self.cal = cal
+        self.window_px = int(window_px)
+
+    def size(self, image: np.ndarray, views: Sequence[ViewRect],
+             results: Sequence[ViewResult], position_um) -> DropletSize:
+        """The size of the droplet at ``position_um`` (see :func:`droplet_size`)."""
+        try:
+            return droplet_size(image, views, results, self.polarity, self.cal, position_um,
+                                window_px=self.window_px)
+        except ValueError as exc:  # a window or centroid the fit refuses: this droplet only
+            return DropletSize(f"size: {exc}")
