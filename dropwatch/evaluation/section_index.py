@@ -9,6 +9,7 @@ SECTIONS: dict[str, str] = {
     "detectors": "detectors",  # beyond the paper: repeatability against the Cramér–Rao bound
     "timing": "timing",  # Table 1, Fig. 11
     "velocity": "velocity",  # Fig. 12
+    "size": "size",  # beyond the paper: issue 16, droplet volume against the truth
     "closed_loop": "closed_loop",  # beyond the paper: issue 6, landing error open vs closed loop
     "gauge_rr": "gauge_rr",  # Tables 2-4, Fig. 13
     "mirror": "mirror_angle",  # Fig. 8

@@ -27,6 +27,16 @@ REPEATABILITY_TARGET = 1.5  # × the Cramér–Rao bound, every axis
 ACCURACY_TARGET = 1.1  # × the oracle floor
 METHODS = (PAPER, DROPWATCH)
 
+# Issue 16's size targets (the ``size`` section checks them), against the simulated truth:
+SIZE_SPHERE_MEAN_ABS_PCT = 1.5  # mean |volume error|, spheres of 20-70 µm, mirror defocused
+SIZE_SPHEROID_MEAN_ABS_PCT = 3.0  # ... spheroids of aspect up to SIZE_SPHEROID_MAX_ASPECT
+SIZE_SPHEROID_MAX_ASPECT = 1.3
+SIZE_REPEATABILITY_PCT = 0.5  # 1 σ of the volume of a droplet at rest, % of its mean
+# The anchors the README states beside them: shadow imaging by one camera, about 6 % coefficient
+# of variation (a 2025 comparison); two orthogonal views, under 1 % for axisymmetric drops.
+SIZE_ANCHOR_ONE_CAMERA_CV_PCT = 6.0
+SIZE_ANCHOR_TWO_VIEWS_PCT = 1.0
+
 
 def at_rest(ctx: EvalContext, method) -> Config:
     """The method's config with the droplet at rest (see :meth:`EvalContext.at_rest`): else

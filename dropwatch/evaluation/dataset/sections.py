@@ -35,6 +35,8 @@ UNAVAILABLE = {
               "the rig; not yet done from a recording",
     "targets": "needs the Cramér–Rao bound and the oracle floor, which need the simulated "
                "camera live",
+    "size": "needs droplets jetted at chosen sizes with their true volumes, which only the "
+            "simulator can give",
     "budget": "switches the simulator's error sources off one after another, which a recording "
               "cannot",
 }
