@@ -39,6 +39,7 @@ from dropwatch.types import DropletStatus
 
 METHODS = ("full", "sizer", "naive")
 DIAMETER_SETTING = "droplet_diameter_um"  # the simulated strobe's (SimStrobeSettings)
+VOLUME_SETTING = "droplet_volume_pl"
 ASPECT_SETTINGS = {"droplet_aspect": None, "aspect_amplitude": 0.0}  # at rest, no oscillation
 # The detector's size gate (every detector's min_diameter_um) is set below the smallest droplet
 # measured, at this fraction of it: the default gate (30 µm) calls a 20 µm droplet a satellite.
@@ -80,6 +81,8 @@ def strobe_changes(config: Config, diameter_um: float, aspect: float = 1.0) -> d
         return (f"the strobe ({strobe.type}) has no {DIAMETER_SETTING} setting: only a "
                 "simulated strobe jets droplets of a chosen size")
     changes: dict = {DIAMETER_SETTING: float(diameter_um)}
+    if VOLUME_SETTING in fields:  # a configured volume would override the diameter
+        changes[VOLUME_SETTING] = None
     if aspect != 1.0:
         if "droplet_aspect" not in fields:
             return f"the strobe ({strobe.type}) has no droplet_aspect setting"
