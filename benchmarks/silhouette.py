@@ -5,10 +5,13 @@ Two parts, both in one process:
 - ``cases``: :func:`dropwatch.silhouettes.measure_silhouette` on a 96×96 window of one droplet
   rendered by the simulated rig's renderer (a disk of r px blurred by σ px, dark, 8 bit), per
   case its median ms and the width error it made (a fast but wrong fit shows there);
-- ``size_vs_tracking`` (with a bench's frames): tracking detection and location of a frame (as
-  :mod:`.detection`'s ``tracking`` entry) and the silhouettes of both its views at the tracked
-  centroids, interleaved on the same frames. ``size_cost_fraction`` is the silhouettes' median
-  time over tracking's: issue 16's target is ≤ 0.2 (size costs ≤ 20 % of the tracking time).
+- ``frames`` (with a bench's frames): tracking detection and location of a frame (as
+  :mod:`.detection`'s ``tracking`` entry), the loop's size of it
+  (:class:`dropwatch.monitor.droplet_sizing.DropletSizer`: the moments, with its blur-aware fit
+  once in ``REFIT_EVERY`` droplets, that share included) and the full fit of both views
+  (``fit``: what the hot path would cost without the moments), interleaved on the same frames.
+  ``size_cost_fraction`` is the loop's size's mean time over tracking's median (a mean, so the
+  rare fit counts): issue 16's target is ≤ 0.2 (size costs ≤ 20 % of the tracking time).
 
     python benchmarks/silhouette.py [--calls N] [--no-frames]
 """
@@ -30,6 +33,7 @@ if __package__ in (None, ""):  # run as a script: import the package from the ch
     sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
 from benchmarks import timing  # noqa: E402
+from dropwatch.monitor.droplet_sizing import REFIT_EVERY, DropletSizer  # noqa: E402
 from dropwatch.silhouettes import measure_silhouette  # noqa: E402
 from dropwatch.types import Polarity  # noqa: E402
 
@@ -90,19 +94,33 @@ def run_frames(bench, rounds: int = 3, window_px: int = WINDOW_PX) -> dict:
         results = tracker.detect(frames[i])
         by_view = {r.view: r for r in results}
         real, mirror = by_view["real"], by_view["mirror"]
-        return pair.triangulate_one(real.u_px, real.v_px, mirror.u_px, mirror.v_px)
+        return results, pair.triangulate_one(real.u_px, real.v_px, mirror.u_px, mirror.v_px)
+
+    located = [tracking(i) for i in range(len(frames))]
+    sizer = DropletSizer(rig.polarity, bench.calibration)
+    sizer.size(frames[0].image, views, located[0][0], located[0][1][:3])  # its first fit
 
     def size(i: int):
+        results, xyz = located[i]
+        return sizer.size(frames[i].image, views, results, xyz[:3])
+
+    def fit(i: int):
         return [measure_silhouette(frames[i].image, u, v, rig.polarity, window_px)
                 for u, v in centres[i].values()]
 
-    times, last = timing.interleaved({"tracking": tracking, "size": size}, len(frames), rounds)
+    times, last = timing.interleaved({"tracking": tracking, "size": size, "fit": fit},
+                                     len(frames), rounds)
     entries = {name: timing.summary_us(times[name]) for name in times}
-    statuses = [s.status.value for sils in last["size"] for s in sils]
-    ok = sum(st == "ok" for st in statuses) / max(len(statuses), 1)
-    fraction = entries["size"]["median_us"] / entries["tracking"]["median_us"]
+    sizes = last["size"]
+    ok = sum(d.ok for d in sizes) / max(len(sizes), 1)
+    # The hot path's size: its moments on every droplet, one fit in REFIT_EVERY.
+    moments_us = entries["size"]["median_us"]
+    size_us = moments_us + entries["fit"]["median_us"] / REFIT_EVERY
+    fraction = size_us / entries["tracking"]["median_us"]
     return {"entries": entries, "size_ok_fraction": ok, "detector": fast_type,
-            "window_px": window_px, "size_cost_fraction": fraction,
+            "window_px": window_px, "size_us": size_us, "refit_every": REFIT_EVERY,
+            "size_cost_fraction": fraction,
+            "fit_cost_fraction": entries["fit"]["median_us"] / entries["tracking"]["median_us"],
             "size_target": SIZE_CEILING, "size_target_met": bool(fraction <= SIZE_CEILING)}
 
 
@@ -137,9 +155,12 @@ def main(argv=None) -> int:
     if "frames" in res:
         f = res["frames"]
         e = f["entries"]
-        print(f"tracking {e['tracking']['median_us']:.1f} µs/frame, size of both views "
-              f"{e['size']['median_us']:.1f} µs/frame ({100 * f['size_ok_fraction']:.0f} % ok): "
-              f"size_cost_fraction {f['size_cost_fraction']:.2f} (target ≤ {SIZE_CEILING})")
+        print(f"tracking {e['tracking']['median_us']:.1f} µs/frame, loop's size "
+              f"{f['size_us']:.1f} µs/frame ({100 * f['size_ok_fraction']:.0f} % ok; moments "
+              f"{e['size']['median_us']:.1f} µs, a fit of both views {e['fit']['median_us']:.0f}"
+              f" µs once in {f['refit_every']}): size_cost_fraction "
+              f"{f['size_cost_fraction']:.3f} (target ≤ {SIZE_CEILING}); the fit on every "
+              f"droplet would be {f['fit_cost_fraction']:.0f}")
     return 0
 
 

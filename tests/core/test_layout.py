@@ -12,7 +12,7 @@ RANKS = {"contracts": 0, "geometry": 1, "storage": 1, "process": 2, "monitor": 3
          "evaluation": 5, "cli": 6, "api": 7}
 CONTRACTS = {"__init__", "hookspecs", "roles", "types", "units", "config", "validation",
              "plugin_host", "compiled_cache", "simulation", "pixels", "silhouettes",
-             "silhouette_model", "reasons", "safe_yaml"}
+             "silhouette_model", "silhouette_moments", "reasons", "safe_yaml"}
 
 
 def module_name(path: Path) -> str:

@@ -1,0 +1,120 @@
+"""The loop's per-droplet size (issue 16): on the simulated rig the moments give every droplet's
+volume beside the blur-aware fit's, with the fit run on the first droplet and once in
+``refit_every``; a droplet the moments cannot measure says why and the next one is fitted
+again; the standard error is the scatter between droplets."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from dropwatch.config import load_config
+from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
+from dropwatch.monitor.droplet_sizing import DropletSizer, droplet_size
+from dropwatch.monitor.rig import build_rig
+from dropwatch.plugin_host import build_registry, make_plugin_manager
+
+
+@pytest.fixture(scope="module")
+def sim():
+    """The embedded simulated rig, calibrated as ``dropwatch run`` does, parked at the monitor
+    position, and 24 frames (both delays) with their detections and positions."""
+    registry = build_registry(make_plugin_manager())
+    config = load_config(None, registry)
+    rig = build_rig(config, registry)
+    try:
+        cal = calibrate_rig(rig, config)
+        core = config.core
+        visit(rig, core.monitor.stage_um or core.calibration.centre_um,
+              core.calibration.approach_um, core.calibration.settle_timeout_s)
+        m = core.monitor
+        pair = cal.pair()
+        shots = []
+        for _ in range(12):
+            for delay_us in m.delays_us:
+                rig.strobe.set_timing(delay_us, m.pulse_width_us)
+                getattr(rig.strobe, m.trigger)()
+                frame = rig.camera.grab(m.grab_timeout_s)
+                results = rig.detector.detect(frame.image, rig.views, rig.polarity)
+                by = {r.view: r for r in results}
+                xyz = pair.triangulate_one(by["real"].u_px, by["real"].v_px,
+                                           by["mirror"].u_px, by["mirror"].v_px)[:3]
+                shots.append((frame, results, xyz))
+        yield rig, cal, shots
+    finally:
+        rig.close()
+
+
+def true_volume_pl(frame) -> float:
+    return math.pi / 6.0 * frame.truth.get("diameter_um", 60.0) ** 3 / 1000.0
+
+
+def test_every_droplet_is_sized_and_the_moments_agree_with_the_fit(sim):
+    rig, cal, shots = sim
+    sizer = DropletSizer(rig.polarity, cal)
+    sizes = [sizer.size(f.image, rig.views, res, xyz) for f, res, xyz in shots]
+    assert all(s.ok for s in sizes), [s.why for s in sizes if not s.ok]
+    assert sizes[0].method == "two_views"  # the first droplet is fitted
+    assert {s.method for s in sizes[1:]} == {"two_views_moments"}
+    fit = [droplet_size(f.image, rig.views, res, rig.polarity, cal, xyz).volume_pl
+           for f, res, xyz in shots[1:]]
+    moments = np.array([s.volume_pl for s in sizes[1:]])
+    # the same droplets: the two methods' means within 0.3 % and each droplet within 1 %
+    assert moments.mean() == pytest.approx(np.mean(fit), rel=3e-3)
+    assert np.max(np.abs(moments / np.array(fit) - 1.0)) < 0.01
+    truth = np.array([true_volume_pl(f) for f, _, _ in shots[1:]])
+    assert np.mean(np.abs(moments / truth - 1.0)) < 0.015
+    # the equivalent sphere's diameter is the volume's
+    s = sizes[5]
+    assert s.diameter_um == pytest.approx((6.0 * s.volume_pl * 1000.0 / math.pi) ** (1 / 3))
+
+
+def test_the_standard_error_is_the_scatter_between_droplets(sim):
+    rig, cal, shots = sim
+    sizer = DropletSizer(rig.polarity, cal)
+    sizes = [sizer.size(f.image, rig.views, res, xyz) for f, res, xyz in shots][1:]
+    for delay in (0, 1):  # each delay's droplets are one population (they differ in place)
+        vols = np.array([s.volume_pl for s in sizes[delay::2]])
+        se = np.median([s.volume_se_pl for s in sizes[delay::2]])
+        # the SE is an upper bound (the second moments' correlation is left out) within 2.5×
+        assert 0.8 * vols.std(ddof=1) <= se <= 2.5 * vols.std(ddof=1)
+
+
+def test_the_fit_runs_once_in_refit_every(sim):
+    rig, cal, shots = sim
+    sizer = DropletSizer(rig.polarity, cal, refit_every=5)
+    methods = [sizer.size(f.image, rig.views, res, xyz).method for f, res, xyz in shots[:13]]
+    fitted = [i for i, m in enumerate(methods) if m == "two_views"]
+    assert fitted == [0, 6, 12]
+
+
+def test_a_droplet_at_the_views_edge_says_why_and_the_next_is_fitted_again(sim):
+    rig, cal, shots = sim
+    sizer = DropletSizer(rig.polarity, cal)
+    frame, results, xyz = shots[0]
+    assert sizer.size(frame.image, rig.views, results, xyz).ok
+    # the real view narrowed so that its right edge is 5 px from the droplet
+    real = next(r for r in results if r.view == "real")
+    narrow = tuple(dataclasses.replace(v, w_px=int(real.u_px) + 5 - v.x_px)
+                   if v.name == "real" else v for v in rig.views)
+    cut = sizer.size(frame.image, narrow, results, xyz)
+    assert not cut.ok and "crosses the view's edge" in cut.why and math.isnan(cut.volume_pl)
+    again = sizer.size(frame.image, rig.views, results, xyz)
+    assert again.ok and again.method == "two_views"
+
+
+def test_a_frame_without_both_centroids_is_not_sized(sim):
+    rig, cal, shots = sim
+    sizer = DropletSizer(rig.polarity, cal)
+    frame, results, xyz = shots[0]
+    sizer.size(frame.image, rig.views, results, xyz)
+    got = sizer.size(frame.image, rig.views, results[:1], xyz)
+    assert not got.ok and "no centroid" in got.why
+
+
+def test_refit_every_must_be_a_whole_number():
+    with pytest.raises(ValueError, match="refit_every must be a whole number >= 1"):
+        DropletSizer("dark", None, refit_every=0)
