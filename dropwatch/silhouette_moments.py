@@ -106,6 +106,7 @@ class Moments:
 
 _INT_SUM = np.zeros(1, np.int32)
 _FLOAT_SUM = np.zeros(1, np.float64)
+_INT_SUM_KERNEL = np.zeros(1, np.int32)  # a global the compiled kernel freezes in
 
 
 def accumulator(image: np.ndarray) -> np.ndarray:
@@ -250,30 +251,32 @@ def _axes(sums, sign, contrast, contrast_ratio, inner):
 
 
 @njit(cache=True, nogil=True)
-def two_view_ellipsoid(image, zero, sign, iv0, iu0, w0, f0, iv1, iu1, w1, f1):
-    """The hot path's whole size of one droplet in one compiled call: both views' windows
-    (view k centred on pixel (iu_k, iv_k), ``w_k`` = (inner, ring) px, ``f_k`` = (contrast or
-    −1, contrast ratio or NaN, µm/px along u, along v, area noise gain × σ_n, second-moment
-    noise gain × σ_n, window geometry × 4)) and the ellipsoid they span (``zero`` is
-    :func:`accumulator`'s for ``image``): (volume µm³,
-    variance of its log, status) with status 0 when measured, k + 1 when view k failed (its
-    window holds no droplet or no step; :func:`measure_moments` says why), k + 3 when view
-    k's droplet outgrew its window. The caller checks that each window lies inside its
-    view."""
-    s0 = window_sums(image, iv0, iu0, w0[0], w0[1], f0[6:10], zero)
-    area0, a0, b0, step0 = _axes(s0, sign, f0[0], f0[1], w0[0])
+def two_view_ellipsoid(image, sign, iv0, iu0, iv1, iu1, params):
+    """The hot path's whole size of one droplet in one compiled call, for an 8- or 16-bit
+    ``image``: both views' windows, view k centred on pixel (iu_k, iv_k) with ``params[k]``
+    = (inner px, ring px, contrast or −1, contrast ratio or NaN, µm/px along u, along v, area
+    noise gain × σ_n, second-moment noise gain × σ_n, window geometry × 4), and the ellipsoid
+    they span: (volume µm³, variance of its log, status) with status 0 when measured, k + 1
+    when view k failed (its window holds no droplet or no step; :func:`measure_moments` says
+    why), k + 3 when view k's droplet outgrew its window. The caller checks that each window
+    lies inside its view."""
+    zero = _INT_SUM_KERNEL
+    f0, f1 = params[0], params[1]
+    w0, w1 = int(f0[0]), int(f1[0])
+    s0 = window_sums(image, iv0, iu0, w0, int(f0[1]), f0[8:12], zero)
+    area0, a0, b0, step0 = _axes(s0, sign, f0[2], f0[3], w0)
     if not area0 > 0.0:
         return math.nan, math.nan, 3 if area0 == -1.0 else 1
-    s1 = window_sums(image, iv1, iu1, w1[0], w1[1], f1[6:10], zero)
-    area1, a1, b1, step1 = _axes(s1, sign, f1[0], f1[1], w1[0])
+    s1 = window_sums(image, iv1, iu1, w1, int(f1[1]), f1[8:12], zero)
+    area1, a1, b1, step1 = _axes(s1, sign, f1[2], f1[3], w1)
     if not area1 > 0.0:
         return math.nan, math.nan, 4 if area1 == -1.0 else 2
-    volume = 4.0 / 3.0 * math.pi * (a0 * f0[2]) * (a1 * f1[2]) * math.sqrt(
-        b0 * f0[3] * b1 * f1[3])
+    volume = 4.0 / 3.0 * math.pi * (a0 * f0[4]) * (a1 * f1[4]) * math.sqrt(
+        b0 * f0[5] * b1 * f1[5])
     # σ(ln V)² about a sphere: Σ (¾·σ_A/A)² + (σ_D/(8a²))² (see DropletSizer)
     var = 0.0
     for area, a, step, f in ((area0, a0, step0, f0), (area1, a1, step1, f1)):
-        rel_a = 0.75 * f[4] / step / area
-        rel_d = 4.0 * math.sqrt(2.0) * f[5] / (step * area) / (8.0 * a * a)
+        rel_a = 0.75 * f[6] / step / area
+        rel_d = 4.0 * math.sqrt(2.0) * f[7] / (step * area) / (8.0 * a * a)
         var += rel_a * rel_a + rel_d * rel_d
     return volume, var, 0

@@ -34,8 +34,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from dropwatch.geometry.droplet_size import UM3_PER_PL, calibration_scales, droplet_volume
-from dropwatch.silhouette_moments import MomentWindow, Moments, accumulator, measure_moments, \
-    ring_noise, two_view_ellipsoid
+from dropwatch.silhouette_moments import MomentWindow, Moments, measure_moments, ring_noise, \
+    two_view_ellipsoid
 from dropwatch.silhouettes import Silhouette, SilhouetteStatus, measure_silhouette
 from dropwatch.types import Polarity, ViewRect, ViewResult
 
@@ -49,6 +49,7 @@ SCALE_GRID_UM = 10.0  # positions sharing a cached scale
 SCALE_CACHE_SIZE = 4096
 _NAN = math.nan
 _NO_VIEWS: Mapping = MappingProxyType({})  # shared and read-only: no dict per droplet
+_UINT8, _UINT16 = np.dtype(np.uint8), np.dtype(np.uint16)
 
 
 @dataclass(frozen=True)
@@ -244,15 +245,17 @@ class DropletSizer:
         if views is not self._bounds_for:
             self._hot = self._hot_state(views)
             self._bounds_for = views
-        (x0, x1, y0, y1, sizes0), (u0, u1, w0, w1, sizes1) = self._hot
+        (x0, x1, y0, y1), (u0, u1, w0, w1) = self._hot
+        if image.dtype is not _UINT8 and image.dtype is not _UINT16:
+            return self._failed(image, views, results, f"a {image.dtype} frame (the hot path "
+                                "takes the 8- and 16-bit frames cameras give)")
         iu0, iv0 = int(round(real.u_px)), int(round(real.v_px))
         iu1, iv1 = int(round(mirror.u_px)), int(round(mirror.v_px))
         if not (x0 <= iu0 < x1 and y0 <= iv0 < y1 and u0 <= iu1 < u1 and w0 <= iv1 < w1):
             return self._failed(image, views, results, "the moments' window crosses the "
                                 "view's edge")
-        f0, f1 = self._params(position_um)
-        volume_um3, lnv_var, status = two_view_ellipsoid(
-            image, accumulator(image), self._sign, iv0, iu0, sizes0, f0, iv1, iu1, sizes1, f1)
+        volume_um3, lnv_var, status = two_view_ellipsoid(image, self._sign, iv0, iu0, iv1,
+                                                         iu1, self._params(position_um))
         if status:
             return self._failed(image, views, results, "the droplet outgrew the window"
                                 if status >= 3 else "")
@@ -262,17 +265,14 @@ class DropletSizer:
 
     def _hot_state(self, views) -> tuple:
         """Per view (real, mirror): the pixel range a window centre may take inside the view
-        (u from, u to, v from, v to; empty when the view is missing) and the window's sizes."""
+        (u from, u to, v from, v to; empty when the view is missing)."""
         rects = {v.name: v for v in views}
         out = []
         for name in VIEWS:
-            st, rect = self._views[name], rects.get(name)
-            half = st.window.half_px
-            if rect is None:
-                out.append((0, 0, 0, 0, st.sizes))
-                continue
-            out.append((rect.x_px + half, rect.x_px + rect.w_px - half,
-                        rect.y_px + half, rect.y_px + rect.h_px - half, st.sizes))
+            half, rect = self._views[name].window.half_px, rects.get(name)
+            out.append((0, 0, 0, 0) if rect is None else (
+                rect.x_px + half, rect.x_px + rect.w_px - half, rect.y_px + half,
+                rect.y_px + rect.h_px - half))
         return tuple(out)
 
     def _failed(self, image, views, results, why: str) -> DropletSize:
@@ -297,8 +297,8 @@ class DropletSizer:
             if len(self._prepared) >= SCALE_CACHE_SIZE:
                 self._prepared.clear()
             scales = calibration_scales(self.cal, (x, y, z))
-            got = self._prepared[key] = tuple(self._views[name].params(scales[name])
-                                              for name in VIEWS)
+            got = self._prepared[key] = np.stack([self._views[name].params(scales[name])
+                                                  for name in VIEWS])
         return got
 
 
@@ -307,7 +307,6 @@ class _ViewState:
     """What the last fit told the moments of one view."""
 
     window: MomentWindow
-    sizes: np.ndarray  # (inner, ring) px, as the kernel takes them
     contrast: float | None  # a bright droplet's step, grey levels
     contrast_ratio: float | None  # a dark droplet's step ÷ the background
     noise: float
@@ -325,14 +324,14 @@ class _ViewState:
         # The noise of the moments' own outer columns (a plane's residual) in this frame: the
         # silhouette's border MAD sees the capillary and the vignetting too.
         noise = ring_noise(image, sil.u_px, sil.v_px, window)
-        sizes = np.array([window.inner_px, window.ring_px], dtype=np.int64)
-        return cls(window, sizes, None if dark else sil.contrast,
+        return cls(window, None if dark else sil.contrast,
                    sil.contrast / sil.background if dark else None,
                    noise if math.isfinite(noise) else sil.noise)
 
     def params(self, scale) -> np.ndarray:
         """The kernel's parameters of this view at ``scale`` (see ``two_view_ellipsoid``)."""
-        return np.array([-1.0 if self.contrast is None else self.contrast,
+        return np.array([self.window.inner_px, self.window.ring_px,
+                         -1.0 if self.contrast is None else self.contrast,
                          math.nan if self.contrast_ratio is None else self.contrast_ratio,
                          scale.u_um_per_px, scale.v_um_per_px,
                          self.noise * self.window.area_gain,
