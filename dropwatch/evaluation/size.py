@@ -100,6 +100,8 @@ def summary(shots: list[Shot]) -> dict:
     return {m: {"all": error_stats(shots, m),
                 "by_diameter_um": breakdown(shots, m, lambda s: s.diameter_um),
                 "by_polarity": breakdown(shots, m, lambda s: s.polarity),
+                "by_diameter_and_polarity": breakdown(
+                    shots, m, lambda s: f"{s.diameter_um:g} µm {s.polarity}"),
                 "by_aspect": breakdown(shots, m, lambda s: round(s.aspect, 3))}
             for m in METHODS}
 

@@ -7,7 +7,9 @@ kept), in one polarity, detected, triangulated and then sized by
 
 - ``full``: :func:`dropwatch.monitor.droplet_sizing.droplet_size`, the blur-aware fit that
   ``dropwatch measure`` runs;
-- ``sizer``: :class:`dropwatch.monitor.droplet_sizing.DropletSizer`, the loop's interface;
+- ``sizer``: :class:`dropwatch.monitor.droplet_sizing.DropletSizer`, the loop's, one per rig
+  and warmed up on a droplet before the shots (:func:`warm_up`) as the loop's is by its run's
+  first, so the shots are the sizes of its hot path;
 - ``naive``: the 50 %-contour extents of the same silhouettes (no blur correction), at the same
   local scales, as the ellipsoid spanned by the two views: π/6 · w_real · w_mirror · h, with h
   the mean of the two views' heights.
@@ -167,6 +169,21 @@ def _true_blur(truth: dict | None) -> dict[str, float]:
     return {v: float(blur.get(v, math.nan)) for v in VIEWS}
 
 
+def _grab(rig, config: Config):
+    c = config.core
+    getattr(rig.strobe, c.monitor.trigger)()
+    return rig.camera.grab(c.monitor.grab_timeout_s)
+
+
+def warm_up(rig, frame, pair, sizer: DropletSizer) -> None:
+    """``sizer`` sizes ``frame``'s droplet, as the loop's does its run's first (the sizer fits
+    it in full and then sizes from its moments): the answer is not a shot."""
+    results = detect_views(rig.detector, frame.image, rig.views, rig.polarity)
+    droplet = locate(results, pair, cycle=0, frame=frame)
+    if droplet.status is DropletStatus.OK:
+        sizer.size(frame.image, rig.views, results, droplet.position_um)
+
+
 def shoot(ctx: EvalContext, config: Config, cal, points_um, *, diameter_um: float,
           aspect: float, repeats: int = 1) -> list[Shot]:
     """Frames of ``config``'s rig (built fresh, closed after) with the stage at each of
@@ -179,11 +196,12 @@ def shoot(ctx: EvalContext, config: Config, cal, points_um, *, diameter_um: floa
         pair = cal.pair()
         sizer = DropletSizer(rig.polarity, cal)
         shots = []
-        for point in np.asarray(points_um, dtype=float):
+        for k, point in enumerate(np.asarray(points_um, dtype=float)):
             visit(rig, point, c.calibration.approach_um, c.calibration.settle_timeout_s)
+            if k == 0:  # the loop's sizer fits its first droplet: the shots are the ones after
+                warm_up(rig, _grab(rig, config), pair, sizer)
             for _ in range(repeats):
-                getattr(rig.strobe, c.monitor.trigger)()
-                frame = rig.camera.grab(c.monitor.grab_timeout_s)
+                frame = _grab(rig, config)
                 shot = Shot(float(diameter_um), float(aspect), rig.polarity.value,
                             tuple(float(v) for v in point),
                             _true_volume_pl(frame.truth, diameter_um), _true_blur(frame.truth))
