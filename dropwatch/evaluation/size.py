@@ -18,7 +18,7 @@ import numpy as np
 from dropwatch.config import Config, parse_config
 from dropwatch.evaluation import size_report, targets
 from dropwatch.evaluation.context import EvalContext, deep_merge
-from dropwatch.evaluation.size_shots import (METHODS, Shot, detector_changes, shoot,
+from dropwatch.evaluation.size_shots import (METHODS, PRODUCT, Shot, detector_changes, shoot,
                                              strobe_changes, without_distortion)
 from dropwatch.geometry.calibration import grid_points_um
 from dropwatch.storage.report_files import Section
@@ -32,7 +32,6 @@ SPHEROID_DIAMETERS_UM = (30.0, 50.0, 70.0)
 QUICK_SPHEROID_DIAMETERS_UM = (40.0,)
 REPEAT_DIAMETERS_UM = (20.0, 40.0, 70.0)
 QUICK_REPEAT_DIAMETERS_UM = (20.0, 70.0)
-PRODUCT = ("full", "sizer")  # the methods the targets are for; "naive" is shown beside them
 
 
 def grid(ctx: EvalContext) -> np.ndarray:

@@ -6,10 +6,12 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from dropwatch.evaluation import targets
-from dropwatch.evaluation.size_shots import METHODS, Shot
+from dropwatch.evaluation.size_shots import METHODS, PRODUCT, Shot
 from dropwatch.storage.report_files import Section, Table
 
-LABELS = {"full": "full blur-aware fit (measure)", "sizer": "DropletSizer (the loop)",
+LABELS = {"full": "full blur-aware fit (measure)",
+          "sizer": "DropletSizer (the loop), fitted at one point, across the cube",
+          "sizer_parked": "DropletSizer (the loop), fitted at each point",
           "naive": "naive 50 %-contour extents"}
 
 
@@ -82,7 +84,7 @@ def _cell(stats: dict) -> str:
 
 def _checks(f: dict) -> list[list]:
     rows = []
-    for m in ("full", "sizer"):
+    for m in PRODUCT:
         met = f["met"][m]
         rows.append(["spheres 20–70 µm, mirror defocused: mean |volume error| %",
                      f"≤ {targets.SIZE_SPHERE_MEAN_ABS_PCT}", m,
@@ -133,9 +135,9 @@ def plot(spheres: list[Shot], spheroid_shots: list[Shot]) -> Figure:
     """Volume error of every shot against its diameter (left) and its mirror blur (right)."""
     fig = Figure(figsize=(11, 3.8))
     left, right = fig.subplots(1, 2)
-    markers = {"full": "o", "sizer": "x", "naive": "v"}
+    markers = {"full": "o", "sizer": "x", "sizer_parked": "+", "naive": "v"}
     for i, m in enumerate(METHODS):
-        d = np.array([s.diameter_um for s in spheres]) + (i - 1) * 1.2
+        d = np.array([s.diameter_um for s in spheres]) + (i - 1.5) * 1.0
         e = np.array([s.error_pct(m) for s in spheres])
         blur = np.array([s.true_blur_px.get("mirror", np.nan) for s in spheres])
         left.plot(d, e, markers[m], ms=4, alpha=0.6, label=LABELS[m])

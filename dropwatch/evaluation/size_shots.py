@@ -7,9 +7,12 @@ kept), in one polarity, detected, triangulated and then sized by
 
 - ``full``: :func:`dropwatch.monitor.droplet_sizing.droplet_size`, the blur-aware fit that
   ``dropwatch measure`` runs;
-- ``sizer``: :class:`dropwatch.monitor.droplet_sizing.DropletSizer`, the loop's, one per rig
-  and warmed up on a droplet before the shots (:func:`warm_up`) as the loop's is by its run's
-  first, so the shots are the sizes of its hot path;
+- ``sizer``: :class:`dropwatch.monitor.droplet_sizing.DropletSizer`, the loop's, one per rig,
+  warmed up on a droplet at the first point (:func:`warm_up`) as the loop's is by its run's
+  first, then sizing the droplets at every point from that one fit (its hot path: a nozzle
+  that moves, or several nozzles, across the field);
+- ``sizer_parked``: a fresh ``DropletSizer`` warmed up at each point, as the loop's with the
+  stage parked there;
 - ``naive``: the 50 %-contour extents of the same silhouettes (no blur correction), at the same
   local scales, as the ellipsoid spanned by the two views: π/6 · w_real · w_mirror · h, with h
   the mean of the two views' heights.
@@ -39,7 +42,8 @@ from dropwatch.monitor.locate import detect_views, locate
 from dropwatch.simulation import ErrorSource
 from dropwatch.types import DropletStatus
 
-METHODS = ("full", "sizer", "naive")
+METHODS = ("full", "sizer", "sizer_parked", "naive")
+PRODUCT = METHODS[:3]  # the methods the targets are for; the naive one is shown beside them
 DIAMETER_SETTING = "droplet_diameter_um"  # the simulated strobe's (SimStrobeSettings)
 VOLUME_SETTING = "droplet_volume_pl"
 ASPECT_SETTINGS = {"droplet_aspect": None, "aspect_amplitude": 0.0}  # at rest, no oscillation
@@ -128,7 +132,7 @@ def _timed(results: dict, seconds: dict, key: str, fn):
     return results[key]
 
 
-def measure_frame(rig, frame, cal, pair, sizer: DropletSizer, shot: Shot) -> Shot:
+def measure_frame(rig, frame, cal, pair, sizers: dict[str, DropletSizer], shot: Shot) -> Shot:
     """Detect, locate and size ``frame``'s droplet by every method into ``shot``."""
     results = detect_views(rig.detector, frame.image, rig.views, rig.polarity)
     droplet = locate(results, pair, cycle=0, frame=frame)
@@ -142,9 +146,10 @@ def measure_frame(rig, frame, cal, pair, sizer: DropletSizer, shot: Shot) -> Sho
     out: dict = {}
     full = _timed(out, shot.seconds, "full", lambda: droplet_size(
         frame.image, rig.views, results, rig.polarity, cal, position))
-    loop = _timed(out, shot.seconds, "sizer", lambda: sizer.size(
-        frame.image, rig.views, results, position))
-    for method, size in (("full", full), ("sizer", loop)):
+    shot.volume_pl["full"], shot.why["full"] = full.volume_pl, full.why
+    for method, sizer in sizers.items():
+        size = _timed(out, shot.seconds, method, lambda: sizer.size(
+            frame.image, rig.views, results, position))
         shot.volume_pl[method], shot.why[method] = size.volume_pl, size.why
     sils = full.silhouettes or {}
     if not all(v in sils for v in VIEWS):  # the full fit stopped before them: measure them
@@ -175,13 +180,14 @@ def _grab(rig, config: Config):
     return rig.camera.grab(c.monitor.grab_timeout_s)
 
 
-def warm_up(rig, frame, pair, sizer: DropletSizer) -> None:
-    """``sizer`` sizes ``frame``'s droplet, as the loop's does its run's first (the sizer fits
-    it in full and then sizes from its moments): the answer is not a shot."""
+def warm_up(rig, frame, pair, *sizers: DropletSizer) -> None:
+    """Each of ``sizers`` sizes ``frame``'s droplet, as the loop's does its run's first (the
+    sizer fits it in full and then sizes from its moments): the answer is not a shot."""
     results = detect_views(rig.detector, frame.image, rig.views, rig.polarity)
     droplet = locate(results, pair, cycle=0, frame=frame)
     if droplet.status is DropletStatus.OK:
-        sizer.size(frame.image, rig.views, results, droplet.position_um)
+        for sizer in sizers:
+            sizer.size(frame.image, rig.views, results, droplet.position_um)
 
 
 def shoot(ctx: EvalContext, config: Config, cal, points_um, *, diameter_um: float,
@@ -194,18 +200,20 @@ def shoot(ctx: EvalContext, config: Config, cal, points_um, *, diameter_um: floa
     try:
         rig.strobe.set_timing(c.calibration.delay_us, c.monitor.pulse_width_us)
         pair = cal.pair()
-        sizer = DropletSizer(rig.polarity, cal)
+        sizers = {"sizer": DropletSizer(rig.polarity, cal)}
         shots = []
         for k, point in enumerate(np.asarray(points_um, dtype=float)):
             visit(rig, point, c.calibration.approach_um, c.calibration.settle_timeout_s)
-            if k == 0:  # the loop's sizer fits its first droplet: the shots are the ones after
-                warm_up(rig, _grab(rig, config), pair, sizer)
+            # The loop's sizer fits its first droplet: the shots are the ones after it.
+            sizers["sizer_parked"] = DropletSizer(rig.polarity, cal)
+            warm_up(rig, _grab(rig, config), pair,
+                    *sizers.values() if k == 0 else [sizers["sizer_parked"]])
             for _ in range(repeats):
                 frame = _grab(rig, config)
                 shot = Shot(float(diameter_um), float(aspect), rig.polarity.value,
                             tuple(float(v) for v in point),
                             _true_volume_pl(frame.truth, diameter_um), _true_blur(frame.truth))
-                shots.append(measure_frame(rig, frame, cal, pair, sizer, shot))
+                shots.append(measure_frame(rig, frame, cal, pair, sizers, shot))
         return shots
     finally:
         rig.close()

@@ -102,7 +102,8 @@ def test_the_targets_table_and_anchors_are_the_targets_modules(section):
                             "spheroid_max_aspect": 1.3, "repeatability_pct": 0.5}
     assert f["anchors"] == {"one_camera_cv_pct": 6.0, "two_views_pct": 1.0}
     table = next(t for t in section.tables if t.title.startswith("Targets"))
-    assert [r[2] for r in table.rows] == ["full"] * 3 + ["sizer"] * 3
+    assert [r[2] for r in table.rows] == [m for m in size.PRODUCT for _ in range(3)]
+    assert size.PRODUCT == ("full", "sizer", "sizer_parked")
     assert isinstance(section.plots["volume_error"], Figure)
 
 
