@@ -195,7 +195,7 @@ def run(ctx: EvalContext) -> Section:
 
 def _calibrate(ctx: EvalContext, config: Config):
     """A calibration of ``config``'s rig (quick: one frame per cube point, a third of the
-    time; the sizes need its scale, which three frames refine by a small fraction of 1 %)."""
+    time)."""
     if ctx.quick:
         config = _variant(ctx, config, {"calibration": {"frames_per_point": 1}})
     rig = ctx.rig(config)
