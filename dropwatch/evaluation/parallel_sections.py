@@ -35,7 +35,7 @@ ALONE = frozenset({"timing"})  # Table 1: ms per step, measured with nothing els
 # the longest are handed out first so the workers finish together. Unknown sections count 10 s.
 COST_S = {"targets": 54, "closed_loop": 64, "detectors": 24, "accuracy": 20, "gauge_rr": 20,
           "budget": 10, "mirror": 8, "timing": 8, "illumination": 7, "models": 4,
-          "resolution": 2, "velocity": 1, "size": 200, "calibration": 0.1}
+          "resolution": 2, "velocity": 1, "size": 110, "calibration": 0.1}
 
 NOTHING_TO_SHARE = "one job, or fewer than two sections to share out"
 Done = Callable[[Section, float], None]  # (section, its seconds), as each one ends
