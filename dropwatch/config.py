@@ -126,6 +126,19 @@ class ToleranceSection(_Section):
                     "delay; an axis left out is not checked.")
     speed_m_s: SpeedBounds | None = Field(
         None, description="Allowed [min, max] droplet speed; None: not checked.")
+    volume_pl: SpeedBounds | None = Field(
+        None, description="Allowed [min, max] droplet volume, pL (picolitres), of each cycle's "
+                          "mean measured volume; None: not checked. Needs monitor.size on.")
+
+
+class SizeSection(_Section):
+    enabled: bool = Field(
+        True, description="Size each located droplet in the loop: its volume (pL), diameter "
+                          "(µm) and the volume's standard error, from both views' silhouettes "
+                          "at its position (false: no size, no volume tolerance or chart).")
+    every_n: int = Field(
+        1, ge=1, description="Size the droplets of every n-th cycle only (1: every cycle); "
+                             "for a machine the size's cost would slow below the rig's rate.")
 
 
 class MonitorSection(_Section):
@@ -146,6 +159,7 @@ class MonitorSection(_Section):
                               "views only when it misses; 0: always the whole views. Wide "
                               "enough to hold the satellites trailing a droplet, which count.")
     tolerance: ToleranceSection = Field(default_factory=ToleranceSection)
+    size: SizeSection = Field(default_factory=SizeSection)
 
     @field_validator("delays_us")
     @classmethod
@@ -175,6 +189,9 @@ class ProcessSection(_Section):
                           "landing point of the baseline.")
     target_speed_m_s: float | None = Field(
         None, gt=0, description="Wanted droplet speed; None: the baseline's mean speed.")
+    target_volume_pl: float | None = Field(
+        None, gt=0, description="The nozzle's reference droplet volume, pL: the volume chart's "
+                                "centre line; None: the baseline's mean volume.")
     landing_tolerance_um: float | None = Field(
         10.0, gt=0, description="Radius around the target a landing point may be from it; "
                                 "further raises out_of_tolerance (None: not checked).")

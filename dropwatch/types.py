@@ -157,6 +157,13 @@ class Droplet:
     residual_px: float = float("nan")  # RMS reprojection residual of the triangulated point
     views: tuple[ViewResult, ...] = ()
     search: str = "full"  # where it was looked for: dropwatch.monitor.tracking.Search's values
+    # Its size (dropwatch.monitor.droplet_sizing): the equivalent sphere's diameter, the volume
+    # and its standard error; NaN where not measured. ``size_why``: why a droplet that was
+    # sized has no size ("" when measured, or when it was not sized: status not ok, size off).
+    diameter_um: float = float("nan")
+    volume_pl: float = float("nan")
+    volume_se_pl: float = float("nan")
+    size_why: str = ""
 
     @property
     def position_um(self) -> np.ndarray:
@@ -297,6 +304,23 @@ class CycleRecord:
     events: tuple[Event, ...]
     timing_s: Mapping[str, float]
     process: ProcessSample | None = None  # None: no process section, or nothing to land
+
+    @property
+    def volume_pl(self) -> float:
+        """The mean volume of the cycle's droplets whose size was measured (NaN: none was)."""
+        return sized_mean(self.droplets, "volume_pl")
+
+    @property
+    def diameter_um(self) -> float:
+        """The mean equivalent-sphere diameter of the cycle's sized droplets (NaN: none)."""
+        return sized_mean(self.droplets, "diameter_um")
+
+
+def sized_mean(droplets, name: str) -> float:
+    """The mean of size field ``name`` over the droplets whose size was measured (their volume
+    is a number); NaN when none was."""
+    values = [getattr(d, name) for d in droplets if d.volume_pl == d.volume_pl]
+    return sum(values) / len(values) if values else float("nan")
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ def status_text(stats: RunStats) -> str:
         if last.velocity is not None:
             v = last.velocity
             vel = f"({v.vx_m_s:+.3f}, {v.vy_m_s:+.3f}, {v.vz_m_s:+.3f}) m/s"
+    vol = f"  vol {stats.volume_pl:.1f} pL" if stats.volume_pl == stats.volume_pl else ""
     alarms = ", ".join(f"{k} {n}" for k, n in sorted(stats.events.items())) or "none"
     lands = ""
     p = last.process if last is not None else None
@@ -35,7 +36,8 @@ def status_text(stats: RunStats) -> str:
         if p.error_x_um == p.error_x_um:
             lands += f" off by {np.hypot(p.error_x_um, p.error_y_um):.1f} µm"
     return (f"cycle {stats.cycles}  {stats.droplets_per_s:.0f} drops/s  located "
-            f"{stats.located}/{stats.droplets}  pos {pos}  vel {vel}{lands}  alarms: {alarms}")
+            f"{stats.located}/{stats.droplets}  pos {pos}  vel {vel}{vol}{lands}  alarms: "
+            f"{alarms}")
 
 
 class StatusLine:

@@ -1,4 +1,5 @@
-"""The monitoring loop: strobe → grab → detect → locate → velocity → tolerances → record → alarms.
+"""The monitoring loop: strobe → grab → detect → locate → size → velocity → tolerances → record
+→ alarms.
 
 A fault in one frame or one plugin becomes an event and the loop goes on. Every cycle is queued
 for the recorder and its events handed to the dispatcher, whose outbox and delivery threads take
@@ -29,6 +30,7 @@ from dropwatch.geometry import stereo
 from dropwatch.geometry.calibration import Calibration
 from dropwatch.monitor.alarm_delivery import Dispatcher
 from dropwatch.monitor.locate import detect_views, locate
+from dropwatch.monitor.loop_size import LoopSizer
 from dropwatch.monitor.rig import Rig
 from dropwatch.monitor.tolerance import cycle_events
 from dropwatch.monitor.tracking import Search, Tracker
@@ -64,6 +66,7 @@ class RunStats:
     landed: int = 0
     landing_error_sq_um2: float = 0.0
     landing_error_max_um: float = 0.0
+    volume_pl: float = math.nan  # the last sized cycle's mean droplet volume
 
     def add(self, record: CycleRecord) -> None:
         p = record.process
@@ -72,6 +75,9 @@ class RunStats:
             self.landed += 1
             self.landing_error_sq_um2 += e2
             self.landing_error_max_um = max(self.landing_error_max_um, math.sqrt(e2))
+        volume = record.volume_pl
+        if volume == volume:
+            self.volume_pl = volume
         self.cycles += 1
         self.droplets += len(record.droplets)
         self.located += sum(d.status is DropletStatus.OK for d in record.droplets)
@@ -102,8 +108,10 @@ class Monitor:
 
     def __init__(self, rig: Rig, calibration: Calibration, monitor: MonitorSection, recorder,
                  dispatcher: Dispatcher, clock: Callable[[], float] = time.monotonic,
-                 process: NozzleProcess | None = None) -> None:
+                 process: NozzleProcess | None = None, sizer: LoopSizer | None = None) -> None:
         self.rig = rig
+        # each located droplet's size (monitor.size; None: off); ``sizer`` replaces it
+        self.sizer = sizer or LoopSizer.for_rig(monitor.size, rig.polarity, calibration)
         self.process = process  # landing, statistics and the closed loop (None: none)
         self.dispatcher = dispatcher
         self._carry: list[Event] = []  # events raised by delivery itself, recorded next cycle
@@ -201,7 +209,8 @@ class Monitor:
     def cycle(self, cycle: int) -> CycleRecord:
         """One cycle: a droplet at each strobe delay, their velocity, the events they raise."""
         t0 = self.clock()
-        timing = {"capture_s": 0.0, "detect_s": 0.0, "locate_s": 0.0}
+        timing = {"capture_s": 0.0, "detect_s": 0.0, "locate_s": 0.0, "size_s": 0.0}
+        sizer = self.sizer if self.sizer is not None and self.sizer.due(cycle) else None
         droplets: list[Droplet] = []
         faults: list[Event] = []
         for delay_us in self.monitor.delays_us:
@@ -220,10 +229,14 @@ class Monitor:
                 continue
             results, search = self._detect(frame, delay_us)
             tc = self.clock()
-            droplets.append(locate(results, self.pair, cycle=cycle, frame=frame,
-                                   search=search.value))
+            droplet = locate(results, self.pair, cycle=cycle, frame=frame, search=search.value)
+            td = self.clock()
             timing["detect_s"] += tc - tb
-            timing["locate_s"] += self.clock() - tc
+            timing["locate_s"] += td - tc
+            if sizer is not None:
+                droplet = sizer.sized(droplet, frame.image, self.rig.views, results)
+                timing["size_s"] += self.clock() - td
+            droplets.append(droplet)
         velocity = self._velocity(droplets)
         events = faults + cycle_events(droplets, velocity, self.monitor.tolerance, cycle, t0)
         sample = None

@@ -87,9 +87,29 @@ def velocity_events(velocity: Velocity | None, tolerance: ToleranceSection, cycl
                   details={"speed_m_s": velocity.speed_m_s})]
 
 
+def volume_events(droplets: Sequence[Droplet], tolerance: ToleranceSection, cycle: int,
+                  t_s: float) -> list[Event]:
+    """The cycle's mean measured volume outside ``tolerance.volume_pl``: one event a cycle, as
+    the speed's. A cycle whose droplets were not sized is not checked (not measured)."""
+    if tolerance.volume_pl is None:
+        return []
+    sized = [d for d in droplets if math.isfinite(d.volume_pl)]
+    if not sized:
+        return []
+    lo, hi = tolerance.volume_pl
+    volume = sum(d.volume_pl for d in sized) / len(sized)
+    if lo <= volume <= hi:
+        return []
+    return [Event(EventKind.OUT_OF_TOLERANCE, cycle=cycle, t_s=t_s,
+                  message=f"volume {volume:.2f} pL outside [{lo:g}, {hi:g}] pL",
+                  details={"volume_pl": volume,
+                           "volumes_pl": {f"{d.delay_us:g}": d.volume_pl for d in sized}})]
+
+
 def cycle_events(droplets: Sequence[Droplet], velocity: Velocity | None,
                  tolerance: ToleranceSection, cycle: int, t_s: float) -> list[Event]:
     events: list[Event] = []
     for i, droplet in enumerate(droplets):
         events += droplet_events(droplet, tolerance, check_box=(i == 0))
-    return events + velocity_events(velocity, tolerance, cycle, t_s)
+    return (events + velocity_events(velocity, tolerance, cycle, t_s)
+            + volume_events(droplets, tolerance, cycle, t_s))

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dropwatch.types import Velocity
 from dropwatch.units import (m_s2_to_um_per_us2, m_s_to_um_per_us, s_to_us, um_per_us_to_m_s,
                              um_to_m)
 
@@ -189,3 +190,22 @@ def _propagate(state, covariance_si, substrate_z_um, g_um_us2, tau_us):
         lo = _land(state - dk, substrate_z_um, g_um_us2, tau_us)
         J[..., :, k] = (hi[..., :2] - lo[..., :2]) / (2.0 * steps[k])
     return J @ cov @ np.swapaxes(J, -1, -2)
+
+
+def trajectory_angles_deg(velocity: Velocity) -> tuple[float, float, float]:
+    """The trajectory's angle from the vertical (−z): projected on the XZ and YZ planes, and the
+    true 3-D angle (IEC 62899-302-3's projected and true jetting angles)."""
+    down = -velocity.vz_m_s
+    return (math.degrees(math.atan2(velocity.vx_m_s, down)),
+            math.degrees(math.atan2(velocity.vy_m_s, down)),
+            math.degrees(math.atan2(math.hypot(velocity.vx_m_s, velocity.vy_m_s), down)))
+
+
+def measurement_covariance(position_sigma_um: float, dt_us: float) -> np.ndarray:
+    """The 6×6 covariance of (position µm, velocity m/s) of the first droplet and the velocity
+    from two positions ``dt_us`` apart, each with independent σ per axis: var v = 2σ²/Δt², and
+    cov(p₁, v) = −σ²/Δt (µm/µs is numerically m/s)."""
+    s2 = position_sigma_um ** 2
+    eye = np.eye(3)
+    return np.block([[s2 * eye, -s2 / dt_us * eye],
+                     [-s2 / dt_us * eye, 2 * s2 / dt_us ** 2 * eye]])

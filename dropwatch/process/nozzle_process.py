@@ -1,5 +1,6 @@
 """A nozzle's process: where each measured droplet lands, the control charts of its landing
-error, speed and trajectory angle, the nozzle's health, and the correction policy's steps.
+error, speed, trajectory angle and droplet volume, the nozzle's health, and the correction
+policy's steps. Volume is watched, not corrected: the policy sees landing and speed.
 
 Pure: the loop hands :meth:`NozzleProcess.observe` each cycle's droplets and velocity, and
 records the sample and the events it returns. The statistics run on subgroups of
@@ -19,47 +20,34 @@ import numpy as np
 
 from dropwatch.config import ProcessSection
 from dropwatch.process.control_charts import Chart
-from dropwatch.process.landing import LandingError, land_one, predict_landing, stokes_tau_us
+from dropwatch.process.landing import (LandingError, land_one, measurement_covariance,
+                                       predict_landing, stokes_tau_us, trajectory_angles_deg)
 from dropwatch.process.nozzle_health import NozzleHealth
 from dropwatch.process.statistics import RunningStats
 from dropwatch.types import (CorrectionProposal, Droplet, DropletStatus, Event, EventKind,
-                             ProcessSample, ProcessState, Velocity)
+                             ProcessSample, ProcessState, Velocity, sized_mean)
 from dropwatch.units import m_s_to_um_per_us, mm_s_to_m_s
 
 # What the charts watch, per landed cycle: the landing point's error from the target without
-# the correction in effect (x, y µm: the nozzle's drift), the speed (m/s) and the true
-# trajectory angle from the vertical (degrees).
-QUANTITIES = ("landing_x", "landing_y", "speed", "angle")
-UNITS = {"landing_x": "µm", "landing_y": "µm", "speed": "m/s", "angle": "°"}
+# the correction in effect (x, y µm: the nozzle's drift), the speed (m/s), the true
+# trajectory angle from the vertical (degrees) and the cycle's mean droplet volume (pL; NaN in
+# a cycle not sized, which the volume chart leaves out).
+QUANTITIES = ("landing_x", "landing_y", "speed", "angle", "volume")
+UNITS = {"landing_x": "µm", "landing_y": "µm", "speed": "m/s", "angle": "°", "volume": "pL"}
 # The running statistics kept from the baseline on, in the order of a subgroup's row (after the
 # target is subtracted): what the run summary and a policy's trend are made of.
 STATISTICS = ("landing_error_x_um", "landing_error_y_um", "speed_m_s", "angle_deg",
-              "angle_x_deg", "angle_y_deg")
+              "angle_x_deg", "angle_y_deg", "volume_pl")
+COLUMN = {q: STATISTICS.index(s) for q, s in zip(QUANTITIES, (
+    "landing_error_x_um", "landing_error_y_um", "speed_m_s", "angle_deg", "volume_pl"))}
+MIN_SIZED = 2  # sized cycles a subgroup needs for the volume chart to take it (a spread)
 TIP_CYCLES = 20  # landed droplets whose traced tips fix the substrate's height
 SIGMA_EVERY = 1000  # landings between two propagations of the landing point's uncertainty
 
 
-def trajectory_angles_deg(velocity: Velocity) -> tuple[float, float, float]:
-    """The trajectory's angle from the vertical (−z): projected on the XZ and YZ planes, and the
-    true 3-D angle (IEC 62899-302-3's projected and true jetting angles)."""
-    down = -velocity.vz_m_s
-    return (math.degrees(math.atan2(velocity.vx_m_s, down)),
-            math.degrees(math.atan2(velocity.vy_m_s, down)),
-            math.degrees(math.atan2(math.hypot(velocity.vx_m_s, velocity.vy_m_s), down)))
-
-
-def measurement_covariance(position_sigma_um: float, dt_us: float) -> np.ndarray:
-    """The 6×6 covariance of (position µm, velocity m/s) of the first droplet and the velocity
-    from two positions ``dt_us`` apart, each with independent σ per axis: var v = 2σ²/Δt², and
-    cov(p₁, v) = −σ²/Δt (µm/µs is numerically m/s)."""
-    s2 = position_sigma_um ** 2
-    eye = np.eye(3)
-    return np.block([[s2 * eye, -s2 / dt_us * eye], [-s2 / dt_us * eye, 2 * s2 / dt_us ** 2 * eye]])
-
-
 @dataclass
 class _Subgroup:
-    # per landed cycle: landing x, y (µm), speed (m/s), true, XZ and YZ angles (°)
+    # per landed cycle: landing x, y (µm), speed (m/s), true, XZ and YZ angles (°), volume (pL)
     rows: list = field(default_factory=list)
     missing: int = 0
 
@@ -87,6 +75,7 @@ class NozzleProcess:
         self.scan_m_s = np.array([*map(mm_s_to_m_s, section.scan_velocity_mm_s), 0.0])
         self.target_um = section.target_um
         self.target_speed_m_s = section.target_speed_m_s
+        self.target_volume_pl = section.target_volume_pl
         self.offset_um = [0.0, 0.0]
         self.drive_offset_V = 0.0
         self.charts: dict[str, Chart] = {}
@@ -148,7 +137,8 @@ class NozzleProcess:
                 v = (velocity.vx_m_s, velocity.vy_m_s, velocity.vz_m_s)
                 self._group.rows.append((sample.landing_x_um, sample.landing_y_um,
                                          math.sqrt(sum(c * c for c in v)), sample.angle_deg,
-                                         sample.angle_x_deg, sample.angle_y_deg))
+                                         sample.angle_x_deg, sample.angle_y_deg,
+                                         sized_mean(droplets, "volume_pl")))
             else:
                 self._group.missing += first.status is DropletStatus.MISSING
             if len(self._group.rows) >= self.section.subgroup_cycles:
@@ -245,14 +235,18 @@ class NozzleProcess:
         signals = []
         for k, name in enumerate(STATISTICS):
             for x in values[:, k]:
-                self.stats[name].update(x)
-        for k, name in enumerate(QUANTITIES):
-            column = charted[:, k]
-            out, new = self.charts[name].update(column)
+                if x == x:  # a cycle not sized has no volume
+                    self.stats[name].update(x)
+        for name, chart in self.charts.items():
+            column = charted[:, COLUMN[name]]
+            column = column[np.isfinite(column)]
+            if len(column) < MIN_SIZED:  # only the volume may be missing: too few sized
+                continue
+            out, new = chart.update(column)
             if out:
                 signals.append(name)
             if new:
-                text, details = self.charts[name].describe(column)
+                text, details = chart.describe(column)
                 events.append(self._event(EventKind.PROCESS_DRIFT, cycle, t_s, text,
                                           quantity=name, mean=float(column.mean()), **details))
         for k in range(2):
@@ -295,10 +289,24 @@ class NozzleProcess:
             self.target_speed_m_s = float(grand[2])
         centres = {"landing_x": 0.0, "landing_y": 0.0, "speed": self.target_speed_m_s,
                    "angle": float(grand[3])}
-        for k, name in enumerate(QUANTITIES):
-            self.charts[name] = Chart.from_baseline(name, UNITS[name], [g[:, k] for g in groups],
-                                                    centres[name], self.section)
+        for name in QUANTITIES[:4]:
+            self.charts[name] = Chart.from_baseline(
+                name, UNITS[name], [g[:, COLUMN[name]] for g in groups], centres[name],
+                self.section)
+        self._volume_chart(groups)
         self._baseline = []
+
+    def _volume_chart(self, groups: list[np.ndarray]) -> None:
+        """The volume chart, from the baseline's subgroups that had MIN_SIZED sized cycles;
+        none when fewer than two did (size off): nothing to watch."""
+        sized = [v[np.isfinite(v)] for v in (g[:, COLUMN["volume"]] for g in groups)]
+        sized = [v for v in sized if len(v) >= MIN_SIZED]
+        if len(sized) < 2:
+            return
+        if self.target_volume_pl is None:
+            self.target_volume_pl = float(np.mean([v.mean() for v in sized]))
+        self.charts["volume"] = Chart.from_baseline("volume", UNITS["volume"], sized,
+                                                    self.target_volume_pl, self.section)
 
     def _apply(self, proposal: CorrectionProposal | None, state: ProcessState, cycle: int,
                t_s: float) -> list[Event]:

@@ -20,7 +20,7 @@ from matplotlib.figure import Figure
 from dropwatch.storage.recorder import PROCESS_COLUMNS
 from dropwatch.storage.report_files import Section
 
-TITLE = "Process: landing error, corrections and nozzle health"
+TITLE = "Process: landing error, droplet volume, corrections and nozzle health"
 NUMERIC = tuple(c for c in PROCESS_COLUMNS if c != "nozzle")
 LANDING = ("landing_x", "landing_y")  # the charts' quantities that are landing errors
 COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple")  # one per overlaid run
@@ -42,6 +42,8 @@ class ProcessRun:
     events: dict[str, list[dict[str, Any]]]  # kind → [{cycle, message, details}], in order
     # How the run ended (recorder.END_REASONS); None: still going, killed, or an older record.
     end_reason: str | None = None
+    # Each cycle's mean droplet volume, pL: NaN where none was sized (size off, an older record).
+    volume_pl: np.ndarray | None = None
 
     @property
     def error_um(self) -> np.ndarray:
@@ -75,7 +77,8 @@ def load_run(path: str | Path, run_id: int | None = None) -> ProcessRun:
         if "landing_x_um" not in have:
             raise ProcessReportError(f"{path}: the record predates process data (no landing "
                                      "columns)")
-        rows = db.execute(f"SELECT cycle, speed_m_s, {', '.join(NUMERIC)} FROM cycles "
+        volume = "volume_pl" if "volume_pl" in have else "NULL"  # older records: no size
+        rows = db.execute(f"SELECT cycle, speed_m_s, {', '.join(NUMERIC)}, {volume} FROM cycles "
                           "WHERE run_id = ? ORDER BY cycle", (run_id,)).fetchall()
         events: dict[str, list[dict[str, Any]]] = {}
         for cycle, kind, message, details in db.execute(
@@ -86,10 +89,10 @@ def load_run(path: str | Path, run_id: int | None = None) -> ProcessRun:
     finally:
         db.close()
     # SQLite holds "not measured" as NULL; as floats those are NaN.
-    data = np.array(rows, dtype=float).reshape(-1, 2 + len(NUMERIC))
+    data = np.array(rows, dtype=float).reshape(-1, 3 + len(NUMERIC))
     return ProcessRun(int(run_id), data[:, 0].astype(int), data[:, 1],
                       {name: data[:, 2 + k] for k, name in enumerate(NUMERIC)}, events,
-                      end_reason)
+                      end_reason, data[:, -1])
 
 
 # -- figures (pure) -------------------------------------------------------------------------------
@@ -176,7 +179,17 @@ def figures(run: ProcessRun, tolerance_um: float | None) -> dict[str, Any]:
         f[f"landing_sigma_{axis}_observed_um"] = _num(scatter_um(err[:, k]))
     speed = run.speed_m_s[np.isfinite(run.speed_m_s)]
     f["speed_mean_m_s"] = _num(speed.mean()) if len(speed) else None
+    volume = _sized(run)
+    f["sized_cycles"] = len(volume)
+    f["volume_mean_pl"] = _num(volume.mean()) if len(volume) else None
+    f["volume_std_pl"] = _num(volume.std(ddof=1)) if len(volume) > 1 else None
     return f
+
+
+def _sized(run: ProcessRun) -> np.ndarray:
+    """The volumes (pL) of the run's sized cycles."""
+    v = run.volume_pl if run.volume_pl is not None else np.array([])
+    return v[np.isfinite(v)]
 
 
 SCATTER_NOTE = ("Landing σ: 'predicted' is the mean σ the process propagated from the "
@@ -209,10 +222,19 @@ def report_section(run: ProcessRun, tolerance_um: float | None, key: str = "proc
             "the head may have moved between the cycle's two droplets, which bends the "
             "measured velocity and so the landing point (the loop gave them no tolerance "
             "verdict and left them out of its statistics; the plots show them).")
+    if f["sized_cycles"]:
+        std = f["volume_std_pl"]
+        section.notes.append(
+            f"Droplet volume: mean {f['volume_mean_pl']:.2f} pL"
+            + (f", σ {std:.2f} pL ({std / f['volume_mean_pl']:.1%})" if std is not None else "")
+            + f" over {f['sized_cycles']} sized cycles; watched by its control chart, not "
+            "corrected (the policy corrects landing and speed).")
     section.notes.append(SCATTER_NOTE)
     runs = [(label, run)]
     section.plots = {"landing_error": plot_landing_error(runs, tolerance_um),
                      "speed": plot_speed(runs), "offsets": plot_offsets(runs)}
+    if f["sized_cycles"]:
+        section.plots["volume"] = plot_volume(runs)
     return section
 
 
@@ -270,6 +292,24 @@ def plot_speed(runs: Sequence[tuple[str, ProcessRun]]) -> Figure:
     ax.set_xlabel("cycle")
     ax.set_ylabel("speed, m/s")
     ax.set_title("Droplet speed; dashed: speed drift alarm", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def plot_volume(runs: Sequence[tuple[str, ProcessRun]]) -> Figure:
+    """Each cycle's mean droplet volume, each run overlaid; dashed: the volume chart's
+    alarms."""
+    fig = Figure(figsize=(9, 3))
+    ax = fig.add_subplot()
+    for (label, run), colour in zip(runs, COLOURS):
+        if run.volume_pl is not None:
+            ax.plot(run.cycle, run.volume_pl, color=colour, lw=0.6, label=label)
+        for c in run.event_cycles("process_drift", quantity="volume"):
+            ax.axvline(c, color=colour, ls="--", lw=0.7, alpha=0.7)
+    ax.set_xlabel("cycle")
+    ax.set_ylabel("volume, pL")
+    ax.set_title("Droplet volume (the cycle's mean); dashed: volume drift alarm", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return fig

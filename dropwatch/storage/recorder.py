@@ -66,7 +66,8 @@ CREATE TABLE IF NOT EXISTS droplets (
     x_um REAL, y_um REAL, z_um REAL, residual_px REAL,
     status_real TEXT, u_real_px REAL, v_real_px REAL, diameter_real_px REAL,
     status_mirror TEXT, u_mirror_px REAL, v_mirror_px REAL, diameter_mirror_px REAL,
-    satellites INTEGER, search TEXT
+    satellites INTEGER, search TEXT, diameter_um REAL, volume_pl REAL, volume_se_pl REAL,
+    size_why TEXT
 );
 CREATE TABLE IF NOT EXISTS cycles (
     run_id INTEGER, cycle INTEGER, t_s REAL, vx_m_s REAL, vy_m_s REAL, vz_m_s REAL,
@@ -74,7 +75,7 @@ CREATE TABLE IF NOT EXISTS cycles (
     nozzle TEXT, landing_x_um REAL, landing_y_um REAL, landing_sigma_x_um REAL,
     landing_sigma_y_um REAL, landing_error_x_um REAL, landing_error_y_um REAL, flight_us REAL,
     angle_x_deg REAL, angle_y_deg REAL, angle_deg REAL, offset_x_um REAL, offset_y_um REAL,
-    drive_offset_V REAL, settling INTEGER
+    drive_offset_V REAL, settling INTEGER, volume_pl REAL, size_s REAL
 );
 CREATE TABLE IF NOT EXISTS events (
     run_id INTEGER, cycle INTEGER, t_s REAL, kind TEXT, message TEXT, details TEXT
@@ -86,11 +87,15 @@ PROCESS_COLUMNS = ("nozzle", "landing_x_um", "landing_y_um", "landing_sigma_x_um
                    "landing_sigma_y_um", "landing_error_x_um", "landing_error_y_um", "flight_us",
                    "angle_x_deg", "angle_y_deg", "angle_deg", "offset_x_um", "offset_y_um",
                    "drive_offset_V", "settling")
+# The droplet's size and the cycle's mean volume and sizing time (issue 16), after them.
+SIZE_COLUMNS = {"droplets": {"diameter_um": "REAL", "volume_pl": "REAL", "volume_se_pl": "REAL",
+                             "size_why": "TEXT"},
+                "cycles": {"volume_pl": "REAL", "size_s": "REAL"}}
 ADDED_COLUMNS = {"runs": {"ended_s": "REAL", "end_reason": "TEXT"},
-                 "droplets": {"search": "TEXT"},
-                 "cycles": {c: {"nozzle": "TEXT", "settling": "INTEGER"}.get(c, "REAL")
-                            for c in PROCESS_COLUMNS}}
-WIDTH = {"droplets": 20, "cycles": 12 + len(PROCESS_COLUMNS), "events": 6}
+                 "droplets": {"search": "TEXT", **SIZE_COLUMNS["droplets"]},
+                 "cycles": {**{c: {"nozzle": "TEXT", "settling": "INTEGER"}.get(c, "REAL")
+                               for c in PROCESS_COLUMNS}, **SIZE_COLUMNS["cycles"]}}
+WIDTH = {"droplets": 24, "cycles": 14 + len(PROCESS_COLUMNS), "events": 6}
 # Rows per INSERT statement: 256, and the rest in halving chunks (128, 64, … 1), so a batch of
 # any size takes few statements, each of them one of nine SQLite has prepared already. 256 rows
 # stay far within SQLite's bound-variable limit (32,766; 999 before 3.32) at any table width.
@@ -138,7 +143,8 @@ def _droplet_row(run_id: int, d: Droplet) -> tuple:
         if v.satellites > satellites:
             satellites = v.satellites
     return (run_id, d.cycle, d.frame_index, d.t_s, d.delay_us, d.status.value, d.x_um, d.y_um,
-            d.z_um, d.residual_px, *real, *mirror, satellites, d.search)
+            d.z_um, d.residual_px, *real, *mirror, satellites, d.search, d.diameter_um,
+            d.volume_pl, d.volume_se_pl, d.size_why or None)
 
 
 def _cycle_row(run_id: int, record: CycleRecord) -> tuple:
@@ -155,7 +161,8 @@ def _cycle_row(run_id: int, record: CycleRecord) -> tuple:
         p.error_x_um, p.error_y_um, p.flight_us, p.angle_x_deg, p.angle_y_deg, p.angle_deg,
         p.offset_x_um, p.offset_y_um, p.drive_offset_V, int(p.settling))
     return (run_id, record.cycle, record.t_s, *velocity, t.get("capture_s"), t.get("detect_s"),
-            t.get("locate_s"), t.get("total_s"), len(record.events), *process)
+            t.get("locate_s"), t.get("total_s"), len(record.events), *process, record.volume_pl,
+            t.get("size_s"))
 
 
 def _event_rows(run_id: int, events) -> list[tuple]:

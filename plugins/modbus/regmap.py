@@ -1,7 +1,7 @@
 """The register map the ``modbus_server`` alarm serves, and the state behind it.
 
 Addresses are 0-based protocol (PDU) addresses; a PLC manual or mbpoll's ``-r`` numbers them from
-1 (holding register 0 is reference 1, or 40001). The same 73 registers are served as holding
+1 (holding register 0 is reference 1, or 40001). The same 77 registers are served as holding
 registers (function 3) and mirrored as input registers (function 4); only ``ACK`` is writable
 (holding register, functions 6/16). docs/plugins/modbus.md is the user's copy of this table:
 change both together, and bump ``LAYOUT_VERSION`` when an address moves. Registers added after
@@ -45,6 +45,7 @@ class Status(enum.IntFlag):
     POSITION_CURRENT = 1 << 4  # X/Y/Z are from the last observed cycle, not an older one
     VELOCITY_CURRENT = 1 << 5  # the velocity is from the last observed cycle
     PROCESS_CURRENT = 1 << 6  # landing error and flight time are from the last observed cycle
+    SIZE_CURRENT = 1 << 7  # volume and diameter are from the last observed cycle
 
 
 STATUS, ALARMS, ACK, HEARTBEAT = 0, 1, 2, 3  # uint16 each
@@ -57,7 +58,9 @@ COUNTERS_HIGH = 49  # uint32 per alarm bit 8–15: 49–64 (bits no kind has yet
 DRIVE = 65  # float32: the last correction's drive-voltage step, V
 ERROR_X, ERROR_Y = 67, 69  # float32: landing error from the nozzle's target, µm (NaN: not known)
 FLIGHT = 71  # float32: flight time to the substrate, µs (NaN: not known)
-SIZE = 73
+VOLUME = 73  # float32: the last sized cycle's mean droplet volume, pL (NaN: none sized yet)
+DIAMETER = 75  # float32: its equivalent sphere's diameter, µm (NaN: none sized yet)
+SIZE = 77
 LAYOUT_VERSION = 1
 SEEN_IDS = 4096  # event ids remembered to ignore the redeliveries of at-least-once delivery
 
@@ -97,6 +100,7 @@ class RegisterImage:
         self.correction = (0.0, 0.0, 0.0, 0.0)  # dx_um, dy_um, dz_um, d_drive_V
         # landing error x, y (µm) and flight time (µs): NaN until a cycle has a process sample
         self.process = (_NAN, _NAN, _NAN)
+        self.size = (_NAN, _NAN)  # volume (pL), diameter (µm): NaN until a droplet is sized
 
     def _duplicate(self, event: Event) -> bool:
         event_id = event.details.get("event_id")
@@ -125,9 +129,10 @@ class RegisterImage:
 
     def apply_record(self, record: CycleRecord) -> None:
         """Take one cycle's measurements: counts, the first-delay droplet's position (the one the
-        tolerance box checks), the velocity, and the process sample's landing error and flight
-        time. Values of a cycle that did not measure them are kept from the last one that did,
-        with their *_CURRENT bit cleared."""
+        tolerance box checks), the velocity, the process sample's landing error and flight
+        time, and the mean volume and diameter of its sized droplets. Values of a cycle that did
+        not measure them are kept from the last one that did, with their *_CURRENT bit
+        cleared."""
         droplets = record.droplets
         ok = [d.status is DropletStatus.OK for d in droplets]
         with self._lock:
@@ -149,6 +154,10 @@ class RegisterImage:
                 p = record.process
                 self.process = (p.error_x_um, p.error_y_um, p.flight_us)
                 flags |= Status.PROCESS_CURRENT
+            volume = record.volume_pl
+            if volume == volume:  # a droplet of the cycle was sized
+                self.size = (volume, record.diameter_um)
+                flags |= Status.SIZE_CURRENT
             self.flags = flags
             self.updated_s = self.clock()
 
@@ -189,8 +198,9 @@ class RegisterImage:
                                        int(self.updated_s or 0))):
                 put(address, u32(value, o))
             floats = zip((X, Y, Z, VX, VY, VZ, SPEED, DX, DY, DZ, DRIVE, ERROR_X, ERROR_Y,
-                          FLIGHT), (*self.position, *self.velocity, *self.correction,
-                                    *self.process), strict=True)
+                          FLIGHT, VOLUME, DIAMETER),
+                         (*self.position, *self.velocity, *self.correction, *self.process,
+                          *self.size), strict=True)
             for address, value in floats:
                 put(address, f32(value, o))
             for bit, count in enumerate(self.counters):

@@ -45,7 +45,8 @@ class ModbusServerSettings(Settings):
     events: list[EventKind] = Field(list(regmap.ALARM_BITS), description="Event kinds that set "
                                     "their alarm bit and count; other kinds are ignored.")
     measurements: bool = Field(True, description="Update position, velocity, counts, landing "
-                               "error and flight time from every monitoring cycle (observe).")
+                               "error, flight time, volume and diameter from every monitoring "
+                               "cycle (observe).")
     acknowledge: bool = Field(True, description="Let the PLC clear alarm bits (holding register "
                               "2 or coil 0); false makes both read-only.")
     heartbeat_s: float = Field(1.0, gt=0.0, description="Period of the heartbeat counter "

@@ -153,7 +153,7 @@ def test_the_command_prints_both_charts_for_the_defaults(capsys):
     for chart in ("ewma", "xbar_s"):
         r = rl.chart_rates(default, chart)
         assert f"{r.arl_subgroups:.1f}" in out and f"{r.events_per_1000:.4f}" in out
-        assert r.nozzle_events_per_1000 == pytest.approx(4 * r.events_per_1000)
+        assert r.nozzle_events_per_1000 == pytest.approx(5 * r.events_per_1000)  # 5 charts
     ewma = rl.chart_rates(default)
     assert ewma.chart == "ewma" and ewma.settings == "λ 0.2, L 4 σ"
     assert ewma.signals_per_1000 == pytest.approx(2000 * ndtr(-4.0))

@@ -99,7 +99,8 @@ def test_an_old_record_gains_the_columns_added_since(tmp_path):
     path = tmp_path / "old.sqlite"
     # The cycles table of a record from before the process columns (their order is ours).
     added = recorder_module.PROCESS_COLUMNS
-    old = [c for c in recorder_module.COLUMNS["cycles"] if c not in added]
+    columns = recorder_module.COLUMNS["cycles"]
+    old = columns[:columns.index(added[0])]
     with sqlite3.connect(path) as db:
         db.execute(f"CREATE TABLE cycles ({', '.join(old)})")
     rec = Recorder(path)

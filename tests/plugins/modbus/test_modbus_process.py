@@ -58,7 +58,7 @@ def test_the_process_kinds_have_bits_8_to_10_and_counters_after_the_layout_word(
     server.deliver(make_event("correction_limit", event_id="l1"))
     server.deliver(make_event("nozzle_fault", event_id="n1"))
     regs = read(client)
-    assert len(regs) == 73 and regs[1] == 0b111_0000_0000
+    assert len(regs) == 77 and regs[1] == 0b111_0000_0000
     assert [u32(regs, a) for a in (49, 51, 53, 55)] == [2, 1, 1, 0]
     # the 49 registers of the first layout are where they were
     assert regs[48] == 1 and [u32(regs, a) for a in range(32, 48, 2)] == [0] * 8
