@@ -34,11 +34,12 @@ def test_every_core_option_is_documented_in_the_readme(repo_root):
     sections = {"rig": cfg.RigSection, "scene": cfg.SceneSection,
                 "calibration": cfg.CalibrationSection, "monitor": cfg.MonitorSection,
                 "record": cfg.RecordSection, "tolerance": cfg.ToleranceSection,
-                "delivery": cfg.DeliverySection}
+                "delivery": cfg.DeliverySection, "size": cfg.SizeSection}
     missing = [f"{s}.{f}" for s, model in sections.items()
                for f, field in model.model_fields.items()
                if field.annotation not in sections.values()  # a subsection: its own fields count
-               and f"`{f}`" not in readme and f"`tolerance.{f}`" not in readme]
+               and f"`{f}`" not in readme and f"`tolerance.{f}`" not in readme
+               and f"`{s}.{f}`" not in readme]
     assert not missing, f"undocumented options: {missing}"
 
 
