@@ -11,7 +11,7 @@ from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from dropwatch.monitor.loop import RunStats
+from dropwatch.monitor.run_stats import RunStats
 from dropwatch.types import CycleRecord, DropletStatus
 
 NON_TTY_PERIOD_S = 2.0  # without a terminal, a status line every so often instead of a live one

@@ -40,7 +40,8 @@ def _plain(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def droplet_events(droplet: Droplet, tolerance: ToleranceSection, *, check_box: bool) -> list[Event]:
+def droplet_events(droplet: Droplet, tolerance: ToleranceSection, *,
+                   check_box: bool) -> list[Event]:
     """Missing droplet, detector failure (or a droplet found that triangulates to no position),
     or (for the droplet at the first delay) a position outside the allowed box."""
     base = dict(cycle=droplet.cycle, t_s=droplet.t_s)

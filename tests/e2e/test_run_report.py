@@ -57,11 +57,11 @@ def test_report_is_written_with_its_figures_and_plots(reported):
     section = doc["sections"]["process"]
     assert section["figures"]["cycles"] == CYCLES
     assert section["plots"] == ["process-landing_error.png", "process-speed.png",
-                                "process-offsets.png"]
+                                "process-offsets.png", "process-volume.png"]
     for name in section["plots"]:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 3
+    assert html.count("data:image/png;base64,") == 4
 
 
 def test_figures_match_the_record(reported):
