@@ -161,6 +161,15 @@ class MonitorSection(_Section):
     tolerance: ToleranceSection = Field(default_factory=ToleranceSection)
     size: SizeSection = Field(default_factory=SizeSection)
 
+    @field_validator("size")
+    @classmethod
+    def _sized_for_its_tolerance(cls, size, info):
+        tolerance = info.data.get("tolerance")
+        if tolerance is not None and tolerance.volume_pl is not None and not size.enabled:
+            raise ValueError("enabled is false, but tolerance.volume_pl checks the volume: "
+                             "size the droplets (enabled: true) or leave volume_pl out")
+        return size
+
     @field_validator("delays_us")
     @classmethod
     def _different(cls, delays):

@@ -11,17 +11,16 @@ import pytest
 from pymodbus.client import ModbusTcpClient
 
 from dropwatch.cli.console import status_text
-from dropwatch.config import load_config, parse_config
+from dropwatch.config import ConfigError, SizeSection, load_config, parse_config
 from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
 from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
 from dropwatch.monitor.loop import Monitor
 from dropwatch.monitor.loop_size import LoopSizer
-from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.monitor.rig import build_rig
+from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.process import run_report
 from dropwatch.process.nozzle_process import for_config
 from dropwatch.storage.recorder import Recorder
-from dropwatch.config import SizeSection
 from dropwatch.types import EventKind
 
 from scripted_loop import make_monitor
@@ -227,3 +226,17 @@ def test_a_droplet_whose_size_fails_is_recorded_with_the_reason_and_the_loop_goe
     assert why[0].startswith("size: real silhouette") and why[1] == why[0]
     assert why[4] == "size: RuntimeError: sizer bug" and why[5] == why[0]
     assert math.isnan(stats.volume_pl)
+
+
+def test_a_volume_tolerance_with_size_off_is_refused_in_one_line():
+    registry = build_registry(make_plugin_manager())
+    base = load_config(None, registry)
+    monitor = {**base.raw["monitor"], "size": {"enabled": False},
+               "tolerance": {"volume_pl": [100.0, 127.0]}}
+    with pytest.raises(ConfigError) as info:
+        parse_config(dict(base.raw, monitor=monitor), registry, "rig.yaml")
+    message = str(info.value)
+    assert "\n" not in message and message.startswith("rig.yaml: monitor.size: ")
+    assert "tolerance.volume_pl" in message and "enabled: true" in message
+    monitor["size"] = {"enabled": True}  # sized: accepted
+    assert parse_config(dict(base.raw, monitor=monitor), registry, "rig.yaml")
