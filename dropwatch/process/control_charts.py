@@ -38,6 +38,15 @@ class Chart:
                                              section.ewma_width))
         return cls(name, unit, xbar_s=XbarSLimits(n, centre, s_bar))
 
+    def charted(self, values: np.ndarray) -> np.ndarray | None:
+        """The values of a subgroup this chart takes: all of them for an EWMA, the first n for
+        X-bar/S (its limits are for subgroups of n, as set up); None when there are too few (a
+        subgroup with cycles not sized has fewer volumes)."""
+        n = self.xbar_s.n if self.xbar_s is not None else 2
+        if len(values) < n:
+            return None
+        return values[:n] if self.xbar_s is not None else values
+
     def update(self, values: np.ndarray) -> tuple[bool, bool]:
         """Take one subgroup's values: (outside the limits, and newly so: alarm)."""
         if self.ewma is not None:

@@ -239,8 +239,8 @@ class NozzleProcess:
                     self.stats[name].update(x)
         for name, chart in self.charts.items():
             column = charted[:, COLUMN[name]]
-            column = column[np.isfinite(column)]
-            if len(column) < MIN_SIZED:  # only the volume may be missing: too few sized
+            column = chart.charted(column[np.isfinite(column)])  # only volumes may be NaN
+            if column is None:  # too few cycles of the subgroup were sized
                 continue
             out, new = chart.update(column)
             if out:
