@@ -80,6 +80,8 @@ def print_summary(console: Console, stats: RunStats, record_path, dispatcher=Non
         t = np.asarray(stats.total_s) * 1e3
         table.add_row("cycle time", f"median {np.median(t):.2f} ms, p99 "
                                     f"{np.percentile(t, 99):.2f} ms")
+    if stats.volume_pl == stats.volume_pl:
+        table.add_row("droplet volume", f"{stats.volume_pl:.2f} pL (the last sized cycle's)")
     if stats.landed:
         rms = np.sqrt(stats.landing_error_sq_um2 / stats.landed)
         table.add_row("landing error", f"RMS {rms:.2f} µm, max {stats.landing_error_max_um:.2f} "

@@ -9,8 +9,9 @@ import sqlite3
 import numpy as np
 import pytest
 from pymodbus.client import ModbusTcpClient
+from rich.console import Console
 
-from dropwatch.cli.console import status_text
+from dropwatch.cli.console import print_summary, status_text
 from dropwatch.config import ConfigError, SizeSection, load_config, parse_config
 from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
 from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
@@ -119,6 +120,9 @@ def test_a_run_records_each_droplets_volume_near_the_sims_truth(sim, tmp_path):
     # the status line shows the last cycle's mean volume
     assert stats.volume_pl == pytest.approx(cycles[-1][0])
     assert f"vol {cycles[-1][0]:.1f} pL" in status_text(stats)
+    console = Console(record=True, width=200)
+    print_summary(console, stats, tmp_path / "run.sqlite")
+    assert f"droplet volume │ {cycles[-1][0]:.2f} pL" in console.export_text()
 
 
 def test_with_size_off_nothing_is_sized_and_the_status_line_says_no_volume(sim, tmp_path):
@@ -126,6 +130,9 @@ def test_with_size_off_nothing_is_sized_and_the_status_line_says_no_volume(sim, 
     got = rows(tmp_path, "SELECT volume_pl, size_why, status FROM droplets")
     assert got == [(None, None, "ok")] * 4
     assert math.isnan(stats.volume_pl) and " vol " not in status_text(stats)
+    console = Console(record=True, width=200)
+    print_summary(console, stats, tmp_path / "run.sqlite")
+    assert "droplet volume" not in console.export_text()
     assert rows(tmp_path, "SELECT size_s FROM cycles") == [(0.0,), (0.0,)]
 
 
