@@ -4,6 +4,7 @@ droplet whose size fails (recorded with a NULL volume and the reason; the loop g
 
 import dataclasses
 import math
+import re
 import sqlite3
 
 import numpy as np
@@ -122,7 +123,7 @@ def test_a_run_records_each_droplets_volume_near_the_sims_truth(sim, tmp_path):
     assert f"vol {cycles[-1][0]:.1f} pL" in status_text(stats)
     console = Console(record=True, width=200)
     print_summary(console, stats, tmp_path / "run.sqlite")
-    assert f"droplet volume │ {cycles[-1][0]:.2f} pL" in console.export_text()
+    assert re.search(rf"droplet volume +│ {cycles[-1][0]:.2f} pL", console.export_text())
 
 
 def test_with_size_off_nothing_is_sized_and_the_status_line_says_no_volume(sim, tmp_path):
