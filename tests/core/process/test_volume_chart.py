@@ -14,16 +14,17 @@ import pytest
 from dropwatch.config import ProcessSection
 from dropwatch.process.nozzle_process import NozzleProcess
 from dropwatch.types import Droplet, DropletStatus, EventKind, Velocity
+from dropwatch_plugins.policies.integral import IntegralPolicy, IntegralSettings
 
 D1, D2 = 400.0, 700.0
 N, BASE = 5, 5  # subgroup_cycles, baseline_subgroups
 BASELINE_CYCLES = N * BASE
 
 
-def cycle(process, c, rng, volume_pl):
-    """One landed cycle (a vertical 1 m/s droplet with 0.3 µm scatter) whose two droplets have
-    volume ``volume_pl`` ± 0.5 pL (NaN: not sized); its events."""
-    p1 = np.array([0.0, 0.0, -400.0]) + rng.normal(0.0, 0.3, 3)
+def cycle(process, c, rng, volume_pl, x_um=0.0):
+    """One landed cycle (a vertical 1 m/s droplet with 0.3 µm scatter, displaced by ``x_um``)
+    whose two droplets have volume ``volume_pl`` ± 0.5 pL (NaN: not sized); its events."""
+    p1 = np.array([x_um, 0.0, -400.0]) + rng.normal(0.0, 0.3, 3)
     p2 = p1 + np.array([0.0, 0.0, -300.0]) + rng.normal(0.0, 0.3, 3)
     droplets = [Droplet(c, 2 * c + k, float(c), d, DropletStatus.OK, *p,
                         volume_pl=volume_pl + rng.normal(0.0, 0.5))
@@ -96,3 +97,36 @@ def test_with_nothing_sized_there_is_no_volume_chart_and_the_others_run_as_befor
         assert dataclasses.asdict(unsized.charts[name].ewma) == \
             dataclasses.asdict(sized.charts[name].ewma)
     assert not [e for e in events if e.kind is EventKind.PLUGIN_FAULT]
+
+
+def test_volume_is_watched_not_corrected_the_policy_steps_as_without_it():
+    """A landing drift the integral policy corrects, with and without a volume step: the same
+    corrections, step for step; only the run whose volume stepped has a volume drift."""
+
+    def run(step_pl):
+        rng = np.random.default_rng(7)
+        process = NozzleProcess(section(), IntegralPolicy(IntegralSettings()))
+        events = []
+        for c in range(BASELINE_CYCLES + 40 * N):
+            volume = 113.0 + (step_pl if c >= BASELINE_CYCLES + 10 * N else 0.0)
+            # the head offset in effect moves the landing point, as on the printer
+            x = 0.05 * max(0, c - BASELINE_CYCLES) + process.offset_um[0]
+            for e in cycle(process, c, rng, volume, x_um=x):
+                events.append((c, e))
+                if e.kind is EventKind.CORRECTION:  # the target applied it
+                    d = e.details
+                    process.take_correction((process.offset_um[0] + d["dx_um"],
+                                             process.offset_um[1] + d["dy_um"]),
+                                            process.drive_offset_V + d["d_drive_V"])
+        return events
+
+    def corrections(events):
+        return [(c, e.details) for c, e in events if e.kind is EventKind.CORRECTION]
+
+    steady, stepped = run(0.0), run(15.0)
+    assert len(corrections(steady)) >= 3  # the drift is corrected
+    assert corrections(stepped) == corrections(steady)
+    def drifts(events):
+        return volume_drifts([(c, [e]) for c, e in events])
+
+    assert drifts(steady) == [] and len(drifts(stepped)) == 1
