@@ -496,3 +496,31 @@ def test_a_large_batch_is_written_whole_in_order_many_rows_to_a_statement(tmp_pa
     assert read(path, "SELECT cycle, frame_index FROM droplets ORDER BY rowid") == \
         [(c, 2 * c + i) for c in range(777) for i in range(2)]
     assert read(path, "SELECT cycle FROM events ORDER BY rowid") == [(c,) for c in range(7, 777, 100)]
+
+
+def test_a_record_from_before_size_gains_the_size_columns_and_takes_sized_droplets(tmp_path):
+    import dataclasses
+
+    path = tmp_path / "old.sqlite"
+    columns = recorder_module.COLUMNS
+    with sqlite3.connect(path) as old:  # the droplets and cycles tables as they were before size
+        for table in ("droplets", "cycles"):
+            kept = columns[table][:columns[table].index(
+                next(iter(recorder_module.SIZE_COLUMNS[table])))]
+            old.execute(f"CREATE TABLE {table} ({', '.join(kept)})")
+    rec = Recorder(path)
+    record = cycle_record(0)
+    d0, d1 = record.droplets
+    sized = (dataclasses.replace(d0, diameter_um=60.0, volume_pl=113.0, volume_se_pl=0.5),
+             dataclasses.replace(d1, size_why="size: mirror silhouette edge (at the border)"))
+    rec.record(dataclasses.replace(record, droplets=sized,
+                                   timing_s={**record.timing_s, "size_s": 3e-5}))
+    rec.close()
+    assert read(path, "SELECT diameter_um, volume_pl, volume_se_pl, size_why FROM droplets "
+                      "ORDER BY rowid") == [
+        (60.0, 113.0, 0.5, None),
+        (None, None, None, "size: mirror silhouette edge (at the border)")]
+    assert read(path, "SELECT volume_pl, size_s FROM cycles") == [(113.0, 3e-5)]
+    with sqlite3.connect(path) as db:
+        for table in ("droplets", "cycles"):
+            assert [r[1] for r in db.execute(f"PRAGMA table_info({table})")] == columns[table]
