@@ -31,7 +31,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import (alarm_latency, detection, frames, large_frames, loop,  # noqa: E402
-                        memory, report, triangulation)
+                        memory, report, silhouette, triangulation)
 from benchmarks.timing import ratio  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -191,6 +191,8 @@ def main(argv=None) -> int:
                       window_px=args.loop_window_px)
         step("droplet to alarm: at a rig's rate and flat out")
         alarms = alarm_latency.run_both(bench, 60 if args.quick else 400)
+        step("size: the loop's droplet size beside tracking, interleaved")
+        size = silhouette.run_frames(bench, rounds=3 if args.quick else 7)
         step("triangulation: 10⁴ droplets")
         tri = triangulation.run(bench, rounds=30 if args.quick else 200,
                                 single_n=300 if args.quick else 1000)
@@ -204,7 +206,12 @@ def main(argv=None) -> int:
     fig = figures(det, lp, mem, large)
     fig["alarm_latency_p99_ms"] = alarms["rig_rate"]["p99_ms"]
     fig["alarm_latency_flat_out_p99_ms"] = alarms["flat_out"]["p99_ms"]
+    fig["size_cost_fraction"] = size["size_cost_fraction"]
     tgt = targets(fig, lp, mem, det["detector_under_test"])
+    tgt["size_cost_fraction"] = {
+        "value": size["size_cost_fraction"], "target": silhouette.SIZE_CEILING,
+        "met": bool(size["size_target_met"]), "detector": det["detector_under_test"],
+        "what": "the loop's size of a droplet ≤ 20 % of its tracking detect+locate"}
     for key, (ceiling, what) in alarm_latency.CEILINGS.items():
         value = fig[key]
         tgt[key] = {"value": value, "target": ceiling, "what": what,
@@ -212,7 +219,7 @@ def main(argv=None) -> int:
                                 and alarms["rig_rate"]["complete"]),
                     "detector": det["detector_under_test"]}
     results = {
-        **{k: fig[k] for k in (*TARGETS, *alarm_latency.CEILINGS)},
+        **{k: fig[k] for k in (*TARGETS, *alarm_latency.CEILINGS, "size_cost_fraction")},
         "ratios": fig,
         "targets": tgt,
         "all_targets_met": all(t["met"] is True for t in tgt.values()),
@@ -226,6 +233,7 @@ def main(argv=None) -> int:
                   "frames": len(bench.frames), "delays_us": list(bench.delays_us),
                   "fast_installed": frames.fast_installed(bench.registry)},
         "detection": det, "large_frames": large, "loop": lp, "triangulation": tri,
+        "size": size,
         "alarm_latency": alarms,
         "memory": mem,
         "wall_s": time.perf_counter() - t_all,

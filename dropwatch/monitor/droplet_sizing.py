@@ -45,7 +45,6 @@ REFIT_EVERY = 20000  # droplets between the hot path's blur-aware fits (a fit co
 MOMENT_SIZE_MARGIN = 0.1  # the moments' window holds a droplet 20 % wider than the fit saw
 BLUR_REACH = 3.0  # blur σ beyond the droplet's edge inside the window
 MIN_RING_PX, RING_FRACTION = 4, 0.2  # the background columns' width
-SCALE_GRID_UM = 10.0  # positions sharing a cached scale
 SCALE_CACHE_SIZE = 4096
 _NAN = math.nan
 _NO_VIEWS: Mapping = MappingProxyType({})  # shared and read-only: no dict per droplet
@@ -181,9 +180,9 @@ class DropletSizer:
       (which set the moments' window) and the pixel noise.
     - Every other droplet is sized from its views' moments
       (:mod:`dropwatch.silhouette_moments`, microseconds): blur-invariant area and axes with
-      that contrast, at the view's local scale (cached on a 10 µm grid of positions: the scale
-      changes by ~2e-5 per µm of depth), the solid the two ellipses span (an ellipsoid of
-      semi-axes a_real, a_mirror and the views' shared vertical one).
+      that contrast, at the view's local scale (cached per 4-px cell of the centroids, 10 µm
+      at 2.5 µm/px: the scale changes by ~2e-5 per µm of depth), the solid the two ellipses
+      span (an ellipsoid of semi-axes a_real, a_mirror and the views' shared vertical one).
     A view whose moments window leaves the view, or whose droplet outgrew the window the last
     fit set, is refitted on the next droplet.
 
@@ -205,7 +204,7 @@ class DropletSizer:
         self._views: dict[str, _ViewState] = {}
         self._since_fit = 0
         self._refit = True
-        self._prepared: dict[tuple[int, int, int], tuple] = {}  # per scale grid cell
+        self._prepared: dict[tuple, np.ndarray] = {}  # kernel parameters per scale cell
         self._hot: tuple = ()  # per view: the window centre's range in the view, its sizes
         self._bounds_for = None
 
@@ -217,7 +216,7 @@ class DropletSizer:
                 return self._fit(image, views, results, position_um)
             self._since_fit += 1
             return self._moments(image, views, results, position_um)
-        except ValueError as exc:  # a window or centroid refused: this droplet only
+        except (ValueError, OverflowError) as exc:  # a centroid refused: this droplet only
             return DropletSize(f"size: {exc}")
 
     def _fit(self, image, views, results, position_um) -> DropletSize:
@@ -254,8 +253,14 @@ class DropletSizer:
         if not (x0 <= iu0 < x1 and y0 <= iv0 < y1 and u0 <= iu1 < u1 and w0 <= iv1 < w1):
             return self._failed(image, views, results, "the moments' window crosses the "
                                 "view's edge")
+        # The scale's cache key: the centroids' pixels in cells of 4 px (10 µm at the sim's
+        # 2.5 µm/px), which fix the position as well as it matters for a scale.
+        key = (iu0 >> 2, iv0 >> 2, iu1 >> 2, iv1 >> 2)
+        params = self._prepared.get(key)
+        if params is None:
+            params = self._params(key, position_um)
         volume_um3, lnv_var, status = two_view_ellipsoid(image, self._sign, iv0, iu0, iv1,
-                                                         iu1, self._params(position_um))
+                                                         iu1, params)
         if status:
             return self._failed(image, views, results, "the droplet outgrew the window"
                                 if status >= 3 else "")
@@ -287,18 +292,14 @@ class DropletSizer:
         return DropletSize(f"size: moments: {why or '; '.join(bad) or 'no size'} (refitting)",
                            moments=got)
 
-    def _params(self, position_um):
-        """Both views' kernel parameters at ``position_um``: the fit's step and noise, the
-        scale there (cached on a grid)."""
-        x, y, z = float(position_um[0]), float(position_um[1]), float(position_um[2])
-        key = (int(x // SCALE_GRID_UM), int(y // SCALE_GRID_UM), int(z // SCALE_GRID_UM))
-        got = self._prepared.get(key)
-        if got is None:
-            if len(self._prepared) >= SCALE_CACHE_SIZE:
-                self._prepared.clear()
-            scales = calibration_scales(self.cal, (x, y, z))
-            got = self._prepared[key] = np.stack([self._views[name].params(scales[name])
-                                                  for name in VIEWS])
+    def _params(self, key, position_um) -> np.ndarray:
+        """Both views' kernel parameters at ``position_um`` (the fit's step and noise, the
+        scale there), kept under ``key``."""
+        if len(self._prepared) >= SCALE_CACHE_SIZE:
+            self._prepared.clear()
+        scales = calibration_scales(self.cal, tuple(float(t) for t in position_um[:3]))
+        got = self._prepared[key] = np.stack([self._views[name].params(scales[name])
+                                              for name in VIEWS])
         return got
 
 
