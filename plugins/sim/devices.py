@@ -12,9 +12,10 @@ from dropwatch.api import (CorrectionCommand, CorrectionSpec, Frame, OffsetReadi
                            TruthKey, units)
 
 from . import crlb
-from .flight import DropletSample, FlightModel, position_at, sample_droplet
+from .flight import (DropletSample, FlightModel, position_at, sample_droplet,
+                     sphere_diameter_um)
 from .optics import VIEWS, CatadioptricRig, design_rig, view_centre_px
-from .render import Capillary, Disk, Look, Renderer, ViewContent
+from .render import Capillary, Disk, Ligament, Look, Renderer, ViewContent
 from .settings import SimCameraSettings, SimPrinterSettings, SimStageSettings, SimStrobeSettings
 from .world import world_for
 
@@ -172,22 +173,46 @@ class SimCamera:
         return self.rig.centres_px(point_um)
 
     def droplet_scene(self, point_um, *, delay_us: float = 550.0, pulse_width_us: float = 1.0,
-                      nozzle_um=None) -> list[ViewContent]:
+                      nozzle_um=None, volume_pl: float | None = None,
+                      aspect: float | None = None) -> list[ViewContent]:
         """The noiseless scene ``grab`` would render with a droplet at ``point_um`` at mid-flash:
-        the strobe's droplet diameter and velocity, no satellites, smeared over
-        ``pulse_width_us``, the nozzle at ``nozzle_um`` (by default where the droplet left it
-        ``delay_us`` + half the pulse earlier). Render it with ``self.renderer``."""
+        the strobe's droplet volume (or ``volume_pl``) and aspect at that delay (or ``aspect``,
+        vertical ÷ horizontal semi-axis, volume kept) and velocity, no satellites, no ligament,
+        smeared over ``pulse_width_us``, the nozzle at ``nozzle_um`` (by default where the
+        droplet left it ``delay_us`` + half the pulse earlier). Render it with
+        ``self.renderer``; ``droplet_truth`` gives the same droplet's size truth."""
+        return self._chosen_droplet(point_um, delay_us, pulse_width_us, nozzle_um, volume_pl,
+                                    aspect)[0]
+
+    def droplet_truth(self, point_um, *, delay_us: float = 550.0, pulse_width_us: float = 1.0,
+                      nozzle_um=None, volume_pl: float | None = None,
+                      aspect: float | None = None) -> dict:
+        """``Frame.truth`` of the :meth:`droplet_scene` with the same arguments."""
+        return self._chosen_droplet(point_um, delay_us, pulse_width_us, nozzle_um, volume_pl,
+                                    aspect)[1]
+
+    def _chosen_droplet(self, point_um, delay_us, pulse_width_us, nozzle_um, volume_pl, aspect):
         flight = self.world.flight
+        if volume_pl is not None and not (math.isfinite(volume_pl) and volume_pl > 0):
+            raise ValueError(f"sim camera: volume_pl must be a finite number > 0, "
+                             f"got {volume_pl!r}")
+        if aspect is not None and not (math.isfinite(aspect) and aspect > 0):
+            raise ValueError(f"sim camera: aspect must be a finite number > 0, got {aspect!r}")
         velocity = flight.velocity_m_s()
         point = np.asarray(point_um, dtype=float)
         nozzle = self._nozzle_for(point, delay_us, pulse_width_us, nozzle_um)
         half_sweep = position_at(np.zeros(3), velocity, pulse_width_us / 2.0)
+        diameter = (flight.diameter_at_um() if volume_pl is None
+                    else sphere_diameter_um(volume_pl))
         droplet = DropletSample(
             number=0, present=True, delay_us=float(delay_us), velocity_m_s=velocity,
             position_um=point, start_um=point - half_sweep, end_um=point + half_sweep,
-            diameter_um=flight.droplet_diameter_um, satellites_um=(),
-            satellite_diameter_um=flight.satellite_diameter_um)
-        return self._scene(nozzle, droplet)[0]
+            diameter_um=diameter, satellites_um=(),
+            satellite_diameter_um=flight.satellite_diameter_at_um(),
+            aspect=(flight.aspect_at(delay_us + pulse_width_us / 2.0) if aspect is None
+                    else float(aspect)),
+            break_off_us=flight.break_off_us if flight.breaks_off else None)
+        return self._scene(nozzle, droplet)
 
     def _nozzle_for(self, point: np.ndarray, delay_us: float, pulse_width_us: float,
                     nozzle_um) -> np.ndarray:
@@ -247,13 +272,16 @@ class SimCamera:
 
     def _scene(self, nozzle: np.ndarray, droplet: DropletSample):
         """The view contents and the truth of one flash. Every image position goes through the
-        lens distortion (``rig.image_px``). The droplet (~24 px) and satellites are small, so
-        each disk is moved as a whole by the distortion at its centre; the change of size and
-        shape across it (a relative magnification error under 3·corner shift / corner radius,
-        0.75 % at 1 px) is neglected. The capillary is drawn straight, through its distorted
-        tip along the distorted direction at the tip, where a detector looks at it."""
+        lens distortion (``rig.image_px``). The droplet and satellites are small, so each is
+        drawn as the image of its spheroid under the first-order map at its centre: the
+        pinhole's Jacobian (the local scale and the obliquity off the axis) times the lens's
+        (:meth:`CatadioptricRig.image_jacobian`); what that neglects is second order in
+        size / distance, ~1e-6 of the area. The capillary is drawn straight, through its
+        distorted tip along the distorted direction at the tip, where a detector looks at it."""
         s, rig = self.settings, self.rig
-        contents, centres, diameters, sigmas, tips = [], {}, {}, {}, {}
+        contents, centres, diameters, sigmas, tips, areas, extents = [], {}, {}, {}, {}, {}, {}
+        half_width_um, half_height_um = droplet.semi_axes_um()
+        top_um, ligament_um = droplet.ligament_um(nozzle)
         for view in VIEWS:
             cam = rig.camera(view)
             tip_ideal = cam.project(nozzle)
@@ -275,14 +303,23 @@ class SimCamera:
             sigma = rig.blur_sigma_px(view, droplet.position_um)
             disks = []
             if droplet.present:
-                disks.append(Disk(float(centre[0]), float(centre[1]), diameter / 2.0, sigma,
-                                  (float(smear[0]), float(smear[1]))))
+                tail = None
+                if ligament_um > 0:
+                    # Down to the droplet's centre: the part inside it is hidden by the union.
+                    width = droplet.ligament_diameter_um
+                    tail = Ligament(float(tip_uv[0]), float(tip_uv[1]), float(centre[0]),
+                                    float(centre[1]),
+                                    width * rig.scale_px_per_um(view, nozzle),
+                                    width * rig.scale_px_per_um(view, droplet.position_um))
+                head = _body_disk(rig, view, droplet.position_um, centre, half_width_um,
+                                  half_height_um, sigma, smear, tail)
+                disks.append(head)
+                areas[view], extents[view] = head.area_px2, head.extent_px
+                r_sat = droplet.satellite_diameter_um / 2.0
+                sat_smear = smear * droplet.satellite_smear_ratio
                 for sat in droplet.satellites_um:
-                    uv = rig.image_px(view, sat)
-                    r = droplet.satellite_diameter_um * rig.scale_px_per_um(view, sat) / 2.0
-                    disks.append(Disk(float(uv[0]), float(uv[1]), r,
-                                      rig.blur_sigma_px(view, sat),
-                                      (float(smear[0]), float(smear[1]))))
+                    disks.append(_body_disk(rig, view, sat, rig.image_px(view, sat), r_sat, r_sat,
+                                            rig.blur_sigma_px(view, sat), sat_smear))
             contents.append(ViewContent(view, tuple(disks), (capillary,)))
             centres[view] = (float(centre[0]), float(centre[1]))
             diameters[view] = float(diameter)
@@ -301,11 +338,44 @@ class SimCamera:
             "nozzle_tip_px": tips,
             "velocity_m_s": _t3(droplet.velocity_m_s),
             "delay_us": float(droplet.delay_us),
+            # Size and formation (issue 16): the head droplet (merged satellites included; the
+            # ligament's liquid is not its volume), its equivalent sphere, its shape, and the
+            # area and full width × height (u, v) of its outline in each view, px.
+            "volume_pl": float(droplet.volume_pl) if droplet.present else 0.0,
+            "diameter_um": float(droplet.diameter_um) if droplet.present else 0.0,
+            "aspect": float(droplet.aspect),
+            "semi_axes_um": (float(half_width_um), float(half_height_um)),
+            "droplet_area_px": areas,
+            "droplet_extent_px": extents,
+            "satellite_volumes_pl": [float(v) for v in droplet.satellite_volumes_pl],
+            "attached": bool(droplet.attached),
+            "ligament_length_um": float(ligament_um),
+            "break_off_us": droplet.break_off_us,
         }
         return contents, truth
 
     def close(self) -> None:
         self._closed = True
+
+
+def _body_disk(rig: CatadioptricRig, view: str, point_um, centre_px, half_width_um: float,
+               half_height_um: float, sigma_px: float, smear_px, tail=None) -> Disk:
+    """The image of a spheroid (horizontal semi-axis ``half_width_um``, vertical axis
+    ``half_height_um``) at ``point_um``: the ellipse J·diag(a, a, c)·(unit ball), J the view's
+    observed-image Jacobian there. Its radius is that of the circle of equal area, its shape
+    the unimodular rest."""
+    jm = rig.image_jacobian(view, point_um) * np.array([half_width_um, half_width_um,
+                                                        half_height_um])
+    (s00, s01), (_, s11) = (jm @ jm.T).tolist()
+    # The symmetric square root of the 2×2 Σ = J·M²·Jᵀ: (Σ + √det·I)/√(tr + 2√det).
+    root_det = math.sqrt(s00 * s11 - s01 * s01)
+    norm = math.sqrt(s00 + s11 + 2.0 * root_det)
+    radius = math.sqrt(root_det)  # √|det √Σ|
+    k = 1.0 / (norm * radius)
+    return Disk(float(centre_px[0]), float(centre_px[1]), radius, sigma_px,
+                (float(smear_px[0]), float(smear_px[1])),
+                shape=(((s00 + root_det) * k, s01 * k), (s01 * k, (s11 + root_det) * k)),
+                tail=tail)
 
 
 def _xywh(rect) -> tuple[int, int, int, int]:

@@ -73,6 +73,13 @@ class PinholeCamera:
         uv = h[:, :2] / h[:, 2:3]
         return uv[0] if single else uv
 
+    def jacobian(self, X) -> np.ndarray:
+        """∂(u, v)/∂X (2×3, px per µm) at one world point: (M₀,₁ − u·M₂)/h₂ with M = K·R."""
+        M = self.K @ self.R
+        h = M @ (np.asarray(X, dtype=float) - self.C)
+        uv = h[:2] / h[2]
+        return (M[:2] - np.outer(uv, M[2])) / h[2]
+
 
 @dataclass(frozen=True)
 class Mirror:
@@ -263,6 +270,14 @@ class CatadioptricRig:
         if self.distortion is None:
             return np.eye(2)
         return self.distortion.jacobian(uv)
+
+    def image_jacobian(self, view: str, point_um) -> np.ndarray:
+        """∂(observed u, v)/∂X (2×3, px per µm) at one world point: the lens's Jacobian times
+        the pinhole's. It maps a small body about the point to its image (a sphere of radius r
+        to the ellipse r·J·Jᵀ, its obliquity off the axis included)."""
+        cam = self.camera(view)
+        X = np.asarray(point_um, dtype=float)
+        return self.distortion_jacobian(cam.project(X)) @ cam.jacobian(X)
 
     def image_px(self, view: str, X) -> np.ndarray:
         """Where world point(s) X are observed in ``view``: distort(project(X)), (2,) or (N, 2)."""

@@ -26,15 +26,49 @@ BLUR_MIN_SIGMA_PX = 0.05  # narrower Gaussian blurs are skipped
 
 
 @dataclass(frozen=True)
+class Ligament:
+    """The tail joining a droplet to the nozzle before break-off: a straight bar from the nozzle
+    tip (``top``) to a point inside the droplet (``bottom``), its width interpolated linearly
+    between the two ends, flat-ended (the top end meets the capillary's tip edge)."""
+
+    top_u_px: float
+    top_v_px: float
+    bottom_u_px: float
+    bottom_v_px: float
+    top_width_px: float
+    bottom_width_px: float
+
+
+@dataclass(frozen=True)
 class Disk:
     """A droplet's (or satellite's) image: centre, radius and blur in pixels. ``smear_px`` is the
-    image motion during the flash; the disk is swept along it, centred on (u, v)."""
+    image motion during the flash; the disk is swept along it, centred on (u, v).
+
+    ``shape`` (2×2, dimensionless, rows) makes it an ellipse, the image of the unit disk under
+    ``radius_px·shape``: a spheroid seen through the local projection and the lens's Jacobian.
+    None is the round disk (drawn by the original code path, so its pixels never change).
+    ``tail``: a :class:`Ligament` drawn with it, as one silhouette (their union), blurred by
+    ``sigma_px``."""
 
     u_px: float
     v_px: float
     radius_px: float
     sigma_px: float
     smear_px: tuple[float, float] = (0.0, 0.0)
+    shape: tuple[tuple[float, float], tuple[float, float]] | None = None
+    tail: Ligament | None = None
+
+    @property
+    def area_px2(self) -> float:
+        """The outline's area, px² (without the tail)."""
+        (a, b), (c, d) = self.shape or ((1.0, 0.0), (0.0, 1.0))
+        return math.pi * self.radius_px**2 * abs(a * d - b * c)
+
+    @property
+    def extent_px(self) -> tuple[float, float]:
+        """Full width (along u) and height (along v) of the outline, px."""
+        (a, b), (c, d) = self.shape or ((1.0, 0.0), (0.0, 1.0))
+        return 2.0 * self.radius_px * math.hypot(a, b), 2.0 * self.radius_px * math.hypot(c, d)
 
 
 @dataclass(frozen=True)
@@ -180,14 +214,27 @@ def _finite(*values: float) -> bool:
 
 
 def disk_coverage(disk: Disk) -> tuple[int, int, np.ndarray] | None:
-    """(row0, col0, patch) of the blurred, antialiased, swept disk, in full-frame coordinates."""
+    """(row0, col0, patch) of the blurred, antialiased, swept disk (or ellipse) and its tail, in
+    full-frame coordinates."""
     du, dv = disk.smear_px
     if not _finite(disk.u_px, disk.v_px, disk.radius_px, disk.sigma_px, du, dv):
         return None
     if disk.radius_px <= 0 or abs(disk.u_px) > 1e6 or abs(disk.v_px) > 1e6:
         return None
+    inverse, extent = None, disk.radius_px
+    if disk.shape is not None:
+        (a, b), (c, d) = disk.shape
+        r = disk.radius_px
+        # Σ = (r·S)(r·S)ᵀ, the outline's quadratic form yᵀΣ⁻¹y = 1, in closed form (2×2).
+        s00, s01, s11 = r * r * (a * a + b * b), r * r * (a * c + b * d), r * r * (c * c + d * d)
+        det = s00 * s11 - s01 * s01
+        if not (_finite(s00, s01, s11) and det > 1e-24):
+            return None
+        inverse = np.array([[s11, -s01], [-s01, s00]]) / det
+        # The farthest the outline reaches from its centre: its largest semi-axis.
+        extent = math.sqrt((s00 + s11) / 2.0 + math.hypot((s00 - s11) / 2.0, s01))
     pad = int(math.ceil(4.0 * disk.sigma_px)) + 2
-    reach = disk.radius_px + 0.5 * math.hypot(du, dv) + 1.0
+    reach = extent + 0.5 * math.hypot(du, dv) + 1.0
     col0 = int(math.floor(disk.u_px - reach)) - pad
     row0 = int(math.floor(disk.v_px - reach)) - pad
     col1 = int(math.ceil(disk.u_px + reach)) + pad + 1
@@ -204,13 +251,65 @@ def disk_coverage(disk: Disk) -> tuple[int, int, np.ndarray] | None:
     for k in range(steps):
         f = (k + 0.5) / steps - 0.5
         cu, cv = disk.u_px + f * du, disk.v_px + f * dv
-        d = np.sqrt((xs[None, :] - cu) ** 2 + (ys[:, None] - cv) ** 2)
-        # Linear antialiasing at the sub-pixel scale: coverage ramps over one sub-pixel.
-        acc += np.clip((disk.radius_px - d) * n + 0.5, 0.0, 1.0)
+        if inverse is None:
+            d = np.sqrt((xs[None, :] - cu) ** 2 + (ys[:, None] - cv) ** 2)
+            # Linear antialiasing at the sub-pixel scale: coverage ramps over one sub-pixel.
+            acc += np.clip((disk.radius_px - d) * n + 0.5, 0.0, 1.0)
+        else:
+            acc += _ellipse_coverage(xs - cu, ys - cv, inverse, disk.radius_px, n)
     inner = acc.reshape(inner_h, n, inner_w, n).mean(axis=(1, 3)) / steps
+    if disk.tail is not None:
+        return _with_tail(disk, row0, col0, inner, pad)
     cov = np.zeros((row1 - row0, col1 - col0), np.float32)
     cov[pad:pad + inner_h, pad:pad + inner_w] = inner
     return row0, col0, _blur(cov, disk.sigma_px)
+
+
+def _ellipse_coverage(dx: np.ndarray, dy: np.ndarray, inverse: np.ndarray, radius_px: float,
+                      n: int) -> np.ndarray:
+    """Antialiased coverage of the ellipse yᵀ·inverse·y ≤ 1 at the offsets (dy rows × dx
+    columns): clip((1 − q)·radius_px·n + 0.5) with q = √(yᵀ·inverse·y). For a circle of that
+    radius it is the round disk's ramp (over one sub-pixel of signed distance); for an ellipse
+    the ramp stays symmetric about the outline in q, its width varying with the direction by
+    the axis ratio, so the area covered is the ellipse's exactly (the normalised ellipse is a
+    circle with a symmetric ramp), at about the round disk's cost (in place, no temporaries)."""
+    w00, w01, w11 = float(inverse[0, 0]), float(inverse[0, 1]), float(inverse[1, 1])
+    cov = np.add.outer(w11 * dy * dy, w00 * dx * dx)
+    cov += np.multiply.outer(2.0 * w01 * dy, dx)
+    np.sqrt(cov, out=cov)
+    cov *= -radius_px * n
+    cov += radius_px * n + 0.5
+    return np.clip(cov, 0.0, 1.0, out=cov)
+
+
+def _with_tail(disk: Disk, row0: int, col0: int, inner: np.ndarray, pad: int,
+               ) -> tuple[int, int, np.ndarray]:
+    """The disk's coverage (its patch interior ``inner`` at row0 + pad, col0 + pad) united with
+    its ligament's on one patch, then blurred once: one silhouette, not two overlapping
+    shadows."""
+    t = disk.tail
+    half = max(t.top_width_px, t.bottom_width_px) / 2.0 + 1.0
+    us, vs = (t.top_u_px, t.bottom_u_px), (t.top_v_px, t.bottom_v_px)
+    r0 = min(row0, int(math.floor(min(vs) - half)) - pad)
+    c0 = min(col0, int(math.floor(min(us) - half)) - pad)
+    r1 = max(row0 + inner.shape[0] + 2 * pad, int(math.ceil(max(vs) + half)) + pad + 1)
+    c1 = max(col0 + inner.shape[1] + 2 * pad, int(math.ceil(max(us) + half)) + pad + 1)
+    cov = np.zeros((r1 - r0, c1 - c0), np.float32)
+    ir, ic = row0 + pad - r0, col0 + pad - c0
+    cov[ir:ir + inner.shape[0], ic:ic + inner.shape[1]] = inner
+    au, av = t.bottom_u_px - t.top_u_px, t.bottom_v_px - t.top_v_px
+    length = math.hypot(au, av)
+    if length > 0 and t.top_width_px >= 0 and t.bottom_width_px >= 0:
+        au, av = au / length, av / length
+        yy, xx = np.mgrid[r0:r1, c0:c1].astype(np.float32)
+        pu, pv = xx - t.top_u_px, yy - t.top_v_px
+        s = pu * au + pv * av  # distance along the bar from its top
+        across = pu * av - pv * au
+        frac = np.clip(s / length, 0.0, 1.0)
+        half_w = (t.top_width_px + (t.bottom_width_px - t.top_width_px) * frac) / 2.0
+        outside = np.maximum(np.abs(across) - half_w, np.maximum(-s, s - length))
+        np.maximum(cov, np.clip(0.5 - outside, 0.0, 1.0), out=cov)
+    return r0, c0, _blur(cov, disk.sigma_px)
 
 
 def capillary_coverage(cap: Capillary, rect: ViewRect) -> tuple[int, int, np.ndarray] | None:

@@ -71,6 +71,41 @@ class SimStrobeSettings(Settings):
                                               "step.")
     clog_at_droplet: int | None = Field(None, ge=1, description="Droplet number from which the "
                                         "nozzle is clogged and jets nothing; None: never.")
+    droplet_volume_pl: float | None = Field(
+        None, gt=0.0, description="Droplet volume at the reference voltage, pL (1 pL = 1000 "
+        "µm³); None: the sphere of droplet_diameter_um.")
+    volume_per_volt_pl: float = Field(
+        0.0, description="Change of the droplet volume per volt of drive above ref_voltage_V "
+        "(the uncommanded drive_step_V included), pL per V; a drive that takes it to 0 jets "
+        "nothing.")
+    droplet_aspect: float = Field(
+        1.0, gt=0.0, le=5.0, description="Shape at rest: a spheroid with a vertical axis, "
+        "vertical ÷ horizontal semi-axis (1: a sphere; the volume is kept).")
+    aspect_amplitude: float = Field(
+        0.0, ge=0.0, lt=1.0, description="Relative amplitude of the aspect's oscillation "
+        "after break-off: aspect = droplet_aspect·(1 + A·e^(−t/decay)·cos(2πt/period)), t "
+        "from break-off (from the pulse when there is none); 0: no oscillation.")
+    oscillation_period_us: float = Field(
+        60.0, gt=0.0, description="Period of the aspect's oscillation, µs (the n = 2 "
+        "Rayleigh mode: ~60 µs for a 60 µm droplet of a water-like ink).")
+    oscillation_decay_us: float = Field(
+        100.0, gt=0.0, description="Time constant of the oscillation's viscous decay, µs.")
+    break_off_us: float | None = Field(
+        None, ge=0.0, description="Time after the pulse at which the ligament breaks, µs: at "
+        "earlier delays a tail joins the droplet to the nozzle tip and satellites have not "
+        "formed. None or 0: the droplet is never attached.")
+    ligament_diameter_um: float = Field(
+        10.0, gt=0.0, description="Diameter of the tail (a cylinder from the nozzle tip to "
+        "the droplet) before break-off, µm.")
+    satellite_volume_pl: float | None = Field(
+        None, gt=0.0, description="Volume of each satellite, pL; None: the sphere of "
+        "satellite_diameter_um.")
+    satellite_speed_ratio: float = Field(
+        1.0, gt=0.0, le=3.0, description="A satellite's velocity ÷ the main droplet's: 1 keeps "
+        "it satellite_gap_um behind; < 1 it falls behind, > 1 it catches up from its gap at "
+        "break-off and, once it reaches the droplet, merges into it (its volume is then the "
+        "droplet's). At break-off the satellites sit satellite_gap_um apart behind the droplet "
+        "(keep satellite_count × satellite_gap_um within the ligament there).")
     max_delay_us: float = Field(20000.0, gt=0.0, description="Longest delay the timing "
                                 "controller can produce, µs; longer ones are rejected.")
     max_pulse_width_us: float = Field(100.0, gt=0.0, description="Longest flash, µs.")
