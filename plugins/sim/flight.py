@@ -140,10 +140,10 @@ def sphere_diameter_um(volume_pl: float) -> float:
     return (6.0 * volume_pl * UM3_PER_PL / math.pi) ** (1.0 / 3.0)
 
 
-def spheroid_semi_axes_um(volume_pl: float, aspect: float) -> tuple[float, float]:
-    """(horizontal a, vertical c) semi-axes of the spheroid of that volume with c/a = aspect:
-    a = r·k^(−1/3), c = r·k^(2/3), r the equivalent sphere's radius (a²c = r³)."""
-    r = sphere_diameter_um(volume_pl) / 2.0
+def spheroid_semi_axes_um(diameter_um: float, aspect: float) -> tuple[float, float]:
+    """(horizontal a, vertical c) semi-axes of the spheroid with the volume of the sphere of
+    ``diameter_um`` and c/a = aspect: a = r·k^(−1/3), c = r·k^(2/3) (a²c = r³)."""
+    r = diameter_um / 2.0
     return r * aspect ** (-1.0 / 3.0), r * aspect ** (2.0 / 3.0)
 
 
@@ -177,7 +177,7 @@ class DropletSample:
         """(horizontal, vertical) semi-axes, µm."""
         if self.diameter_um <= 0:
             return 0.0, 0.0
-        return spheroid_semi_axes_um(self.volume_pl, self.aspect)
+        return spheroid_semi_axes_um(self.diameter_um, self.aspect)
 
     def ligament_um(self, nozzle_um) -> tuple[np.ndarray, float]:
         """The droplet's top (µm, the ligament's lower end) and the ligament's length from the
