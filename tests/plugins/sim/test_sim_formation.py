@@ -13,6 +13,8 @@ import pytest
 from dropwatch_plugins.sim.optics import VIEWS
 from dropwatch_plugins.sim.render import ViewContent
 
+from dropwatch.config import load_config
+
 from cli_helpers import config_error
 
 EXACT_STAGE = {"backlash_um": (0.0, 0.0, 0.0), "position_error_um": 0.0}
@@ -184,3 +186,19 @@ def test_the_formation_settings_refuse_bad_values_in_one_line(registry, key, val
     data["strobe"][key] = value
     msg = config_error(registry, data)
     assert msg.startswith(f"rig.yaml: strobe.{key}: ") and why in msg, msg
+
+
+def test_the_formation_config_films_a_tail_break_off_and_a_slow_satellite(repo_root, registry,
+                                                                          make_rig, shoot):
+    config = load_config(repo_root / "configs" / "sim-formation.yaml", registry)
+    strobe_settings = config.plugins["strobe"].settings.model_dump()
+    _, strobe, camera, _ = make_rig(stage=EXACT_STAGE, strobe=strobe_settings,
+                                    camera=config.plugins["camera"].settings.model_dump())
+    tail, early, late = (shoot(strobe, camera, _at_mid_flash(t), FLASH_US).truth
+                         for t in (80.0, 400.0, 700.0))
+    assert tail["attached"] and tail["ligament_length_um"] > 10.0 and tail["satellites"] == 0
+    assert not early["attached"] and early["volume_pl"] == pytest.approx(100.0, rel=1e-12)
+    # The gaps the config's comment promises, to the position jitter.
+    assert _gap_um(early) == pytest.approx(102.0, abs=1.5)
+    assert _gap_um(late) == pytest.approx(147.0, abs=1.5)
+    assert early["satellite_volumes_pl"] == [4.0]
