@@ -276,12 +276,13 @@ class SimCamera:
         drawn as the image of its spheroid under the first-order map at its centre: the
         pinhole's Jacobian (the local scale and the obliquity off the axis) times the lens's
         (:meth:`CatadioptricRig.image_jacobian`); what that neglects is second order in
-        size / distance, ~1e-6 of the area. The capillary is drawn straight, through its
-        distorted tip along the distorted direction at the tip, where a detector looks at it."""
+        size / distance (a few 1e-6 of the area, tests/plugins/sim/test_sim_size.py). The
+        capillary is drawn straight, through its distorted tip along the distorted direction
+        at the tip, where a detector looks at it."""
         s, rig = self.settings, self.rig
         contents, centres, diameters, sigmas, tips, areas, extents = [], {}, {}, {}, {}, {}, {}
         half_width_um, half_height_um = droplet.semi_axes_um()
-        top_um, ligament_um = droplet.ligament_um(nozzle)
+        _, ligament_um = droplet.ligament_um(nozzle)
         for view in VIEWS:
             cam = rig.camera(view)
             tip_ideal = cam.project(nozzle)
@@ -367,8 +368,11 @@ def _body_disk(rig: CatadioptricRig, view: str, point_um, centre_px, half_width_
     jm = rig.image_jacobian(view, point_um) * np.array([half_width_um, half_width_um,
                                                         half_height_um])
     (s00, s01), (_, s11) = (jm @ jm.T).tolist()
+    det = s00 * s11 - s01 * s01
+    if not det > 0.0:  # nothing to draw (a zero size)
+        return Disk(float(centre_px[0]), float(centre_px[1]), 0.0, sigma_px)
     # The symmetric square root of the 2×2 Σ = J·M²·Jᵀ: (Σ + √det·I)/√(tr + 2√det).
-    root_det = math.sqrt(s00 * s11 - s01 * s01)
+    root_det = math.sqrt(det)
     norm = math.sqrt(s00 + s11 + 2.0 * root_det)
     radius = math.sqrt(root_det)  # √|det √Σ|
     k = 1.0 / (norm * radius)

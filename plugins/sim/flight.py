@@ -236,7 +236,9 @@ def sample_droplet(model: FlightModel, nozzle_um, delay_us: float, pulse_width_u
                 continue
             where = mid + upstream * gap + lag_um
             reach = (diameter + model.satellite_diameter_at_um()) / 2.0
-            if float((where - mid) @ upstream) <= reach:  # it caught up: one droplet now
+            caught_up = (model.satellite_speed_ratio > 1.0
+                         and float((where - mid) @ upstream) <= reach)
+            if caught_up:  # it reached the droplet: one droplet now
                 volume += model.satellite_pl()
                 diameter = sphere_diameter_um(volume)
             else:

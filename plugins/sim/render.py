@@ -29,7 +29,8 @@ BLUR_MIN_SIGMA_PX = 0.05  # narrower Gaussian blurs are skipped
 class Ligament:
     """The tail joining a droplet to the nozzle before break-off: a straight bar from the nozzle
     tip (``top``) to a point inside the droplet (``bottom``), its width interpolated linearly
-    between the two ends, flat-ended (the top end meets the capillary's tip edge)."""
+    between the two ends, flat-ended (the top end meets the capillary's tip edge). It is drawn
+    where it is at mid-flash, not swept with the droplet (its lower end moves, its top not)."""
 
     top_u_px: float
     top_v_px: float
@@ -258,7 +259,9 @@ def disk_coverage(disk: Disk) -> tuple[int, int, np.ndarray] | None:
         else:
             acc += _ellipse_coverage(xs - cu, ys - cv, inverse, disk.radius_px, n)
     inner = acc.reshape(inner_h, n, inner_w, n).mean(axis=(1, 3)) / steps
-    if disk.tail is not None:
+    t = disk.tail
+    if t is not None and _finite(t.top_u_px, t.top_v_px, t.bottom_u_px, t.bottom_v_px,
+                                 t.top_width_px, t.bottom_width_px):
         return _with_tail(disk, row0, col0, inner, pad)
     cov = np.zeros((row1 - row0, col1 - col0), np.float32)
     cov[pad:pad + inner_h, pad:pad + inner_w] = inner

@@ -103,9 +103,10 @@ class SimStrobeSettings(Settings):
     satellite_speed_ratio: float = Field(
         1.0, gt=0.0, le=3.0, description="A satellite's velocity ÷ the main droplet's: 1 keeps "
         "it satellite_gap_um behind; < 1 it falls behind, > 1 it catches up from its gap at "
-        "break-off and, once it reaches the droplet, merges into it (its volume is then the "
-        "droplet's). At break-off the satellites sit satellite_gap_um apart behind the droplet "
-        "(keep satellite_count × satellite_gap_um within the ligament there).")
+        "break-off (at the pulse when none is set) and, once it reaches the droplet, merges "
+        "into it (its volume is then the droplet's). At break-off the satellites sit "
+        "satellite_gap_um apart behind the droplet (keep satellite_count × satellite_gap_um "
+        "within the ligament there).")
     max_delay_us: float = Field(20000.0, gt=0.0, description="Longest delay the timing "
                                 "controller can produce, µs; longer ones are rejected.")
     max_pulse_width_us: float = Field(100.0, gt=0.0, description="Longest flash, µs.")

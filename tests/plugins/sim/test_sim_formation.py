@@ -71,10 +71,11 @@ def test_the_drawn_spheroid_is_taller_or_wider_by_its_aspect(make_rig, aspect):
     contents = camera.droplet_scene(point, aspect=aspect, pulse_width_us=0.0)
     for view in VIEWS:
         var_u, var_v = _second_moments_px2(camera, contents, rects[view])
-        sigma2 = truth["blur_sigma_px"][view] ** 2
-        # A uniform ellipse has variance (semi-axis)²/4 along each axis; the blur adds σ².
+        sigma2 = truth["blur_sigma_px"][view] ** 2 + 1.0 / 12.0
+        # A uniform ellipse has variance (semi-axis)²/4 along each axis; the blur adds σ², the
+        # pixels 1/12 px².
         measured = math.sqrt((var_v - sigma2) / (var_u - sigma2))
-        assert measured == pytest.approx(aspect, rel=5e-3), view
+        assert measured == pytest.approx(aspect, rel=2e-3), view
         width, height = truth["droplet_extent_px"][view]
         assert height / width == pytest.approx(aspect, rel=1e-3), view
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dropwatch.types import Polarity, ViewRect
-from dropwatch_plugins.sim.render import Disk, Look, Renderer, ViewContent
+from dropwatch_plugins.sim.render import Disk, Ligament, Look, Renderer, ViewContent
 
 VIEWS = (ViewRect("real", 0, 0, 320, 480), ViewRect("mirror", 320, 0, 320, 480))
 
@@ -68,3 +68,41 @@ def test_bright_polarity_ground_is_dark():
     renderer = Renderer(Look(polarity=Polarity.BRIGHT), VIEWS, {"real": 1.0, "mirror": 0.8})
     img = renderer.render([], np.random.default_rng(0))
     assert np.median(img) < 20
+
+
+def test_an_ellipse_covers_its_area_with_its_second_moments():
+    renderer = Renderer(Look(vignetting=0.0), VIEWS, {"real": 1.0, "mirror": 0.8})
+    full_shadow = 200.0 / 255.0 * 10000.0 * 0.85
+    yy, xx = np.mgrid[0:480, 0:640]
+    angle = np.radians(30.0)
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    semi = np.array([1.25, 0.8])  # axis ratio 1.56, unimodular
+    shape = rot @ np.diag(semi) @ rot.T
+    u, v, r, sigma = 160.3, 240.6, 10.0, 1.5
+    s = _shadow(renderer, ViewContent("real", (Disk(u, v, r, sigma,
+                                                    shape=tuple(map(tuple, shape))),)))
+    assert s.sum() / full_shadow == pytest.approx(np.pi * r**2, rel=1e-3)
+    w = s / s.sum()
+    assert (w * xx).sum() == pytest.approx(u, abs=0.005)
+    assert (w * yy).sum() == pytest.approx(v, abs=0.005)
+    # A uniform ellipse's covariance is (r·S)(r·S)ᵀ/4; the blur adds σ²·I, sampling the
+    # pixel-averaged image at pixel centres 1/12 px².
+    du, dv = xx - u, yy - v
+    cov = np.array([[(w * du * du).sum(), (w * du * dv).sum()],
+                    [(w * du * dv).sum(), (w * dv * dv).sum()]])
+    np.testing.assert_allclose(cov, (r * shape) @ (r * shape).T / 4.0
+                               + (sigma**2 + 1.0 / 12.0) * np.eye(2), atol=0.01)
+
+
+def test_a_droplet_and_its_tail_are_one_silhouette():
+    renderer = Renderer(Look(vignetting=0.0), VIEWS, {"real": 1.0, "mirror": 0.8})
+    alone = _shadow(renderer, ViewContent("real", (Disk(160.0, 300.0, 12.0, 0.5),)))
+    tail = Ligament(160.0, 100.0, 160.0, 300.0, 4.0, 4.0)
+    joined = _shadow(renderer, ViewContent("real", (Disk(160.0, 300.0, 12.0, 0.5, tail=tail),)))
+    # No darker where the tail runs into the droplet than the droplet itself: one shadow.
+    assert joined.max() == pytest.approx(alone.max(), rel=1e-6)
+    # The tail: 4 px wide from the tip down to the droplet's edge (the rest is inside it).
+    full_shadow = 200.0 / 255.0 * 10000.0 * 0.85
+    extra = (joined - alone).sum() / full_shadow
+    assert extra == pytest.approx(4.0 * (200.0 - 12.0), rel=0.01)
+    assert joined[150, 160] == pytest.approx(full_shadow, rel=0.01)
