@@ -46,7 +46,8 @@ class SimStrobeSettings(Settings):
                               "voltage).")
     tilt_y_deg: float = Field(-0.1, description="Trajectory tilt from vertical toward +Y, "
                               "degrees.")
-    droplet_diameter_um: float = Field(60.0, gt=0.0, description="Droplet diameter, µm.")
+    droplet_diameter_um: float = Field(60.0, gt=0.0, description="Droplet diameter, µm (its "
+                                       "volume unless droplet_volume_pl is set).")
     position_jitter_um: float = Field(0.0, ge=0.0, description="σ of droplet-to-droplet "
                                       "position scatter per axis, µm.")
     speed_jitter_m_s: float = Field(0.0, ge=0.0, description="σ of droplet-to-droplet fall "
@@ -57,7 +58,8 @@ class SimStrobeSettings(Settings):
                                          "a droplet trails satellites.")
     satellite_count: int = Field(1, ge=0, le=10, description="Satellites behind a droplet "
                                  "that has them.")
-    satellite_diameter_um: float = Field(15.0, gt=0.0, description="Satellite diameter, µm.")
+    satellite_diameter_um: float = Field(15.0, gt=0.0, description="Satellite diameter, µm "
+                                         "(its volume unless satellite_volume_pl is set).")
     satellite_gap_um: float = Field(80.0, gt=0.0, description="Centre-to-centre spacing of "
                                     "satellites trailing above the droplet, µm.")
     missing_probability: float = Field(0.0, ge=0.0, le=1.0, description="Probability that a "
