@@ -33,7 +33,7 @@ if __package__ in (None, ""):  # run as a script: import the package from the ch
     sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
 from benchmarks import timing  # noqa: E402
-from dropwatch.monitor.droplet_sizing import REFIT_EVERY, DropletSizer  # noqa: E402
+from dropwatch.monitor.droplet_sizer import REFIT_EVERY, DropletSizer  # noqa: E402
 from dropwatch.silhouettes import measure_silhouette  # noqa: E402
 from dropwatch.types import Polarity  # noqa: E402
 

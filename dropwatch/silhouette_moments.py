@@ -1,5 +1,5 @@
 """Silhouette moments: one view's droplet size from its image's moments, blur-invariant, in
-microseconds: the hot path's size (:class:`dropwatch.monitor.droplet_sizing.DropletSizer`).
+microseconds: the hot path's size (:class:`dropwatch.monitor.droplet_sizer.DropletSizer`).
 
 A droplet's image is its shape's coverage blurred by the view's point-spread function and
 integrated over each pixel. Both keep the coverage's integral, so the droplet's area (px²) is

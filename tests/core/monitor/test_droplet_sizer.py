@@ -7,23 +7,26 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from dropwatch.config import load_config
 from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
-from dropwatch.monitor.droplet_sizing import DropletSizer, droplet_size
+from dropwatch.monitor.droplet_sizer import DropletSizer
+from dropwatch.monitor.droplet_sizing import droplet_size
 from dropwatch.monitor.rig import build_rig
 from dropwatch.plugin_host import build_registry, make_plugin_manager
 
+CONFIGS = Path(__file__).resolve().parents[3] / "configs"
 
-@pytest.fixture(scope="module")
-def sim():
-    """The embedded simulated rig, calibrated as ``dropwatch run`` does, parked at the monitor
-    position, and 24 frames (both delays) with their detections and positions."""
+
+def calibrated_shots(config_path):
+    """A simulated rig, calibrated as ``dropwatch run`` does, parked at the monitor position,
+    and 24 frames (both delays) with their detections and positions."""
     registry = build_registry(make_plugin_manager())
-    config = load_config(None, registry)
+    config = load_config(config_path, registry)
     rig = build_rig(config, registry)
     try:
         cal = calibrate_rig(rig, config)
@@ -48,8 +51,20 @@ def sim():
         rig.close()
 
 
+@pytest.fixture(scope="module")
+def sim():
+    """The embedded simulated rig (a dark droplet on a backlight)."""
+    yield from calibrated_shots(None)
+
+
+@pytest.fixture(scope="module")
+def frontlit():
+    """The front-lit rig: a bright droplet on a dark ground."""
+    yield from calibrated_shots(CONFIGS / "sim-frontlit.yaml")
+
+
 def true_volume_pl(frame) -> float:
-    return math.pi / 6.0 * frame.truth.get("diameter_um", 60.0) ** 3 / 1000.0
+    return frame.truth["volume_pl"]
 
 
 def test_every_droplet_is_sized_and_the_moments_agree_with_the_fit(sim):
@@ -66,7 +81,7 @@ def test_every_droplet_is_sized_and_the_moments_agree_with_the_fit(sim):
     assert moments.mean() == pytest.approx(np.mean(fit), rel=3e-3)
     assert np.max(np.abs(moments / np.array(fit) - 1.0)) < 0.01
     truth = np.array([true_volume_pl(f) for f, _, _ in shots[1:]])
-    assert np.mean(np.abs(moments / truth - 1.0)) < 0.015
+    assert np.mean(np.abs(moments / truth - 1.0)) < 0.006
     # the equivalent sphere's diameter is the volume's
     s = sizes[5]
     assert s.diameter_um == pytest.approx((6.0 * s.volume_pl * 1000.0 / math.pi) ** (1 / 3))
@@ -118,3 +133,17 @@ def test_a_frame_without_both_centroids_is_not_sized(sim):
 def test_refit_every_must_be_a_whole_number():
     with pytest.raises(ValueError, match="refit_every must be a whole number >= 1"):
         DropletSizer("dark", None, refit_every=0)
+
+
+def test_a_bright_droplet_is_fitted_once_per_cell_of_the_field_and_sized_there(frontlit):
+    # A lit droplet's step follows the light on it (the vignetting), which its dark ground
+    # does not show: each delay's droplet (120 px apart) gets a fit of its own, once.
+    rig, cal, shots = frontlit
+    sizer = DropletSizer(rig.polarity, cal)
+    sizes = [sizer.size(f.image, rig.views, res, xyz) for f, res, xyz in shots]
+    assert [s.method for s in sizes[:4]] == ["two_views", "two_views", "two_views_moments",
+                                             "two_views_moments"]
+    assert {s.method for s in sizes[2:]} == {"two_views_moments"}
+    vols = np.array([s.volume_pl for s in sizes[2:]])
+    truth = np.array([true_volume_pl(f) for f, _, _ in shots[2:]])
+    assert np.mean(np.abs(vols / truth - 1.0)) < 0.006
