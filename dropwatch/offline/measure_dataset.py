@@ -22,6 +22,7 @@ from dropwatch.geometry.calibration import Calibration, CalibrationError
 from dropwatch.hookspecs import RigContext
 from dropwatch.monitor import calibration_procedure as procedure
 from dropwatch.monitor.droplet_sizing import droplet_size, view_silhouette
+from dropwatch.monitor.formation import analyse_formation
 from dropwatch.monitor.locate import detect_views, locate, unlocated_reason
 from dropwatch.monitor.rig import Rig, build_rig
 from dropwatch.plugin_host import PluginError, Registry
@@ -40,6 +41,8 @@ MEASURE_COLUMNS = ("image", "x_um", "y_um", "z_um", "status", "residual_px", "u_
                    "delay_us", "message")
 # The droplet's size (issue 16), after every other column so older readers keep their columns.
 SIZE_COLUMNS = ("diameter_um", "volume_pl", "volume_se_pl", "blur_real_px", "blur_mirror_px")
+# The satellites behind it (issue 16): their count and total volume, after the size columns.
+SATELLITE_COLUMNS = ("satellites", "satellite_volume_pl")
 # What ``detect`` adds per view from the silhouette at the detector's centroid.
 DETECT_SIZE_COLUMNS = ("width_px", "height_px", "blur_px")
 # Every field a detector reports, so a field added to ViewResult reaches the table too.
@@ -203,7 +206,7 @@ def measure_row(rig: Rig, row: Row, cal: Calibration, pair, timeout_s: float) ->
     """The output row of one manifest row (``pair``: ``cal.pair()``, made once): the
     triangulated position, or why there is none."""
     frame, why = grab_row(rig, row, timeout_s)
-    out = {c: "" for c in (*MEASURE_COLUMNS, *SIZE_COLUMNS)}
+    out = {c: "" for c in (*MEASURE_COLUMNS, *SIZE_COLUMNS, *SATELLITE_COLUMNS)}
     out.update(image=row.image, delay_us=format_number(row.delay_us))
     out.update(_stage_cells(row))
     if frame is None:
@@ -228,12 +231,13 @@ def measure_row(rig: Rig, row: Row, cal: Calibration, pair, timeout_s: float) ->
         if row.stage_um is not None and same_delay(row.delay_us, cal.delay_us):
             out["error_um"] = format_number(float(np.linalg.norm(
                 d.position_um - np.asarray(row.stage_um))))
-        _size_cells(out, rig, frame.image, results, cal, d.position_um)
+        size = _size_cells(out, rig, frame.image, results, cal, d.position_um)
+        _satellite_cells(out, rig, frame.image, results, cal, d.position_um, size)
     return out
 
 
 def _size_cells(out: dict[str, str], rig: Rig, image, results, cal: Calibration,
-                position_um) -> None:
+                position_um):
     """The size columns of an ``ok`` droplet, or its reason appended to ``message`` (the
     status stays the position's); a view's blur is written whenever its silhouette was."""
     size = droplet_size(image, rig.views, results, rig.polarity, cal, position_um)
@@ -245,6 +249,21 @@ def _size_cells(out: dict[str, str], rig: Rig, image, results, cal: Calibration,
                    volume_se_pl=format_number(size.volume_se_pl))
     else:
         out["message"] = "; ".join(m for m in (out["message"], size.why) if m)
+    return size
+
+
+def _satellite_cells(out: dict[str, str], rig: Rig, image, results, cal: Calibration,
+                     position_um, size) -> None:
+    """The satellite columns of an ``ok`` droplet, or why not appended to ``message``. One
+    frame gives no velocity, so no traced nozzle tip: the capillary is told by the view's
+    border it enters from (see :func:`analyse_formation`)."""
+    form = analyse_formation(image, rig.views, results, rig.polarity, cal, position_um, None,
+                             size=size)
+    if form.ok:
+        out.update(satellites=str(form.count),
+                   satellite_volume_pl=format_number(form.satellite_volume_pl))
+    else:
+        out["message"] = "; ".join(m for m in (out["message"], form.why) if m)
 
 
 def measure_rows(rig: Rig, dataset: Dataset, cal: Calibration, timeout_s: float,
@@ -308,7 +327,7 @@ def detect_rows(rig: Rig, dataset: Dataset, timeout_s: float,
 
 def measure_columns(dataset: Dataset) -> list[str]:
     extra = [*STAGE_OUT, "error_um"] if dataset.positioned_rows() else []
-    return [*MEASURE_COLUMNS, *extra, *SIZE_COLUMNS]
+    return [*MEASURE_COLUMNS, *extra, *SIZE_COLUMNS, *SATELLITE_COLUMNS]
 
 
 def detect_columns(dataset: Dataset) -> list[str]:

@@ -64,7 +64,8 @@ def test_measure_writes_the_60um_droplets_size_across_the_grid(recorded, tmp_pat
     assert len(rows) == 8 + 2
     header = list(rows[0])
     # the size columns come after every column measure wrote before them, in their order
-    assert header[-5:] == [*SIZE, "blur_real_px", "blur_mirror_px"]
+    assert header[-7:-2] == [*SIZE, "blur_real_px", "blur_mirror_px"]
+    assert header[-2:] == ["satellites", "satellite_volume_pl"]
     assert header[:18] == ["image", "x_um", "y_um", "z_um", "status", "residual_px",
                            "u_real_px", "v_real_px", "u_mirror_px", "v_mirror_px",
                            "status_real", "status_mirror", "delay_us", "message",
