@@ -8,6 +8,9 @@ first-party plugin and fails when one imports anything else of the core.
 - **Hooks and registrations**: :data:`hookimpl` marks a hook implementation (the hooks are in
   :mod:`dropwatch.hookspecs`); each hook yields :class:`Registration` objects whose ``settings``
   is a :class:`Settings` model and whose factory gets the settings and a :class:`RigContext`.
+- **Sweeps**: a plugin exposes a setting of its built objects that ``dropwatch sweep`` may
+  step (a printhead's drive voltage) as a :class:`SweepSetting` from the
+  ``dropwatch_sweep_settings`` hook.
 - **Roles**: the protocols a factory's object must satisfy (:class:`Stage`, :class:`Strobe`,
   :class:`Camera`, :class:`Detector`, :class:`Alarm`, :class:`Policy`).
 - **Data types** that cross a hook: frames, view rectangles and results, droplets, events, the
@@ -37,7 +40,7 @@ first-party plugin and fails when one imports anything else of the core.
 from __future__ import annotations
 
 from dropwatch import units
-from dropwatch.hookspecs import Registration, RigContext, Settings, hookimpl
+from dropwatch.hookspecs import Registration, RigContext, Settings, SweepSetting, hookimpl
 from dropwatch.monitor.target_worker import RecentEvents
 from dropwatch.pixels import BAYER_PATTERNS, CHANNELS, to_luminance
 from dropwatch.process.controllers import IntegralController, Proposal
@@ -56,6 +59,8 @@ from dropwatch.types import (CorrectionCommand, CorrectionProposal, CorrectionSp
 __all__ = [
     # hooks and registrations
     "hookimpl", "Registration", "RigContext", "Settings",
+    # settings a sweep may step (dropwatch_sweep_settings)
+    "SweepSetting",
     # roles
     "Alarm", "Camera", "Detector", "Policy", "Stage", "Strobe",
     # data types

@@ -171,6 +171,34 @@ def dropwatch_policies() -> Iterable[Registration]:
     """
 
 
+@dataclass(frozen=True)
+class SweepSetting:
+    """One setting of a built role object that ``dropwatch sweep`` may step, as a plugin exposes
+    it (:func:`dropwatch_sweep_settings`).
+
+    ``name`` is the setting with its unit, as the sweep's CSV column and options name it
+    (``drive_voltage_V``); ``summary`` one line for the report; ``set(value)`` applies it from
+    the next jet on and raises ValueError naming the valid range for a value the device cannot
+    take; ``get()`` returns the value in force (the sweep puts it back when it ends)."""
+
+    name: str
+    summary: str
+    set: Callable[[float], None]
+    get: Callable[[], float]
+
+
+@hookspec
+def dropwatch_sweep_settings(role: str, obj: Any) -> Iterable[SweepSetting] | None:
+    """The settings of ``obj``, the object a factory built for ``role`` (``"strobe"``,
+    ``"stage"``, …), that a sweep may step: a printhead's drive voltage, a pulse length.
+
+    Called once per built role object when a sweep starts; an implementation answers only for
+    objects of its own types (``isinstance``) and returns None (or nothing) for any other. Two
+    plugins exposing one name for one object is an error. ``set`` must not block longer than a
+    device's usual reply, and must leave the setting unchanged when it raises.
+    """
+
+
 ROLE_HOOKS = {
     "stage": "dropwatch_stages",
     "strobe": "dropwatch_strobes",

@@ -82,6 +82,10 @@ class SimStrobe:
         self.world.flight = dataclasses.replace(self.world.flight,
                                                 drive_voltage_V=float(drive_voltage_V))
 
+    def drive_voltage_V(self) -> float:
+        """The drive voltage the next jet is made at (a drive step not counted)."""
+        return float(self.world.flight.drive_voltage_V)
+
     def arm(self) -> None:
         self.world.jet()
 

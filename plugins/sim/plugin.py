@@ -3,7 +3,8 @@ hardware. The three share one world per run (``context.shared["sim.world"]``).""
 
 from __future__ import annotations
 
-from dropwatch.api import Condition, ErrorSource, Registration, Simulation, hookimpl
+from dropwatch.api import (Condition, ErrorSource, Registration, Simulation, SweepSetting,
+                           hookimpl)
 
 from .devices import SimCamera, SimPrinter, SimStage, SimStrobe
 from .settings import SimCameraSettings, SimPrinterSettings, SimStageSettings, SimStrobeSettings
@@ -56,3 +57,12 @@ def dropwatch_alarms():
     yield Registration("sim", SimPrinter, SimPrinterSettings,
                        "Simulated printer controller: applies corrections to the simulated head "
                        "offset and drive voltage.", simulation=PRINTER, process_safe=True)
+
+
+@hookimpl
+def dropwatch_sweep_settings(role, obj):
+    """The sim strobe's drive voltage, for ``dropwatch sweep``'s jetting window."""
+    if role == "strobe" and isinstance(obj, SimStrobe):
+        return [SweepSetting("drive_voltage_V", "piezo drive voltage, V",
+                             obj.set_drive_voltage_V, obj.drive_voltage_V)]
+    return None
