@@ -14,8 +14,10 @@ blob. The rest, away from the view's border, are satellite candidates.
 
 Pairing: every real-view candidate with every mirror-view one, triangulated by the
 calibration; pairs of the lowest reprojection residual first, each blob used once, up to
-MAX_PAIR_RESIDUAL_PX. A candidate seen in one view only (hidden behind the main droplet in the
-other, or merged with it) is counted in ``unpaired``, not measured.
+MAX_PAIR_RESIDUAL_PX. A candidate seen in one view only (merged with the main droplet in the
+defocused other view) and lying on the trajectory is placed there by its own view's ray
+(:mod:`.formation_one_view`) and sized by that view; one off the trajectory is counted in
+``unpaired``, not measured.
 
 Volume (blur-invariant): a blob's integrated contrast over the main droplet's contrast is its
 area A in px², whatever its blur; its equivalent disk of diameter 2·√(A/π) px, scaled by the
@@ -26,9 +28,9 @@ sections of the two views' widths), exact for a sphere.
 Distance behind: along the trajectory (from the nozzle tip to the main droplet), from the main
 droplet's centre back to the satellite's, µm (positive: behind, upstream).
 
-Ligament: walking from the main droplet's centre toward the nozzle tip in the sharper view,
-the length over which the image stays above the threshold, less the droplet's radius, in µm;
-when attached, the thread reaches the tip and the ligament is the whole gap.
+Ligament: in the sharper view, how much further the image stays above the threshold walking
+from the main droplet's centre toward the nozzle tip than walking away from it, in µm; when
+attached, the thread reaches the tip and the ligament is the whole gap down to the droplet.
 """
 
 from __future__ import annotations
@@ -40,10 +42,12 @@ from typing import Sequence
 import numpy as np
 
 from dropwatch.geometry.droplet_size import calibration_scales, droplet_volume
+from dropwatch.monitor.formation_one_view import ray_point_nearest_line
 from dropwatch.monitor.formation_blobs import ViewBlobs, find_blobs, relative_signal, thread_px
 from dropwatch.types import Polarity, ViewRect, ViewResult
 
 VIEWS = ("real", "mirror")
+MAX_OFF_TRAJECTORY_UM = 20.0  # a one-view candidate further from the trajectory is not one
 MAX_PAIR_RESIDUAL_PX = 3.0  # a satellite's centre in both views: ~0.1 px real, ~0.5 mirror
 REACH_SIGMAS = 4.0  # a blob's blur reaches this many σ beyond its edge
 DEFAULT_BLUR_PX = 3.0  # when the main droplet's silhouette gave no blur: the mirror's σ
@@ -56,7 +60,10 @@ _NAN = math.nan
 class Satellite:
     """One satellite: its triangulated position (stage µm), volume (pl) with its noise σ,
     distance behind the main droplet along the trajectory (µm), each view's equivalent
-    diameter (µm) and centre (px), and the pair's reprojection residual (px)."""
+    diameter (µm) and centre (px), and the pair's reprojection residual (px). ``views``: the
+    views that saw it; one alone (the other merged it with the main droplet), it is placed on
+    the trajectory by that view's ray and sized by that view (a solid of revolution), with NaN
+    for the other view's diameter and the residual."""
 
     position_um: tuple[float, float, float]
     volume_pl: float
@@ -66,6 +73,7 @@ class Satellite:
     diameter_mirror_um: float
     centres_px: dict
     residual_px: float
+    views: tuple[str, ...] = VIEWS
 
 
 @dataclass(frozen=True)
@@ -208,7 +216,7 @@ border, the trajectory straight down, and ``attached`` and the ligament are not 
     if nozzle_um is not None:
         attached = mains[sharp] in nozzles[sharp] and mains[sharp] != 0
         ligament = _ligament_um(blobs[sharp], by_view[sharp], sharp, cal, position_um,
-                                nozzle_um, size, attached)
+                                nozzle_um, attached)
     real = _candidates(blobs["real"], mains["real"], nozzles["real"])
     mirror = _candidates(blobs["mirror"], mains["mirror"], nozzles["mirror"])
     paired = _pairs(real, mirror, cal.pair())
@@ -225,12 +233,43 @@ border, the trajectory straight down, and ``attached`` and the ligament are not 
         behind = float((np.asarray(position_um, float) - X) @ direction)
         sats.append(Satellite(tuple(map(float, X)), vol, 0.75 * rel * vol, behind, d_r, d_m,
                               {"real": (a.u_px, a.v_px), "mirror": (b.u_px, b.v_px)}, res))
+    for name, pool, used in (("real", real, {id(p[0]) for p in paired}),
+                             ("mirror", mirror, {id(p[1]) for p in paired})):
+        for blob in pool:
+            if id(blob) not in used:
+                sat = _one_view(name, blob, cal, position_um, direction)
+                if sat is not None:
+                    sats.append(sat)
     sats.sort(key=lambda s: abs(s.distance_behind_um))
     total = float(sum(s.volume_pl for s in sats))
     main_pl = float(getattr(size, "volume_pl", _NAN)) if size is not None else _NAN
     fraction = total / (main_pl + total) if math.isfinite(main_pl) and main_pl > 0 else _NAN
-    unpaired = len(real) + len(mirror) - 2 * len(paired)
+    unpaired = len(real) + len(mirror) - 2 * len(paired) - sum(len(t.views) == 1 for t in sats)
     return Formation("", attached, ligament, tuple(sats), total, fraction, unpaired)
+
+
+def _one_view(view: str, blob, cal, position_um, direction) -> Satellite | None:
+    """A candidate of one view alone, on the trajectory within MAX_OFF_TRAJECTORY_UM, as a
+    satellite; None when it is off the trajectory (something else: dust, a stray droplet)."""
+    M = cal.P if view == "real" else cal.Q
+    ideal = cal.pair().ideal_px(view, (blob.u_px, blob.v_px))
+    try:
+        X, off_um = ray_point_nearest_line(M, ideal, position_um, direction)
+        scale = calibration_scales(cal, X)[view]
+    except ValueError:
+        return None
+    if off_um > MAX_OFF_TRAJECTORY_UM:
+        return None
+    d_um = 2.0 * math.sqrt(max(blob.area_px2, 0.0) / math.pi) * math.sqrt(
+        scale.u_um_per_px * scale.v_um_per_px)
+    if d_um <= 0:
+        return None
+    vol = droplet_volume(*_sphere_profile(d_um), width_sigma_um=0.0).volume_pl
+    rel = blob.area_sigma_px2 / max(blob.area_px2, 1e-9)
+    behind = float((np.asarray(position_um, float) - X) @ direction)
+    diam = {"real": _NAN, "mirror": _NAN, view: d_um}
+    return Satellite(tuple(map(float, X)), vol, 1.5 * rel * vol, behind, diam["real"],
+                     diam["mirror"], {view: (blob.u_px, blob.v_px)}, _NAN, (view,))
 
 
 def _sharper(sils) -> str:
@@ -241,40 +280,23 @@ def _sharper(sils) -> str:
 
 
 def _ligament_um(vb: ViewBlobs, result: ViewResult, view: str, cal, position_um, nozzle_um,
-                 size, attached: bool) -> float:
-    """The thread above the droplet in ``view``, µm: the run above the threshold from the
-    droplet's centre toward the tip, less the droplet's radius (0 when no longer than it)."""
+                 attached: bool) -> float:
+    """The thread above the droplet in ``view``, µm. Walking from the droplet's centre toward
+    the tip, the image stays above the threshold over the droplet's upper half and the thread;
+    walking away from the tip, over its lower half alone. The difference is the thread: a
+    spheroid's own height and the threshold's bias cancel in it. Attached, the thread is the
+    whole gap from the tip to the droplet's upper pole."""
     X, tip3 = np.asarray(position_um, float), np.asarray(nozzle_um, float)
     gap_um = float(np.linalg.norm(X - tip3))
-    radius_um = _radius_um(size, vb, result, view, cal, X)
-    if not math.isfinite(radius_um):
-        return _NAN
+    tip = np.asarray(cal.project(view, tip3), float)
+    centre = np.array([result.u_px, result.v_px], float)
+    gap_px = float(np.hypot(*(tip - centre)))
+    if not (gap_px > 0 and math.isfinite(gap_px)):
+        return 0.0 if attached else _NAN
+    um_per_px = gap_um / gap_px
+    below_px = thread_px(vb, centre, 2.0 * centre - tip)
     if attached:
-        return max(gap_um - radius_um, 0.0)
-    tip = cal.project(view, tip3)
-    run_px = thread_px(vb, (result.u_px, result.v_px), tip)
-    gap_px = float(np.hypot(tip[0] - result.u_px, tip[1] - result.v_px))
-    um_per_px = gap_um / gap_px if gap_px > 0 else 0.0
-    beyond_px = run_px - radius_um / um_per_px if um_per_px > 0 else 0.0
-    # A run a pixel or two past the radius is the droplet's own blurred edge, not a thread.
+        return max(gap_um - below_px * um_per_px, 0.0)
+    beyond_px = thread_px(vb, centre, tip) - below_px
+    # A run a pixel or two past the lower half's is the droplet's own edge, not a thread.
     return beyond_px * um_per_px if beyond_px > MIN_LIGAMENT_PX else 0.0
-
-
-def _radius_um(size, vb: ViewBlobs, result: ViewResult, view: str, cal, X) -> float:
-    d = float(getattr(size, "diameter_um", _NAN)) if size is not None else _NAN
-    if math.isfinite(d):
-        return d / 2.0
-    # Unsized: half the blob's chord along the centroid's row (at a quarter contrast: a
-    # little wide, by under a blur σ), scaled at the droplet.
-    r = int(round(result.v_px)) - vb.origin[1]
-    c = int(round(result.u_px)) - vb.origin[0]
-    if not (0 <= r < vb.labels.shape[0] and 0 <= c < vb.labels.shape[1]) or not vb.labels[r, c]:
-        return _NAN
-    row = vb.labels[r] == vb.labels[r, c]
-    left = c - int(np.argmin(row[c::-1])) if not row[:c + 1].all() else -1
-    right = c + int(np.argmin(row[c:])) if not row[c:].all() else row.size
-    try:
-        scale = calibration_scales(cal, X)[view].u_um_per_px
-    except ValueError:
-        return _NAN
-    return (right - left - 1) * scale / 2.0

@@ -26,6 +26,7 @@ MIN_AREA_PX = 3  # a smaller region above the threshold is noise, not a droplet
 DETECT_FRACTION = 0.25  # of the main droplet's contrast: see find_blobs
 BACKGROUND_STEP_PX = 4  # the background fit samples every 4th pixel each way
 BACKGROUND_CLIP_SIGMA = 4.0  # pixels further than this from the fit are droplets, not ground
+THREAD_LEVEL = 0.5  # of the main droplet's contrast: where a thread's or droplet's edge is
 RING_PX = 10  # the ring beyond a blob's reach that gives its local background level
 
 
@@ -48,11 +49,13 @@ class Blob:
 @dataclass(frozen=True)
 class ViewBlobs:
     """The blobs of one view: ``signal`` its :func:`relative_signal` (the view's rectangle),
-    ``labels`` its regions above ``threshold``, ``origin`` the rectangle's (x, y) in the frame,
+    ``labels`` its regions above ``threshold`` (a fraction of the main droplet's ``contrast``),
+    ``origin`` the rectangle's (x, y) in the frame,
     ``noise`` the signal's robust σ."""
 
     signal: np.ndarray
     labels: np.ndarray
+    contrast: float
     threshold: float
     origin: tuple[int, int]
     noise: float
@@ -135,7 +138,8 @@ def find_blobs(signal: np.ndarray, noise: float, rect, contrast: float, reach_px
         distance, (iy, ix) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
         owner = np.where(distance <= reach_px, labels[iy, ix], 0)
         blobs = _measure(signal, labels, owner, contrast, noise, rect, reach_px)
-    return ViewBlobs(signal, labels, threshold, (rect.x_px, rect.y_px), noise, tuple(blobs))
+    return ViewBlobs(signal, labels, contrast, threshold, (rect.x_px, rect.y_px), noise,
+                     tuple(blobs))
 
 
 def _measure(signal, labels, owner, contrast, noise, rect, reach_px) -> list[Blob]:
@@ -147,9 +151,11 @@ def _measure(signal, labels, owner, contrast, noise, rect, reach_px) -> list[Blo
     weight = np.clip(signal, 0.0, None)
     sums = ndimage.sum_labels(signal, owner, ids)
     counts = ndimage.sum_labels(np.ones_like(signal), owner, ids)
-    wsum = ndimage.sum_labels(weight, owner, ids)
-    usum = ndimage.sum_labels(weight * xx, owner, ids)
-    vsum = ndimage.sum_labels(weight * yy, owner, ids)
+    # The centre from the blob's own pixels: its reach is lopsided beside a neighbour, and the
+    # clipped noise over it would pull the centre away from the neighbour (0.6 px, measured).
+    wsum = ndimage.sum_labels(weight, labels, ids)
+    usum = ndimage.sum_labels(weight * xx, labels, ids)
+    vsum = ndimage.sum_labels(weight * yy, labels, ids)
     above = ndimage.sum_labels(np.ones_like(signal), labels, ids)
     slices = ndimage.find_objects(labels)
     free = owner == 0
@@ -178,10 +184,17 @@ def _local_level(signal, free, box, reach_px: int) -> float:
     return float(ring.mean()) if ring.size >= 16 else 0.0
 
 
-def thread_px(vb: ViewBlobs, start_uv, toward_uv, step_px: float = 0.5) -> float:
-    """How far (px) the signal stays above the threshold walking from ``start_uv`` (full-frame
-    px, inside a blob) straight toward ``toward_uv``: the length of a thread (a ligament) and
-    the droplet it hangs from, up to ``toward_uv`` at most."""
+def thread_px(vb: ViewBlobs, start_uv, toward_uv, step_px: float = 0.25,
+              level: float = THREAD_LEVEL) -> float:
+    """How far (px) the signal stays above ``level`` of the main droplet's contrast walking
+    from ``start_uv`` (full-frame px, inside a blob) straight toward ``toward_uv``: the length
+    of a thread (a ligament) and the droplet it hangs from, up to ``toward_uv`` at most.
+
+    The signal is sampled bilinearly (not smoothed) and the crossing interpolated: a sharp
+    edge's half-contrast point is the edge itself (within σ²/2r of a blurred disk's), where
+    the smoothed quarter-contrast blobs reach ~0.75 px beyond it."""
+    from scipy import ndimage
+
     a = np.asarray(start_uv, dtype=float) - vb.origin
     b = np.asarray(toward_uv, dtype=float) - vb.origin
     length = float(np.hypot(*(b - a)))
@@ -189,9 +202,13 @@ def thread_px(vb: ViewBlobs, start_uv, toward_uv, step_px: float = 0.5) -> float
         return 0.0
     s = np.arange(0.0, length + step_px / 2, step_px)
     pts = a[None, :] + (b - a)[None, :] * (s / length)[:, None]
-    c = np.clip(np.rint(pts[:, 0]).astype(int), 0, vb.labels.shape[1] - 1)
-    r = np.clip(np.rint(pts[:, 1]).astype(int), 0, vb.labels.shape[0] - 1)
-    inside = (vb.labels[r, c] > 0) & (pts[:, 0] >= -0.5) & (pts[:, 1] >= -0.5)
-    inside &= (pts[:, 0] <= vb.labels.shape[1] - 0.5) & (pts[:, 1] <= vb.labels.shape[0] - 0.5)
-    gaps = np.flatnonzero(~inside)
-    return float(s[gaps[0]] - step_px / 2) if gaps.size else length
+    values = ndimage.map_coordinates(vb.signal, [pts[:, 1], pts[:, 0]], order=1, cval=0.0)
+    cut = level * vb.contrast
+    below = np.flatnonzero(values < cut)
+    if below.size == 0:
+        return length
+    k = int(below[0])
+    if k == 0:
+        return 0.0
+    f = (values[k - 1] - cut) / (values[k - 1] - values[k])
+    return float(s[k - 1] + f * (s[k] - s[k - 1]))

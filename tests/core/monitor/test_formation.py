@@ -4,9 +4,10 @@ nozzle is attached; a ligament's length on a rendered tail.
 
 The calibration is the simulated rig's own exact projections (no lens distortion), so the
 satellites' positions compare with the simulator's truth in its world frame. Satellite volume
-bound, measured on 40 satellites of 15 µm (6 px; 1.77 pl) at four delays: mean error −0.8 %,
-mean absolute 1.9 %, largest 5.3 %; the image noise alone gives ~2 % σ at this size (the
-integrated contrast sums ~900 pixels of the mirror view's blur reach)."""
+bound, measured on 40 satellites of 15 µm (6 px; 1.77 pl) at four delays: mean error −0.1 %,
+mean absolute 1.8 %, largest 5.9 %; the image noise alone gives ~2 % σ at this size (the
+integrated contrast sums ~900 pixels of the mirror view's blur reach). Positions within
+0.54 µm of the truth, pair residuals under 0.1 px."""
 
 from __future__ import annotations
 
@@ -74,21 +75,21 @@ def test_every_satellite_is_found_in_both_views_paired_and_placed(with_satellite
         truth = sorted(frame.truth["satellites_um"], key=lambda p: -p[2])  # nearest: lowest
         for sat, true in zip(sorted(form.satellites, key=lambda s: -s.position_um[2]),
                              sorted(truth, key=lambda p: -p[2])):
-            assert np.linalg.norm(np.subtract(sat.position_um, true)) < 1.5
-            assert sat.residual_px < 0.5
+            assert np.linalg.norm(np.subtract(sat.position_um, true)) < 1.0
+            assert sat.residual_px < 0.25 and sat.views == ("real", "mirror")
 
 
 def test_each_satellite_is_its_gap_behind_the_main_droplet(with_satellites):
     for _, form in with_satellites:
         behind = [s.distance_behind_um for s in form.satellites]
-        assert behind == pytest.approx([GAP_UM, 2 * GAP_UM], abs=1.5)
+        assert behind == pytest.approx([GAP_UM, 2 * GAP_UM], abs=1.0)
 
 
 def test_satellite_volume_is_within_its_bound_of_the_truth(with_satellites):
     errors = np.array([s.volume_pl / SAT_PL - 1 for _, f in with_satellites
                        for s in f.satellites])
     assert errors.size == 40
-    assert abs(errors.mean()) < 0.02 and np.abs(errors).mean() < 0.03, errors
+    assert abs(errors.mean()) < 0.015 and np.abs(errors).mean() < 0.025, errors
     assert np.abs(errors).max() < 0.08, errors
     for _, form in with_satellites:
         assert form.satellite_volume_pl == pytest.approx(
@@ -140,19 +141,49 @@ def test_a_main_droplet_not_found_in_a_view_is_why_there_is_no_formation(with_sa
     assert not form.ok and "mirror view" in form.why and form.count == 0
 
 
-@pytest.mark.parametrize("length_px", [12.0, 40.0, 90.0])
-def test_ligament_length_on_a_rendered_tail(length_px):
-    scene = Shadowgraph(u_px=320.4, v_px=300.0, diameter_px=50.0, ligament_px=length_px,
-                        ligament_width_px=6.0, spot_fraction=0.0, vignetting=0.1)
+def tail_length_px(scene: Shadowgraph) -> float:
+    """The ligament as the formation measures it: how much further the image holds walking up
+    from the droplet's centre than walking down."""
     image, _ = render_shadowgraph(scene, seed=3)
     rect = ViewRect("real", 0, 0, 640, 480)
     signal, noise = relative_signal(image.astype(float), Polarity.DARK)
-    vb = find_blobs(signal, noise, rect, float(signal[295:306, 315:326].mean()), 8)
-    run = thread_px(vb, (scene.u_px, scene.v_px), (scene.u_px, 0.0))
-    assert run - scene.diameter_px / 2 == pytest.approx(length_px, abs=1.5)
-    # no tail: the run ends at the droplet's own top
-    bare, _ = render_shadowgraph(Shadowgraph(u_px=320.4, v_px=300.0, diameter_px=50.0,
-                                             spot_fraction=0.0, vignetting=0.1), seed=3)
-    signal, noise = relative_signal(bare.astype(float), Polarity.DARK)
-    vb = find_blobs(signal, noise, rect, float(signal[295:306, 315:326].mean()), 8)
-    assert thread_px(vb, (320.4, 300.0), (320.4, 0.0)) - 25.0 == pytest.approx(0.0, abs=1.5)
+    c, r = int(scene.u_px), int(scene.v_px)
+    vb = find_blobs(signal, noise, rect, float(signal[r - 5:r + 6, c - 5:c + 6].mean()), 8)
+    centre = (scene.u_px, scene.v_px)
+    up = thread_px(vb, centre, (scene.u_px, 0.0))
+    down = thread_px(vb, centre, (scene.u_px, 479.0))
+    assert down == pytest.approx(scene.diameter_px / 2, abs=0.1)  # the half-contrast edge
+    return up - down
+
+
+@pytest.mark.parametrize("length_px", [12.0, 40.0, 90.0])
+def test_ligament_length_on_a_rendered_tail(length_px):
+    # measured: 0.5 px short, where the tail's 3 px wide end fades under its 1.2 px blur
+    scene = Shadowgraph(u_px=320.4, v_px=300.0, diameter_px=50.0, ligament_px=length_px,
+                        ligament_width_px=6.0, spot_fraction=0.0, vignetting=0.1)
+    assert tail_length_px(scene) == pytest.approx(length_px, abs=0.75)
+
+
+def test_a_droplet_without_a_tail_has_no_ligament_run():
+    scene = Shadowgraph(u_px=320.4, v_px=300.0, diameter_px=50.0, spot_fraction=0.0,
+                        vignetting=0.1)
+    assert tail_length_px(scene) == pytest.approx(0.0, abs=0.1)
+
+
+def test_a_satellite_merged_with_the_droplet_in_the_blurred_view_is_placed_by_the_sharp_one():
+    # 45 µm behind: 7.5 µm (3 px) between the two edges, one blob under the mirror's σ ≈ 3 px
+    errors = []
+    for seed_delay in (350.0, 500.0, 650.0):
+        _, strobe, camera, cal = sim_rig(satellite_probability=1.0, satellite_count=1)
+        strobe.world.flight = strobe.world.flight.__class__(
+            **{**strobe.world.flight.__dict__, "satellite_gap_um": 45.0})
+        frame, results = shoot(strobe, camera, seed_delay)
+        form = analyse_formation(frame.image, VIEWS, results, Polarity.DARK, cal,
+                                 frame.truth["droplet_um"], frame.truth["stage_um"])
+        assert form.count == 1 and form.unpaired == 0, form
+        sat = form.satellites[0]
+        assert sat.views == ("real",) and math.isnan(sat.diameter_mirror_um)
+        assert np.linalg.norm(np.subtract(sat.position_um, frame.truth["satellites_um"][0])) < 0.5
+        assert sat.distance_behind_um == pytest.approx(45.0, abs=0.5)
+        errors.append(sat.volume_pl / SAT_PL - 1)
+    assert np.abs(errors).max() < 0.06, errors  # measured: −2.4, −2.3, +0.5 %
