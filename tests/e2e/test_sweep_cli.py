@@ -14,6 +14,7 @@ import base64
 import math
 import re
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -26,6 +27,7 @@ from dropwatch.config import load_yaml
 
 from cli_helpers import read_csv, run
 
+REPO = Path(__file__).resolve().parents[2]
 SAT_UM, GAP_UM, DROP_UM = 15.0, 150.0, 60.0
 SPEED_PER_V, REF_V, REF_SPEED = 0.05, 42.0, 1.0
 TILT_DEG = (0.2, -0.1)
@@ -134,3 +136,44 @@ def test_bad_sweep_arguments_exit_2_with_one_line(capsys, tmp_path, sim_calibrat
     lines = err.strip().splitlines()
     assert len(lines) == 1 and expected in lines[0], err
     assert not (tmp_path / "o" / "sweep.csv").exists()
+
+
+@pytest.fixture(scope="module")
+def formation_swept(tmp_path_factory):
+    """The sweep of configs/sim-formation.yaml (a tail until 120 µs, a 4 pl satellite falling
+    behind, +3 pl and +0.05 m/s per volt), calibrating on one frame a point."""
+    source = REPO / "configs" / "sim-formation.yaml"
+    if not source.exists():
+        pytest.skip("configs/sim-formation.yaml is not in this checkout yet")
+    data = yaml.safe_load(source.read_text())
+    data["calibration"]["frames_per_point"] = 1
+    folder = tmp_path_factory.mktemp("formation-sweep")
+    config = folder / "rig.yaml"
+    config.write_text(yaml.safe_dump(data))
+    out = folder / "out"
+    assert main(["sweep", str(config), "--out", str(out), "--delay-from-us", "40",
+                 "--delay-to-us", "200", "--delay-step-us", "40", "--drive-from-V", "40",
+                 "--drive-to-V", "44", "--drive-step-V", "2", "--frames-per-step", "2"]) == 0
+    return data["strobe"], read_csv(out / "sweep.csv")
+
+
+def test_the_formation_sweep_finds_the_break_off_ligament_and_satellite(formation_swept):
+    strobe, rows = formation_swept
+    delay = [r for r in rows if r["sweep"] == "delay"]
+    assert [float(r["delay_us"]) for r in delay] == [40.0, 80.0, 120.0, 160.0, 200.0]
+    # attached at 40 and 80 µs, broken off from 120 µs: the break-off lies between
+    assert [r["attached_fraction"] for r in delay] == ["1", "1", "0", "0", "0"]
+    assert {r["break_off_us"] for r in delay} == {"100"}
+    assert strobe["break_off_us"] == 120  # in the interval 100 ± 20 µs
+    # the ligament spans the tip to the droplet's upper pole: it grows with the delay
+    lig = [float(r["ligament_length_um"]) for r in delay[:2]]
+    assert lig[1] - lig[0] == pytest.approx(40.0, abs=1.0)  # 1 m/s for 40 µs
+    for r in delay[2:]:
+        assert float(r["ligament_length_um"]) == 0.0
+        assert r["satellites"] == "1"
+        assert float(r["satellite_volume_pl"]) == pytest.approx(strobe["satellite_volume_pl"],
+                                                                rel=0.05)
+    drive = [r for r in rows if r["sweep"] == "drive"]
+    speeds = [float(r["speed_m_s"]) for r in drive]
+    assert np.polyfit([40.0, 42.0, 44.0], speeds, 1)[0] == pytest.approx(SPEED_PER_V, rel=0.05)
+    assert all(r["satellites_merging"] == "0" for r in drive)  # it falls behind
