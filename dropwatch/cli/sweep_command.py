@@ -158,6 +158,9 @@ def sweep_command(args: argparse.Namespace) -> int:
     path = write_sweep(result, strip, args.out, {"rig": section.rig.name,
                                                  "config": config.source, "created": created,
                                                  "standoff_um": standoff_um})
+    if not drives and not args.no_drive:
+        console.print(f"sweep: no plugin exposes {DRIVE} for the rig's strobe; the drive "
+                      "voltage was not stepped", highlight=False, soft_wrap=True)
     b = result.break_off
     said = (f"break-off {b.break_off_us:.4g} ± {b.uncertainty_us:.2g} µs" if b is not None
             and math.isfinite(b.break_off_us) else (b.why if b is not None else "no delay steps"))

@@ -6,7 +6,8 @@ triangulation), tracking windows, tolerance checks, alarm delivery (the fan-out 
 outbox, and one thread per target), correction delivery (each correction planned, numbered,
 applied once and counted only when confirmed), the named failpoints crash tests kill dropwatch
 at, and the monitoring loop that wires them: strobe, grab, detect, locate, velocity,
-tolerances, process, record, alarms.
+tolerances, process, record, alarms. Beside the loop: a droplet's size, its formation
+(satellites, ligament, merges before landing, break-off) and the drop-formation sweep.
 
 May import: the contracts, the plugin host, ``geometry``, ``process`` and ``storage``. Nothing
 from ``offline``, ``evaluation`` or ``cli``.

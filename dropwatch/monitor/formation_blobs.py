@@ -84,7 +84,8 @@ def background(patch: np.ndarray) -> tuple[np.ndarray, float]:
     coef = np.zeros(6)
     sigma = 0.0
     for _ in range(4):
-        coef, *_ = np.linalg.lstsq(design[keep], z[keep], rcond=None)
+        a = design[keep]
+        coef = np.linalg.solve(a.T @ a, a.T @ z[keep])  # the normal equations: 6×6
         resid = z - design @ coef
         sigma = 1.4826 * float(np.median(np.abs(resid[keep] - np.median(resid[keep]))))
         new = np.abs(resid) <= BACKGROUND_CLIP_SIGMA * max(sigma, 1e-9 * max(abs(coef[0]), 1))
@@ -146,17 +147,21 @@ def _measure(signal, labels, owner, contrast, noise, rect, reach_px) -> list[Blo
     from scipy import ndimage
 
     h, w = labels.shape
-    ids = [int(k) for k in np.unique(labels) if k > 0]
+    n = int(labels.max()) + 1
+    ids = [int(k) for k in np.flatnonzero(np.bincount(labels.ravel(), minlength=n)) if k > 0]
     yy, xx = np.mgrid[0:h, 0:w]
-    weight = np.clip(signal, 0.0, None)
-    sums = ndimage.sum_labels(signal, owner, ids)
-    counts = ndimage.sum_labels(np.ones_like(signal), owner, ids)
+    weight = np.clip(signal, 0.0, None).ravel()
+    own, lab = owner.ravel(), labels.ravel()
+
+    def per_label(keys, values=None):
+        return np.bincount(keys, weights=values, minlength=n)[ids]
+
+    sums, counts = per_label(own, signal.ravel()), per_label(own)
     # The centre from the blob's own pixels: its reach is lopsided beside a neighbour, and the
     # clipped noise over it would pull the centre away from the neighbour (0.6 px, measured).
-    wsum = ndimage.sum_labels(weight, labels, ids)
-    usum = ndimage.sum_labels(weight * xx, labels, ids)
-    vsum = ndimage.sum_labels(weight * yy, labels, ids)
-    above = ndimage.sum_labels(np.ones_like(signal), labels, ids)
+    wsum = per_label(lab, weight)
+    usum, vsum = per_label(lab, weight * xx.ravel()), per_label(lab, weight * yy.ravel())
+    above = per_label(lab)
     slices = ndimage.find_objects(labels)
     free = owner == 0
     out = []
