@@ -162,7 +162,7 @@ def sweep_command(args: argparse.Namespace) -> int:
         console.print(f"sweep: no plugin exposes {DRIVE} for the rig's strobe; the drive "
                       "voltage was not stepped", highlight=False, soft_wrap=True)
     b = result.break_off
-    said = (f"break-off {b.break_off_us:.4g} ± {b.uncertainty_us:.2g} µs" if b is not None
+    said = (f"break-off {b.break_off_us:.4g} ± {b.uncertainty_us:.3g} µs" if b is not None
             and math.isfinite(b.break_off_us) else (b.why if b is not None else "no delay steps"))
     speed = float(np.linalg.norm(ref.velocity_m_s))
     console.print(f"sweep: {len(delays)} delay steps, {len(drives)} drive steps, "

@@ -61,14 +61,15 @@ def plot_rows(rows, x: str, xlabel: str, panels, marks=()) -> Figure:
         ax.plot(xs, ys, "o-", ms=4)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
+        ax.ticklabel_format(axis="y", useOffset=False)
         for at, text in marks:
-            ax.axvline(at, color="tab:red", lw=1, ls="--")
+            ax.axvline(at, color="tab:red", lw=1, ls="--", label=text)
         if not xs:
             ax.text(0.5, 0.5, "not measured", ha="center", va="center",
                     transform=ax.transAxes)
     axes[-1].set_xlabel(xlabel)
     if marks:
-        axes[0].legend([t for _, t in marks], loc="best", fontsize=8)
+        axes[0].legend(loc="best", fontsize=8)
     fig.tight_layout()
     return fig
 
@@ -96,7 +97,7 @@ def write_sweep(result: SweepResult, filmstrip_png: bytes | None, out_dir: str |
              f"{html.escape(str(meta.get('standoff_um', '')))} µm).</p>"]
     if delay:
         b = result.break_off
-        said = (f"break-off at {b.break_off_us:.4g} ± {b.uncertainty_us:.2g} µs"
+        said = (f"break-off at {b.break_off_us:.4g} ± {b.uncertainty_us:.3g} µs"
                 if b is not None and math.isfinite(b.break_off_us)
                 else html.escape(getattr(b, "why", "") or "break-off not measured"))
         parts.append(f"<h2>Against the strobe delay</h2><p>{said}.</p>")
