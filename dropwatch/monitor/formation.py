@@ -122,11 +122,12 @@ def view_blobs(image, rect: ViewRect, result: ViewResult, polarity: Polarity,
     blur = getattr(silhouette, "blur_px", _NAN) if silhouette is not None else _NAN
     reach = int(math.ceil(REACH_SIGMAS * (blur if math.isfinite(blur) else DEFAULT_BLUR_PX)))
     rows, cols = rect.slices()
-    signal, noise = relative_signal(np.asarray(image, dtype=np.float64)[rows, cols], polarity)
+    signal, noise, fit = relative_signal(np.asarray(image, dtype=np.float64)[rows, cols],
+                                         polarity)
     contrast = _main_contrast(signal, rect, result, silhouette)
     if not (math.isfinite(contrast) and contrast > 0):
         return None, f"{rect.name}: the main droplet has no contrast"
-    return find_blobs(signal, noise, rect, contrast, reach + 2), ""
+    return find_blobs(signal, noise, rect, contrast, reach + 2, background=fit), ""
 
 
 def _trajectory(position_um, nozzle_um) -> np.ndarray:

@@ -60,6 +60,8 @@ class ViewBlobs:
     origin: tuple[int, int]
     noise: float
     blobs: tuple[Blob, ...]
+    owner: np.ndarray | None = None  # each pixel's blob within its reach (0: none)
+    background: np.ndarray | None = None  # the view's fitted background, grey levels
 
     def label_at(self, u_px: float, v_px: float, reach_px: int = 2) -> int:
         """The label at a full-frame pixel, or the commonest one within ``reach_px`` of it
@@ -99,9 +101,11 @@ def background(patch: np.ndarray) -> tuple[np.ndarray, float]:
     return fit, sigma
 
 
-def relative_signal(patch: np.ndarray, polarity: Polarity) -> tuple[np.ndarray, float]:
+def relative_signal(patch: np.ndarray,
+                    polarity: Polarity) -> tuple[np.ndarray, float, np.ndarray]:
     """The view's droplets as fractions of its local background (positive whatever the
-    polarity: a shadow's depth, a bright droplet's gain), and that signal's robust noise σ.
+    polarity: a shadow's depth, a bright droplet's gain), that signal's robust noise σ, and
+    the background (grey levels of ``patch``).
 
     Relative, because a droplet's contrast scales with the light where it is: a backlit
     shadow blocks a fraction of the backlight, and vignetting dims the backlight by 1.5 %
@@ -111,16 +115,16 @@ def relative_signal(patch: np.ndarray, polarity: Polarity) -> tuple[np.ndarray, 
     floor = 1e-6 * max(float(np.abs(fit).max()), 1e-12)
     fit = np.maximum(fit, floor)
     sign = -1.0 if Polarity(polarity) is Polarity.DARK else 1.0
-    return sign * (patch - fit) / fit, noise / float(np.median(fit))
+    return sign * (patch - fit) / fit, noise / float(np.median(fit)), fit
 
 
 def find_blobs(signal: np.ndarray, noise: float, rect, contrast: float, reach_px: int, *,
-               fraction: float = DETECT_FRACTION) -> ViewBlobs:
+               fraction: float = DETECT_FRACTION, background=None) -> ViewBlobs:
     """The blobs of the view ``rect`` (a ViewRect) from its :func:`relative_signal`: the
     regions of the signal, smoothed over 3×3 px, above ``fraction`` of the main droplet's
     ``contrast`` (in the signal's units, > 0), of MIN_AREA_PX pixels or more; each one's area
     integrated over the pixels within ``reach_px`` (the blur's reach) that are nearer it than
-    any other.
+    any other. ``background``: the grey levels the signal is relative to, kept for painting.
 
     The threshold is a quarter, not half, of the main droplet's contrast: a 6 px satellite
     blurred by σ = 3 px (the defocused mirror view) peaks at 39 % of the contrast and would be
@@ -134,13 +138,13 @@ def find_blobs(signal: np.ndarray, noise: float, rect, contrast: float, reach_px
     small = small[small > 0]
     if small.size:
         labels[np.isin(labels, small)] = 0
-    blobs = []
+    blobs, owner = [], np.zeros_like(labels)
     if labels.any():
         distance, (iy, ix) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
         owner = np.where(distance <= reach_px, labels[iy, ix], 0)
         blobs = _measure(signal, labels, owner, contrast, noise, rect, reach_px)
     return ViewBlobs(signal, labels, contrast, threshold, (rect.x_px, rect.y_px), noise,
-                     tuple(blobs))
+                     tuple(blobs), owner, background)
 
 
 def _measure(signal, labels, owner, contrast, noise, rect, reach_px) -> list[Blob]:

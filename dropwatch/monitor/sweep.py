@@ -10,7 +10,7 @@ which is where the delay sweep ends by default.
 
 Delay steps: per step, ``frames`` frames at one delay; per frame the droplet located by the
 rig's detector (or, where it cannot be told from the nozzle, the reference flight's prediction,
-projected into the views), its size (:func:`droplet_size`) and formation
+projected into the views), its size (:func:`size_beside_satellites`) and formation
 (:func:`analyse_formation`); per step the medians, the speed between this step's mean position
 and the next one's, and over the steps the break-off (:func:`detect_break_off`).
 
@@ -33,9 +33,9 @@ import numpy as np
 
 from dropwatch.geometry.stereo import velocity_m_s
 from dropwatch.hookspecs import SweepSetting
-from dropwatch.monitor.droplet_sizing import droplet_size
 from dropwatch.monitor.formation import Formation, analyse_formation
 from dropwatch.monitor.formation_merge import detect_break_off, predict_merges
+from dropwatch.monitor.formation_size import size_beside_satellites
 from dropwatch.monitor.locate import detect_views, locate
 from dropwatch.process.landing import land_one
 from dropwatch.reasons import error_text
@@ -151,8 +151,8 @@ class Sweeper:
             return
         rig = self.rig
         if sized:
-            shot.size = droplet_size(shot.frame.image, rig.views, shot.results, rig.polarity,
-                                     self.cal, shot.position_um)
+            shot.size = size_beside_satellites(shot.frame.image, rig.views, shot.results,
+                                               rig.polarity, self.cal, shot.position_um)
         shot.formation = analyse_formation(shot.frame.image, rig.views, shot.results,
                                            rig.polarity, self.cal, shot.position_um, tip_um,
                                            size=shot.size)

@@ -21,8 +21,9 @@ from dropwatch.config import Config, ConfigError, PluginChoice
 from dropwatch.geometry.calibration import Calibration, CalibrationError
 from dropwatch.hookspecs import RigContext
 from dropwatch.monitor import calibration_procedure as procedure
-from dropwatch.monitor.droplet_sizing import droplet_size, view_silhouette
+from dropwatch.monitor.droplet_sizing import view_silhouette
 from dropwatch.monitor.formation import analyse_formation
+from dropwatch.monitor.formation_size import size_beside_satellites
 from dropwatch.monitor.locate import detect_views, locate, unlocated_reason
 from dropwatch.monitor.rig import Rig, build_rig
 from dropwatch.plugin_host import PluginError, Registry
@@ -239,8 +240,10 @@ def measure_row(rig: Rig, row: Row, cal: Calibration, pair, timeout_s: float) ->
 def _size_cells(out: dict[str, str], rig: Rig, image, results, cal: Calibration,
                 position_um):
     """The size columns of an ``ok`` droplet, or its reason appended to ``message`` (the
-    status stays the position's); a view's blur is written whenever its silhouette was."""
-    size = droplet_size(image, rig.views, results, rig.polarity, cal, position_um)
+    status stays the position's); a view's blur is written whenever its silhouette was. A
+    droplet with a satellite in its silhouette window is sized without the satellite
+    (:func:`size_beside_satellites`)."""
+    size = size_beside_satellites(image, rig.views, results, rig.polarity, cal, position_um)
     for name in ("real", "mirror"):
         out[f"blur_{name}_px"] = format_number(size.blur_px(name))
     if size.ok:

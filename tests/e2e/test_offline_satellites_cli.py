@@ -12,6 +12,7 @@ import math
 
 import cv2
 import numpy as np
+import pytest
 import yaml
 
 from dropwatch.cli.main import main
@@ -53,6 +54,9 @@ def test_measure_counts_each_frames_satellites_and_their_volume(tmp_path, sim_ca
         assert r["status"] == "ok"
         assert int(r["satellites"]) == int(truth[r["image"]]["satellites"]) == 2
         errors.append(float(r["satellite_volume_pl"]) / (2 * SAT_PL) - 1)
+        # the satellites 80 and 160 µm behind are in the droplet's silhouette window: it is
+        # sized with them painted out (the calibration's scale: ~0.4 % under)
+        assert float(r["diameter_um"]) == pytest.approx(60.0, rel=0.01), r["message"]
     errors = np.array(errors)
     assert np.abs(errors).max() < 0.08 and abs(errors.mean()) < 0.04, errors
 

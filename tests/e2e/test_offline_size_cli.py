@@ -92,16 +92,17 @@ def test_droplets_not_measured_have_empty_sizes_and_say_why(recorded, tmp_path):
     ds = derive(src, tmp_path / "faults", keep=lambda r: r["kind"] == "monitor")
     names = [r["image"] for r in read_csv(ds / "manifest.csv")]
     truth = {r["image"]: r for r in read_csv(src / "truth.csv")}
-    # names[0]: no droplet at all; names[1]: a second blob in the real view's silhouette window
-    # (the detector still locates the droplet; the silhouette refuses two blobs)
-    for name, edit in ((names[0], "blank"), (names[1], "blob")):
+    # names[0]: no droplet at all; names[1]: clipped pixels in the real view's silhouette window
+    # (the detector still locates the droplet; the silhouette refuses a saturated window; a
+    # second blob there no longer stops it: it is painted out, see test_formation_size)
+    for name, edit in ((names[0], "blank"), (names[1], "clipped")):
         image = cv2.imread(str(ds / name), cv2.IMREAD_UNCHANGED)
         (ds / name).unlink()  # hard-linked: never write through to the shared dataset
         if edit == "blank":
             image[:] = np.median(image)
         else:
             u, v = float(truth[name]["u_real_px"]), float(truth[name]["v_real_px"])
-            cv2.circle(image, (int(u) + 30, int(v) + 30), 5, 0, -1)
+            image[int(v) + 25:int(v) + 37, int(u) + 25:int(u) + 37] = 255  # 1.6 % of 96²
         cv2.imwrite(str(ds / name), image)
     rows = {r["image"]: r for r in measure(ds, recorded["cal"], tmp_path / "m.csv")}
     blank, blob = rows.pop(names[0]), rows.pop(names[1])
@@ -111,7 +112,7 @@ def test_droplets_not_measured_have_empty_sizes_and_say_why(recorded, tmp_path):
     assert blank["blur_real_px"] == blank["blur_mirror_px"] == ""
     # the position is still measured: the status is the position's, the size's reason appended
     assert blob["status"] == "ok" and blob["x_um"] != ""
-    assert "size: real silhouette several" in blob["message"], blob["message"]
+    assert "size: real silhouette saturated" in blob["message"], blob["message"]
     assert blob["blur_real_px"] == "" and float(blob["blur_mirror_px"]) > 2.0
     assert all(r["diameter_um"] != "" for r in rows.values())
 

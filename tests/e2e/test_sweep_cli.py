@@ -2,9 +2,9 @@
 and satellites, and the drive steps' speed against the simulator's truth (its speed rises by
 ``speed_per_volt_m_s`` per volt), the filmstrip and the page; bad arguments are one line.
 
-The satellite trails 150 µm behind the droplet, outside the droplet's 96 px silhouette window
-(a satellite inside it stops the volume: the silhouette refuses two blobs), so every step has
-both a volume and a satellite to check. Bounds: speed within 0.5 % of the truth per step (the
+The satellite trails 80 µm behind the droplet, inside the droplet's 96 px silhouette window
+(the droplet is sized with it painted out), so every step has both a volume and a satellite to
+check. Bounds: speed within 0.5 % of the truth per step (the
 two-delay speed of 2 droplets; 0.25 µm jitter over 200–300 µm), the volume of the 60 µm
 droplet within 2 % (measured −1.0 %), the 15 µm satellite's within 8 % (measured −3 to +2 %)."""
 
@@ -28,7 +28,7 @@ from dropwatch.config import load_yaml
 from cli_helpers import read_csv, run
 
 REPO = Path(__file__).resolve().parents[2]
-SAT_UM, GAP_UM, DROP_UM = 15.0, 150.0, 60.0
+SAT_UM, GAP_UM, DROP_UM = 15.0, 80.0, 60.0
 SPEED_PER_V, REF_V, REF_SPEED = 0.05, 42.0, 1.0
 TILT_DEG = (0.2, -0.1)
 
@@ -81,7 +81,7 @@ def test_delay_steps_follow_the_flight_with_its_speed_volume_and_satellite(swept
         assert float(r["speed_m_s"]) == pytest.approx(truth_speed(REF_V), rel=0.005)
         assert float(r["volume_pl"]) == pytest.approx(math.pi / 6 * DROP_UM**3 / 1000,
                                                       rel=0.02)
-        assert r["satellites"] == "1"  # at 200 µs and on: 150 µm behind, out of the nozzle
+        assert r["satellites"] == "1"  # at 200 µs and on: 80 µm behind, out of the nozzle
         assert float(r["satellite_volume_pl"]) == pytest.approx(
             math.pi / 6 * SAT_UM**3 / 1000, rel=0.08)
     # break-off: midway between the last attached (0 µs) and first detached (200 µs) delay
@@ -177,3 +177,8 @@ def test_the_formation_sweep_finds_the_break_off_ligament_and_satellite(formatio
     speeds = [float(r["speed_m_s"]) for r in drive]
     assert np.polyfit([40.0, 42.0, 44.0], speeds, 1)[0] == pytest.approx(SPEED_PER_V, rel=0.05)
     assert all(r["satellites_merging"] == "0" for r in drive)  # it falls behind
+    # the volume follows the drive: +volume_per_volt_pl a volt about 100 pl at 42 V
+    volumes = [float(r["volume_pl"]) for r in drive]
+    assert volumes[1] == pytest.approx(strobe["droplet_volume_pl"], rel=0.03)
+    assert np.polyfit([40.0, 42.0, 44.0], volumes, 1)[0] == pytest.approx(
+        strobe["volume_per_volt_pl"], rel=0.1)

@@ -146,7 +146,7 @@ def tail_length_px(scene: Shadowgraph) -> float:
     from the droplet's centre than walking down."""
     image, _ = render_shadowgraph(scene, seed=3)
     rect = ViewRect("real", 0, 0, 640, 480)
-    signal, noise = relative_signal(image.astype(float), Polarity.DARK)
+    signal, noise, _ = relative_signal(image.astype(float), Polarity.DARK)
     c, r = int(scene.u_px), int(scene.v_px)
     vb = find_blobs(signal, noise, rect, float(signal[r - 5:r + 6, c - 5:c + 6].mean()), 8)
     centre = (scene.u_px, scene.v_px)
