@@ -41,18 +41,24 @@ def add_parsers(sub) -> None:
     p.add_argument("config", nargs="?", help="rig config YAML (default: the embedded sim.yaml)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder to write the sweep into")
     p.add_argument("--calibration", help="calibration file to use instead of calibrating first")
-    for name, what in (("from", "first"), ("to", "last"), ("step", "step between")):
-        p.add_argument(f"--delay-{name}-us", action=NumberArg, kind=float,
-                       **({"gt": 0} if name == "step" else {"ge": 0}), default=None,
-                       help=f"{what} strobe delay(s), µs (default: 0 to the landing, "
-                            f"{DEFAULT_DELAY_STEPS} steps)")
-    for name, what in (("from", "first"), ("to", "last"), ("step", "step between")):
-        p.add_argument(f"--drive-{name}-V", action=NumberArg, kind=float,
-                       **({"gt": 0} if name == "step" else {}), default=None,
-                       help=f"{what} drive voltage(s), V (default: ±{DEFAULT_DRIVE_SPAN_V:g} V "
-                            f"about the drive in force, {DEFAULT_DRIVE_STEP_V:g} V steps)")
+    delay_help = {"from": "first strobe delay, µs (default 0: the jetting pulse)",
+                  "to": "last strobe delay, µs (default: the landing, from the process "
+                        "section's standoff_um and the speed at the monitor delays)",
+                  "step": f"between delays, µs (default: the range in {DEFAULT_DELAY_STEPS} "
+                          "steps)"}
+    for name, text in delay_help.items():
+        p.add_argument(f"--delay-{name}-us", action=NumberArg, kind=float, metavar="US",
+                       **({"gt": 0} if name == "step" else {"ge": 0}), default=None, help=text)
+    drive_help = {"from": f"first drive voltage, V (default: the drive in force − "
+                          f"{DEFAULT_DRIVE_SPAN_V:g} V)",
+                  "to": f"last drive voltage, V (default: the drive + {DEFAULT_DRIVE_SPAN_V:g} "
+                        "V)",
+                  "step": f"between drive voltages, V (default {DEFAULT_DRIVE_STEP_V:g} V)"}
+    for name, text in drive_help.items():
+        p.add_argument(f"--drive-{name}-V", action=NumberArg, kind=float, metavar="V",
+                       **({"gt": 0} if name == "step" else {}), default=None, help=text)
     p.add_argument("--no-drive", action="store_true", help="step the delay only")
-    p.add_argument("--frames-per-step", action=NumberArg, kind=int, ge=1, default=3,
+    p.add_argument("--frames-per-step", action=NumberArg, kind=int, ge=1, default=3, metavar="N",
                    help="frames per delay step, cycles per drive step (default 3)")
     p.set_defaults(func=sweep_command)
 
