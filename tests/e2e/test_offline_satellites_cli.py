@@ -2,9 +2,10 @@
 volume, on simulated datasets whose satellites are known; empty, with the message saying why,
 where the droplet could not be analysed.
 
-Bound: the total of two 15 µm satellites (3.53 pl) within 8 % of the truth per frame and 4 % on
-average; measured through the calibration fitted by ``dropwatch calibrate`` (its local scale
-0.3–0.55 % under the simulator's: ~1.2 % in volume), the mean error was −1.9 %."""
+Bound: the total of two 15 µm satellites (3.53 pl) within 6 % of the truth per frame and 2 % on
+average; measured through a calibration fitted by ``dropwatch calibrate`` (its local scale
+0.3–0.55 % under the simulator's: ~1.2 % in volume): mean −0.4 %, largest 2.9 % over 8
+frames. The droplet, sized with its satellites painted out, measured 0.24–0.43 % under 60 µm."""
 
 from __future__ import annotations
 
@@ -58,7 +59,7 @@ def test_measure_counts_each_frames_satellites_and_their_volume(tmp_path, sim_ca
         # sized with them painted out (the calibration's scale: ~0.4 % under)
         assert float(r["diameter_um"]) == pytest.approx(60.0, rel=0.01), r["message"]
     errors = np.array(errors)
-    assert np.abs(errors).max() < 0.08 and abs(errors.mean()) < 0.04, errors
+    assert np.abs(errors).max() < 0.06 and abs(errors.mean()) < 0.02, errors
 
 
 def test_measure_writes_no_satellites_as_zero_and_unmeasured_as_empty(tmp_path,
