@@ -6,7 +6,9 @@ The satellite trails 80 µm behind the droplet, inside the droplet's 96 px silho
 (the droplet is sized with it painted out), so every step has both a volume and a satellite to
 check. Bounds: speed within 0.5 % of the truth per step (the
 two-delay speed of 2 droplets; 0.25 µm jitter over 200–300 µm), the volume of the 60 µm
-droplet within 2 % (measured −1.0 %), the 15 µm satellite's within 8 % (measured −3 to +2 %)."""
+droplet within 2 % (measured −0.8 to −1.2 %: the fitted calibration's scale), the 15 µm
+satellite's within 5 % (measured −1.9 to +1.7 %). The sweep took 5.9 s (8.3 s with start-up)
+with the calibration given."""
 
 from __future__ import annotations
 
@@ -83,7 +85,7 @@ def test_delay_steps_follow_the_flight_with_its_speed_volume_and_satellite(swept
                                                       rel=0.02)
         assert r["satellites"] == "1"  # at 200 µs and on: 80 µm behind, out of the nozzle
         assert float(r["satellite_volume_pl"]) == pytest.approx(
-            math.pi / 6 * SAT_UM**3 / 1000, rel=0.08)
+            math.pi / 6 * SAT_UM**3 / 1000, rel=0.05)
     # break-off: midway between the last attached (0 µs) and first detached (200 µs) delay
     assert {r["break_off_us"] for r in delay} == {"100"}
 
