@@ -11,7 +11,7 @@ from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from dropwatch.monitor.loop import RunStats
+from dropwatch.monitor.run_stats import RunStats
 from dropwatch.types import CycleRecord, DropletStatus
 
 NON_TTY_PERIOD_S = 2.0  # without a terminal, a status line every so often instead of a live one
@@ -27,6 +27,7 @@ def status_text(stats: RunStats) -> str:
         if last.velocity is not None:
             v = last.velocity
             vel = f"({v.vx_m_s:+.3f}, {v.vy_m_s:+.3f}, {v.vz_m_s:+.3f}) m/s"
+    vol = f"  vol {stats.volume_pl:.1f} pL" if stats.volume_pl == stats.volume_pl else ""
     alarms = ", ".join(f"{k} {n}" for k, n in sorted(stats.events.items())) or "none"
     lands = ""
     p = last.process if last is not None else None
@@ -35,7 +36,8 @@ def status_text(stats: RunStats) -> str:
         if p.error_x_um == p.error_x_um:
             lands += f" off by {np.hypot(p.error_x_um, p.error_y_um):.1f} µm"
     return (f"cycle {stats.cycles}  {stats.droplets_per_s:.0f} drops/s  located "
-            f"{stats.located}/{stats.droplets}  pos {pos}  vel {vel}{lands}  alarms: {alarms}")
+            f"{stats.located}/{stats.droplets}  pos {pos}  vel {vel}{vol}{lands}  alarms: "
+            f"{alarms}")
 
 
 class StatusLine:
@@ -78,6 +80,8 @@ def print_summary(console: Console, stats: RunStats, record_path, dispatcher=Non
         t = np.asarray(stats.total_s) * 1e3
         table.add_row("cycle time", f"median {np.median(t):.2f} ms, p99 "
                                     f"{np.percentile(t, 99):.2f} ms")
+    if stats.volume_pl == stats.volume_pl:
+        table.add_row("droplet volume", f"{stats.volume_pl:.2f} pL (the last sized cycle's)")
     if stats.landed:
         rms = np.sqrt(stats.landing_error_sq_um2 / stats.landed)
         table.add_row("landing error", f"RMS {rms:.2f} µm, max {stats.landing_error_max_um:.2f} "

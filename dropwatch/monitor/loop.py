@@ -1,4 +1,5 @@
-"""The monitoring loop: strobe → grab → detect → locate → velocity → tolerances → record → alarms.
+"""The monitoring loop: strobe → grab → detect → locate → size → velocity → tolerances → record
+→ alarms.
 
 A fault in one frame or one plugin becomes an event and the loop goes on. Every cycle is queued
 for the recorder and its events handed to the dispatcher, whose outbox and delivery threads take
@@ -18,8 +19,6 @@ import logging
 import math
 import sys
 import time
-from collections import Counter, deque
-from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -29,7 +28,9 @@ from dropwatch.geometry import stereo
 from dropwatch.geometry.calibration import Calibration
 from dropwatch.monitor.alarm_delivery import Dispatcher
 from dropwatch.monitor.locate import detect_views, locate
+from dropwatch.monitor.loop_size import LoopSizer
 from dropwatch.monitor.rig import Rig
+from dropwatch.monitor.run_stats import RunStats
 from dropwatch.monitor.tolerance import cycle_events
 from dropwatch.monitor.tracking import Search, Tracker
 from dropwatch.monitor.trigger_check import Counts, Verdict, compare
@@ -40,61 +41,7 @@ from dropwatch.types import (CycleRecord, DetectStatus, Droplet, DropletStatus, 
 log = logging.getLogger(__name__)
 
 
-UNUSABLE = (DropletStatus.NO_FRAME, DropletStatus.WRONG_FLASH)
 SWITCH_INTERVAL_S = 0.0001  # the interpreter's thread switch interval while the loop runs
-
-
-@dataclass
-class RunStats:
-    """What the status line and the summary show."""
-
-    cycles: int = 0
-    droplets: int = 0
-    located: int = 0
-    no_frame: int = 0  # droplets whose frame the camera could not give (or was not its flash)
-    last_fault: str = ""  # the last camera_fault's message, for the end-of-run line
-    events: Counter = field(default_factory=Counter)
-    started_s: float = field(default_factory=time.monotonic)
-    last: CycleRecord | None = None
-    # Cycle times of the most recent cycles (bounded, so a run of days keeps flat memory).
-    total_s: deque = field(default_factory=lambda: deque(maxlen=100_000))
-
-    # Cycles whose landing error is known (process section, target set) and steady (no
-    # correction settling), as the process report scores them.
-    landed: int = 0
-    landing_error_sq_um2: float = 0.0
-    landing_error_max_um: float = 0.0
-
-    def add(self, record: CycleRecord) -> None:
-        p = record.process
-        if p is not None and not p.settling and p.error_x_um == p.error_x_um:  # not NaN
-            e2 = p.error_x_um * p.error_x_um + p.error_y_um * p.error_y_um
-            self.landed += 1
-            self.landing_error_sq_um2 += e2
-            self.landing_error_max_um = max(self.landing_error_max_um, math.sqrt(e2))
-        self.cycles += 1
-        self.droplets += len(record.droplets)
-        self.located += sum(d.status is DropletStatus.OK for d in record.droplets)
-        self.no_frame += sum(d.status in UNUSABLE for d in record.droplets)
-        for e in record.events:
-            if e.kind is EventKind.CAMERA_FAULT:
-                self.last_fault = e.message
-        self.events.update(e.kind.value for e in record.events)
-        self.total_s.append(record.timing_s["total_s"])
-        self.last = record
-
-    @property
-    def every_frame_failed(self) -> bool:
-        """No droplet of the run had a frame: the camera gave nothing usable at all."""
-        return self.droplets > 0 and self.no_frame == self.droplets
-
-    @property
-    def elapsed_s(self) -> float:
-        return time.monotonic() - self.started_s
-
-    @property
-    def droplets_per_s(self) -> float:
-        return self.droplets / self.elapsed_s if self.elapsed_s > 0 else 0.0
 
 
 class Monitor:
@@ -102,8 +49,10 @@ class Monitor:
 
     def __init__(self, rig: Rig, calibration: Calibration, monitor: MonitorSection, recorder,
                  dispatcher: Dispatcher, clock: Callable[[], float] = time.monotonic,
-                 process: NozzleProcess | None = None) -> None:
+                 process: NozzleProcess | None = None, sizer: LoopSizer | None = None) -> None:
         self.rig = rig
+        # each located droplet's size (monitor.size; None: off); ``sizer`` replaces it
+        self.sizer = sizer or LoopSizer.for_rig(monitor.size, rig.polarity, calibration)
         self.process = process  # landing, statistics and the closed loop (None: none)
         self.dispatcher = dispatcher
         self._carry: list[Event] = []  # events raised by delivery itself, recorded next cycle
@@ -201,7 +150,8 @@ class Monitor:
     def cycle(self, cycle: int) -> CycleRecord:
         """One cycle: a droplet at each strobe delay, their velocity, the events they raise."""
         t0 = self.clock()
-        timing = {"capture_s": 0.0, "detect_s": 0.0, "locate_s": 0.0}
+        timing = {"capture_s": 0.0, "detect_s": 0.0, "locate_s": 0.0, "size_s": 0.0}
+        sizer = self.sizer if self.sizer is not None and self.sizer.due(cycle) else None
         droplets: list[Droplet] = []
         faults: list[Event] = []
         for delay_us in self.monitor.delays_us:
@@ -220,10 +170,14 @@ class Monitor:
                 continue
             results, search = self._detect(frame, delay_us)
             tc = self.clock()
-            droplets.append(locate(results, self.pair, cycle=cycle, frame=frame,
-                                   search=search.value))
+            droplet = locate(results, self.pair, cycle=cycle, frame=frame, search=search.value)
+            td = self.clock()
             timing["detect_s"] += tc - tb
-            timing["locate_s"] += self.clock() - tc
+            timing["locate_s"] += td - tc
+            if sizer is not None:
+                droplet = sizer.sized(droplet, frame.image, self.rig.views, results)
+                timing["size_s"] += self.clock() - td
+            droplets.append(droplet)
         velocity = self._velocity(droplets)
         events = faults + cycle_events(droplets, velocity, self.monitor.tolerance, cycle, t0)
         sample = None

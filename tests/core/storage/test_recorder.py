@@ -150,16 +150,18 @@ def test_rows_hold_what_the_cycle_measured_and_null_for_what_it_did_not(tmp_path
     recorder.close()
     rows = read(path, "SELECT * FROM droplets ORDER BY rowid")
     assert rows[1] == (recorder.run_id, 3, 7, 13.0, 700.0, "ok", 3.0, -2.0, -300.0, 0.05,
-                       "ok", 103.0, 201.0, 12.0, "ok", 303.0, 51.0, 11.0, 1, "full")
+                       "ok", 103.0, 201.0, 12.0, "ok", 303.0, 51.0, 11.0, 1, "full",
+                       None, None, None, None)  # not sized: no size, and no reason either
     # Not located: the NaN position and the NaN centroid of the empty view are NULL.
     assert rows[2] == (recorder.run_id, 4, 8, 14.0, 400.0, "undetected", None, None, None, None,
-                       "none", None, None, None, "ok", 1.0, 2.0, 3.0, 0, "full")
+                       "none", None, None, None, "ok", 1.0, 2.0, 3.0, 0, "full",
+                       None, None, None, None)
     cycles = read(path, "SELECT * FROM cycles ORDER BY rowid")
     no_process = (None,) * len(PROCESS_COLUMNS)  # no process section: nothing landed
     assert cycles == [(recorder.run_id, 3, 13.0, 0.0, 0.0, -1.0, 1.0, 1e-4, 2e-4, 1e-5, 4e-4, 1,
-                       *no_process),
+                       *no_process, None, None),  # no volume, no size time
                       (recorder.run_id, 4, 14.0, None, None, None, None, 1e-4, 2e-4, 1e-5,
-                       4e-4, 0, *no_process)]
+                       4e-4, 0, *no_process, None, None)]
     assert read(path, "SELECT cycle, t_s, kind, message, details FROM events") == \
         [(3, 13.0, "out_of_tolerance", "x out of the box", '{"axis": "x", "value": 3}')]
     assert math.isclose(Velocity(0.3, -0.4, 1.2).speed_m_s, 1.3)
@@ -469,7 +471,9 @@ def test_where_each_droplet_was_searched_is_recorded_and_old_records_gain_the_co
 
     path = tmp_path / "old.sqlite"
     old = sqlite3.connect(path)  # a record from before tracking mode: no search column
-    old.executescript(recorder_module.SCHEMA.replace(", search TEXT", ""))
+    old.executescript(recorder_module.SCHEMA.replace(
+        ", search TEXT, diameter_um REAL, volume_pl REAL, volume_se_pl REAL,\n    size_why TEXT",
+        ""))
     old.commit()
     old.close()
     rec = Recorder(path)
@@ -492,3 +496,31 @@ def test_a_large_batch_is_written_whole_in_order_many_rows_to_a_statement(tmp_pa
     assert read(path, "SELECT cycle, frame_index FROM droplets ORDER BY rowid") == \
         [(c, 2 * c + i) for c in range(777) for i in range(2)]
     assert read(path, "SELECT cycle FROM events ORDER BY rowid") == [(c,) for c in range(7, 777, 100)]
+
+
+def test_a_record_from_before_size_gains_the_size_columns_and_takes_sized_droplets(tmp_path):
+    import dataclasses
+
+    path = tmp_path / "old.sqlite"
+    columns = recorder_module.COLUMNS
+    with sqlite3.connect(path) as old:  # the droplets and cycles tables as they were before size
+        for table in ("droplets", "cycles"):
+            kept = columns[table][:columns[table].index(
+                next(iter(recorder_module.SIZE_COLUMNS[table])))]
+            old.execute(f"CREATE TABLE {table} ({', '.join(kept)})")
+    rec = Recorder(path)
+    record = cycle_record(0)
+    d0, d1 = record.droplets
+    sized = (dataclasses.replace(d0, diameter_um=60.0, volume_pl=113.0, volume_se_pl=0.5),
+             dataclasses.replace(d1, size_why="size: mirror silhouette edge (at the border)"))
+    rec.record(dataclasses.replace(record, droplets=sized,
+                                   timing_s={**record.timing_s, "size_s": 3e-5}))
+    rec.close()
+    assert read(path, "SELECT diameter_um, volume_pl, volume_se_pl, size_why FROM droplets "
+                      "ORDER BY rowid") == [
+        (60.0, 113.0, 0.5, None),
+        (None, None, None, "size: mirror silhouette edge (at the border)")]
+    assert read(path, "SELECT volume_pl, size_s FROM cycles") == [(113.0, 3e-5)]
+    with sqlite3.connect(path) as db:
+        for table in ("droplets", "cycles"):
+            assert [r[1] for r in db.execute(f"PRAGMA table_info({table})")] == columns[table]
