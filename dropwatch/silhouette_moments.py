@@ -271,12 +271,25 @@ def two_view_ellipsoid(image, sign, iv0, iu0, iv1, iu1, params):
     area1, a1, b1, step1 = _axes(s1, sign, f1[2], f1[3], w1)
     if not area1 > 0.0:
         return math.nan, math.nan, 4 if area1 == -1.0 else 2
-    volume = 4.0 / 3.0 * math.pi * (a0 * f0[4]) * (a1 * f1[4]) * math.sqrt(
-        b0 * f0[5] * b1 * f1[5])
-    # σ(ln V)² about a sphere: Σ (¾·σ_A/A)² + (σ_D/(8a²))² (see DropletSizer)
-    var = 0.0
-    for area, a, step, f in ((area0, a0, step0, f0), (area1, a1, step1, f1)):
-        rel_a = 0.75 * f[6] / step / area
-        rel_d = 4.0 * math.sqrt(2.0) * f[7] / (step * area) / (8.0 * a * a)
-        var += rel_a * rel_a + rel_d * rel_d
+    # The views share the droplet's vertical axis: each gives it (b, from its area and the
+    # difference of its second moments), the one with the smaller window and blur far more
+    # surely (a small droplet's second moments in a blurred view's wide window are mostly
+    # noise), so b is their inverse-variance mean, σ_b = σ_D/(4b) px each; the volume is then
+    # the ellipsoid's 4/3·A_real·A_mirror/(π·b), both areas in µm².
+    sd_b0 = 4.0 * math.sqrt(2.0) * f0[7] / (step0 * area0) / (4.0 * b0) * f0[5]
+    sd_b1 = 4.0 * math.sqrt(2.0) * f1[7] / (step1 * area1) / (4.0 * b1) * f1[5]
+    b_um0, b_um1 = b0 * f0[5], b1 * f1[5]
+    if sd_b0 > 0.0 and sd_b1 > 0.0:
+        w0_, w1_ = 1.0 / (sd_b0 * sd_b0), 1.0 / (sd_b1 * sd_b1)
+        b_um = (w0_ * b_um0 + w1_ * b_um1) / (w0_ + w1_)
+        var_b = 1.0 / (w0_ + w1_)
+    else:  # no noise estimate: the plain mean, its error unknown
+        b_um = 0.5 * (b_um0 + b_um1)
+        var_b = math.nan
+    area_um0 = area0 * f0[4] * f0[5]
+    area_um1 = area1 * f1[4] * f1[5]
+    volume = 4.0 / 3.0 * area_um0 * area_um1 / (math.pi * b_um)
+    rel0 = f0[6] / step0 / area0
+    rel1 = f1[6] / step1 / area1
+    var = rel0 * rel0 + rel1 * rel1 + var_b / (b_um * b_um)
     return volume, var, 0

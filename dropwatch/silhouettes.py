@@ -88,9 +88,14 @@ class Silhouette:
 
 
 def measure_silhouette(image: np.ndarray, u_px: float, v_px: float, polarity: Polarity,
-                       window_px: int = 96) -> Silhouette:
+                       window_px: int = 96, contrast_ratio: float | None = None) -> Silhouette:
     """The blur-corrected silhouette of the droplet near (``u_px``, ``v_px``) in a 2-D grey
-    ``image`` (uint8, uint16 or float), from a ``window_px`` square around it."""
+    ``image`` (uint8, uint16 or float), from a ``window_px`` square around it.
+
+    ``contrast_ratio``, for a dark droplet, holds the fit's contrast at that fraction of the
+    background: a droplet blurred until no pixel reaches its full shadow (σ over ~0.4 of its
+    radius) lets contrast, size and blur trade against each other, and a sharper view of the
+    same droplet, which blocks the same fraction of the light, knows the contrast."""
     img = np.asarray(image)
     if img.ndim != 2 or img.size == 0:
         raise ValueError(f"silhouette: image must be a non-empty 2-D grey array, got shape "
@@ -110,7 +115,12 @@ def measure_silhouette(image: np.ndarray, u_px: float, v_px: float, polarity: Po
     patch = img[rows, cols].astype(np.float64)
     if patch.shape[0] < MIN_WINDOW_PX or patch.shape[1] < MIN_WINDOW_PX:
         return Silhouette(SilhouetteStatus.BORDER, "the window lies outside the image")
-    sil = _measure_patch(patch, u_px - cols.start, v_px - rows.start, polarity, _top_code(img))
+    if contrast_ratio is not None and not (polarity is Polarity.DARK
+                                           and 0.0 < contrast_ratio <= 1.0):
+        raise ValueError(f"silhouette: contrast_ratio {contrast_ratio} needs a dark droplet and "
+                         "0 < ratio <= 1")
+    sil = _measure_patch(patch, u_px - cols.start, v_px - rows.start, polarity, _top_code(img),
+                         contrast_ratio)
     if not sil.ok:
         return sil
     return _shift(sil, cols.start, rows.start)
@@ -120,7 +130,7 @@ def _top_code(img: np.ndarray) -> float | None:
     return float(np.iinfo(img.dtype).max) if img.dtype.kind in "ui" else None
 
 
-def _measure_patch(patch, u0, v0, polarity, top) -> Silhouette:
+def _measure_patch(patch, u0, v0, polarity, top, contrast_ratio=None) -> Silhouette:
     from scipy import ndimage
 
     sign = -1.0 if polarity is Polarity.DARK else 1.0
@@ -169,6 +179,8 @@ def _measure_patch(patch, u0, v0, polarity, top) -> Silhouette:
     sh, sw = sub.shape
     lo = np.array([0.0, 0.0, 0.3, 0.3, SIGMA_MIN_PX, -np.inf, 0.0])
     hi = np.array([sw - 1.0, sh - 1.0, float(sw), float(sh), 0.25 * min(w, h), np.inf, np.inf])
+    if contrast_ratio is not None:  # the contrast known: held at it (a bound on both sides)
+        x0[6] = lo[6] = hi[6] = contrast_ratio * bg0
     yy, xx = np.arange(sh, dtype=np.float64), np.arange(sw, dtype=np.float64)
 
     try:

@@ -10,13 +10,15 @@ the vignetting, which the dark ground does not show), then once in ``refit_every
 and on the droplet after one the moments could not measure. Every other droplet is sized from
 its views' moments (:mod:`dropwatch.silhouette_moments`, microseconds): blur-invariant area and
 axes with that step, at each view's local scale (cached per 4-px cell of the centroids, 10 µm
-at 2.5 µm/px: the scale changes by ~2e-5 per µm of depth), the solid the two ellipses span (an
-ellipsoid of semi-axes a_real, a_mirror and the views' shared vertical one).
+at 2.5 µm/px: the scale changes by ~2e-5 per µm of depth), the solid the two ellipses span: an
+ellipsoid of volume 4/3·A_real·A_mirror/(π·b), both views' areas (µm²) and their shared
+vertical semi-axis b, the inverse-variance mean of the two views' (in a blurred view's wide
+window a small droplet's second moments are mostly noise: a 20 µm droplet's b from the mirror
+alone scatters by ~9 %, from the direct view by under 1 %).
 
-The moments' standard error is first order about a sphere: V ∝ (A_real·A_mirror)^¾ at fixed
-aspect, so σ(ln V)² = Σ (¾·σ_A/A)² + (σ_D/(8a²))² over the views, with σ_A and σ_D (of
-a² − b²) exact linear functions of the pixel noise (the windows' gains), the noise that of the
-window's background frame in the fitted frame.
+Its standard error: σ(ln V)² = (σ_A/A)²_real + (σ_A/A)²_mirror + (σ_b/b)², with σ_A and σ_D
+(of a² − b², σ_b = σ_D/4b) exact linear functions of the pixel noise (the windows' gains; σ_D
+an upper bound), the noise that of the window's background frame in the fitted frame.
 """
 
 from __future__ import annotations

@@ -41,6 +41,7 @@ from dropwatch.types import Polarity, ViewRect, ViewResult
 
 VIEWS = ("real", "mirror")
 WINDOW_PX = 96  # the silhouette window: a 60 µm droplet is ~24 px, its blur reach ~15 px more
+PLATEAU_BLUR = 0.4  # blur σ ÷ radius beyond which no pixel of a blurred disk sees its full step
 _NAN = math.nan
 _NO_VIEWS: Mapping = MappingProxyType({})  # shared and read-only: no dict per droplet
 
@@ -86,7 +87,8 @@ class DropletSize:
 
 
 def view_silhouette(image: np.ndarray, view: ViewRect, result: ViewResult, polarity: Polarity,
-                    window_px: int = WINDOW_PX) -> Silhouette:
+                    window_px: int = WINDOW_PX, contrast_ratio: float | None = None
+                    ) -> Silhouette:
     """The silhouette of ``result``'s droplet in ``view``: the frame cropped to the view (so
     the other view's droplet never enters the window), the centroid (full-frame px, as the
     detectors report it) moved into the crop, and the answer moved back to full-frame px."""
@@ -94,8 +96,27 @@ def view_silhouette(image: np.ndarray, view: ViewRect, result: ViewResult, polar
         return Silhouette(SilhouetteStatus.NO_CONTRAST, f"no centroid ({result.status.value})")
     patch = np.asarray(image)[view.slices()]
     sil = measure_silhouette(patch, result.u_px - view.x_px, result.v_px - view.y_px, polarity,
-                             window_px)
+                             window_px, contrast_ratio)
     return replace(sil, u_px=sil.u_px + view.x_px, v_px=sil.v_px + view.y_px) if sil.ok else sil
+
+
+def _shared_contrast(image, rects, by_view, polarity, window_px, sils):
+    """A dark droplet blurred past its plateau in one view (σ > ``PLATEAU_BLUR`` × its
+    radius: no pixel reaches its full shadow) refitted with the contrast of the other,
+    sharp view: the droplet blocks the same fraction of the light in both, and a fit that
+    must find the contrast too trades it against the size (−7 % in volume for a 20 µm
+    droplet at σ 3 px, measured on the simulated rig)."""
+    if Polarity(polarity) is not Polarity.DARK or not all(s.ok for s in sils.values()):
+        return sils
+    spread = {name: s.blur_px / (0.5 * min(s.width_px, s.height_px)) for name, s in sils.items()}
+    sharp = min(spread, key=spread.get)
+    out = dict(sils)
+    for name, ratio in spread.items():
+        if name != sharp and ratio > PLATEAU_BLUR >= spread[sharp]:
+            ref = sils[sharp]
+            out[name] = view_silhouette(image, rects[name], by_view[name], polarity, window_px,
+                                        ref.contrast / ref.background)
+    return out
 
 
 def width_sigma_px(sil: Silhouette, noise: float) -> float:
@@ -133,6 +154,7 @@ def droplet_size(image: np.ndarray, views: Sequence[ViewRect], results: Sequence
         return DropletSize("size: the droplet has no position")
     sils = {name: view_silhouette(image, rects[name], by_view[name], polarity, window_px)
             for name in VIEWS}
+    sils = _shared_contrast(image, rects, by_view, polarity, window_px, sils)
     bad = [f"{name} silhouette {s.status.value} ({s.why})" for name, s in sils.items()
            if not s.ok]
     if bad:

@@ -190,3 +190,31 @@ def test_fewer_quadrature_nodes_for_a_blurred_droplet_keep_the_model_exact(b, si
     dense = ellipse_and_jacobian(xx, yy, 45.3, 44.6, b, b, sigma, False, nodes=4000)[0]
     assert n_nodes(b, sigma) <= max(16, 4 * b)  # never more than 2 per px of height
     assert np.abs(blurred_ellipse(xx, yy, 45.3, 44.6, b, b, sigma) - dense).max() <= 1e-6
+
+
+def test_a_droplet_blurred_past_its_plateau_is_sized_with_the_contrast_a_sharp_view_knows():
+    # A 20 µm droplet of a mirror view: 8 px across, σ 3.5 px: no pixel sees its full shadow,
+    # and a fit that must find the contrast too trades it against the size. Held at the
+    # fraction of the light the droplet blocks (what the sharp view measures), it does not.
+    r, sigma = 4.0, 3.5
+    cov = disk(r, sigma, N / 2 - 0.7, N / 2 + 0.6)
+    errors = {"free": [], "held": []}
+    for seed in range(12):
+        img = image(cov, Polarity.DARK, 8, 0.012, seed)
+        free = measure_silhouette(img, N // 2, N // 2, Polarity.DARK, N)
+        held = measure_silhouette(img, N // 2, N // 2, Polarity.DARK, N, contrast_ratio=CONTRAST)
+        assert free.ok and held.ok, (free.why, held.why)
+        errors["free"].append(abs(free.width_px / (2 * r) - 1))
+        errors["held"].append(abs(held.width_px / (2 * r) - 1))
+        assert held.contrast == pytest.approx(CONTRAST * held.background, rel=0.01)
+    assert np.mean(errors["held"]) < 0.02
+    assert np.mean(errors["held"]) < 0.5 * np.mean(errors["free"])
+
+
+def test_a_held_contrast_is_for_a_dark_droplet_and_a_fraction():
+    cov = disk(10, 1.0)
+    with pytest.raises(ValueError, match="contrast_ratio 1.5 needs a dark droplet"):
+        measure_silhouette(image(cov), 47, 48, Polarity.DARK, N, contrast_ratio=1.5)
+    with pytest.raises(ValueError, match="needs a dark droplet"):
+        measure_silhouette(image(cov, Polarity.BRIGHT), 47, 48, Polarity.BRIGHT, N,
+                           contrast_ratio=0.5)
