@@ -2,12 +2,12 @@
 
 Two parts, both in one process:
 
-- ``cases``: :func:`dropwatch.silhouettes.measure_silhouette` on a 96×96 window of one droplet
-  rendered by the simulated rig's renderer (a disk of r px blurred by σ px, dark, 8 bit), per
-  case its median ms and the width error it made (a fast but wrong fit shows there);
+- ``cases``: :func:`dropwatch.sizing.silhouette_fit.measure_silhouette` on a 96×96 window of
+  one droplet rendered by the simulated rig's renderer (a disk of r px blurred by σ px, dark,
+  8 bit), per case its median ms and the width error it made (a fast but wrong fit shows there);
 - ``frames`` (with a bench's frames): tracking detection and location of a frame (as
   :mod:`.detection`'s ``tracking`` entry), the loop's size of it
-  (:class:`dropwatch.monitor.droplet_sizing.DropletSizer`: the moments, with its blur-aware fit
+  (:class:`dropwatch.sizing.fitted_size.DropletSizer`: the moments, with its blur-aware fit
   once in ``REFIT_EVERY`` droplets, that share included) and the full fit of both views
   (``fit``: what the hot path would cost without the moments), interleaved on the same frames.
   ``size_cost_fraction`` is the loop's size's mean time over tracking's median (a mean, so the
@@ -33,8 +33,8 @@ if __package__ in (None, ""):  # run as a script: import the package from the ch
     sys.path[0] = str(Path(__file__).resolve().parent.parent)
 
 from benchmarks import timing  # noqa: E402
-from dropwatch.monitor.droplet_sizer import REFIT_EVERY, DropletSizer  # noqa: E402
-from dropwatch.silhouettes import measure_silhouette  # noqa: E402
+from dropwatch.sizing.droplet_sizer import REFIT_EVERY, DropletSizer  # noqa: E402
+from dropwatch.sizing.silhouette_fit import measure_silhouette  # noqa: E402
 from dropwatch.types import Polarity  # noqa: E402
 
 WINDOW_PX = 96

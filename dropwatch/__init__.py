@@ -3,11 +3,11 @@
 The core. At the top level stand the contracts every room shares: the hook specs
 (:mod:`.hookspecs`), the role protocols (:mod:`.roles`), the data types (:mod:`.types`), units,
 the config and its validation, the one bounded YAML reader (:mod:`.safe_yaml`), the words of a
-failure (:mod:`.reasons`), the pure image measurements a detector shares (:mod:`.pixels`,
-:mod:`.silhouettes`), the plugin host (:mod:`.plugin_host`) and where compiled kernels
-are cached; :mod:`.api` is what a plugin imports. Below them the rooms, each importing only
-those before it: ``geometry`` and ``storage``, ``process``, ``monitor``, ``offline``,
-``evaluation``, ``cli``. Nothing in the core imports a plugin.
+failure (:mod:`.reasons`), the pure pixel helpers a detector shares (:mod:`.pixels`), the
+plugin host (:mod:`.plugin_host`) and where compiled kernels are cached; :mod:`.api` is what a
+plugin imports. Below them the rooms, each importing only those before it: ``geometry`` and
+``storage``, ``process`` and ``sizing``, ``monitor``, ``offline``, ``evaluation``, ``cli``.
+Nothing in the core imports a plugin.
 
 ``Registration``, ``RigContext``, ``Settings`` and ``hookimpl`` are re-exported here for plugins
 written before :mod:`dropwatch.api`; new plugins import them from there.

@@ -47,7 +47,7 @@ from dropwatch.process.controllers import IntegralController, Proposal
 from dropwatch.process.correction_limits import correction_numbers
 from dropwatch.reasons import error_text
 from dropwatch.roles import Alarm, Camera, Detector, Policy, Stage, Strobe
-from dropwatch.silhouettes import Silhouette, SilhouetteStatus, measure_silhouette
+from dropwatch.sizing.silhouette_fit import Silhouette, SilhouetteStatus, measure_silhouette
 from dropwatch.simulation import Condition, ErrorSource, Simulation
 from dropwatch.storage.datasets import MANIFEST, Dataset, FrameError, Row, load_dataset, read_image
 from dropwatch.storage.frame_files import check_frame_file

@@ -157,7 +157,7 @@ class Droplet:
     residual_px: float = float("nan")  # RMS reprojection residual of the triangulated point
     views: tuple[ViewResult, ...] = ()
     search: str = "full"  # where it was looked for: dropwatch.monitor.tracking.Search's values
-    # Its size (dropwatch.monitor.droplet_sizing): the equivalent sphere's diameter, the volume
+    # Its size (dropwatch.sizing.fitted_size): the equivalent sphere's diameter, the volume
     # and its standard error; NaN where not measured. ``size_why``: why a droplet that was
     # sized has no size ("" when measured, or when it was not sized: status not ok, size off).
     diameter_um: float = float("nan")

@@ -5,9 +5,9 @@ A *shot* is one frame of one droplet: the stage at a point of the calibrated cub
 a nominal diameter (the equivalent sphere's) and aspect (vertical ÷ horizontal axis, volume
 kept), in one polarity, detected, triangulated and then sized by
 
-- ``full``: :func:`dropwatch.monitor.droplet_sizing.droplet_size`, the blur-aware fit that
+- ``full``: :func:`dropwatch.sizing.fitted_size.droplet_size`, the blur-aware fit that
   ``dropwatch measure`` runs;
-- ``sizer``: :class:`dropwatch.monitor.droplet_sizer.DropletSizer`, the loop's, one per rig,
+- ``sizer``: :class:`dropwatch.sizing.droplet_sizer.DropletSizer`, the loop's, one per rig,
   warmed up on a droplet at the first point (:func:`warm_up`) as the loop's is by its run's
   first, then sizing the droplets at every point from that one fit (its hot path: a nozzle
   that moves, or several nozzles, across the field);
@@ -36,8 +36,8 @@ from dropwatch.evaluation import rig_variants
 from dropwatch.evaluation.context import EvalContext
 from dropwatch.geometry.droplet_size import UM3_PER_PL, calibration_scales
 from dropwatch.monitor.calibration_procedure import visit
-from dropwatch.monitor.droplet_sizer import DropletSizer
-from dropwatch.monitor.droplet_sizing import VIEWS, droplet_size, view_silhouette
+from dropwatch.sizing.droplet_sizer import DropletSizer
+from dropwatch.sizing.fitted_size import VIEWS, droplet_size, view_silhouette
 from dropwatch.monitor.locate import detect_views, locate
 from dropwatch.simulation import ErrorSource
 from dropwatch.types import DropletStatus

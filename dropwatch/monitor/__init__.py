@@ -6,9 +6,10 @@ triangulation), tracking windows, tolerance checks, alarm delivery (the fan-out 
 outbox, and one thread per target), correction delivery (each correction planned, numbered,
 applied once and counted only when confirmed), the named failpoints crash tests kill dropwatch
 at, and the monitoring loop that wires them: strobe, grab, detect, locate, velocity,
-tolerances, process, record, alarms. Beside the loop: a droplet's size, its formation
-(satellites, ligament, merges before landing, break-off) and the drop-formation sweep.
+size, tolerances, process, record, alarms (the size itself is ``sizing``'s; the loop's switch
+for it and its fault wall are here). Beside the loop: the drop-formation sweep that steps the
+strobe delay and the drive voltage on the rig.
 
-May import: the contracts, the plugin host, ``geometry``, ``process`` and ``storage``. Nothing
-from ``offline``, ``evaluation`` or ``cli``.
+May import: the contracts, the plugin host, ``geometry``, ``process``, ``sizing`` and
+``storage``. Nothing from ``offline``, ``evaluation`` or ``cli``.
 """

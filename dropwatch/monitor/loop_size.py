@@ -4,7 +4,7 @@ that can fail on a frame without costing the droplet, its record or the loop.
 The loop hands :meth:`LoopSizer.sized` every located droplet of the cycles it sizes (every
 ``every_n``-th); the droplet comes back with ``diameter_um``, ``volume_pl`` and
 ``volume_se_pl`` set, or NaN and ``size_why`` saying why. The sizer itself
-(:class:`dropwatch.monitor.droplet_sizer.DropletSizer`) never raises for a frame; an
+(:class:`dropwatch.sizing.droplet_sizer.DropletSizer`) never raises for a frame; an
 exception that escapes it anyway (a bug) is caught here and becomes that droplet's ``size_why``.
 """
 
@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from dropwatch.config import SizeSection
-from dropwatch.monitor.droplet_sizer import DropletSizer
+from dropwatch.sizing.droplet_sizer import DropletSizer
 from dropwatch.types import Droplet, DropletStatus, ViewRect, ViewResult
 
 log = logging.getLogger(__name__)

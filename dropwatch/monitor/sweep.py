@@ -33,9 +33,9 @@ import numpy as np
 
 from dropwatch.geometry.stereo import velocity_m_s
 from dropwatch.hookspecs import SweepSetting
-from dropwatch.monitor.formation import Formation, analyse_formation
-from dropwatch.monitor.formation_merge import detect_break_off, predict_merges
-from dropwatch.monitor.formation_size import size_beside_satellites
+from dropwatch.sizing.formation import Formation, analyse_formation
+from dropwatch.process.formation_timing import detect_break_off, predict_merges
+from dropwatch.sizing.formation_size import size_beside_satellites
 from dropwatch.monitor.locate import detect_views, locate
 from dropwatch.process.landing import land_one
 from dropwatch.reasons import error_text

@@ -21,9 +21,9 @@ from dropwatch.config import Config, ConfigError, PluginChoice
 from dropwatch.geometry.calibration import Calibration, CalibrationError
 from dropwatch.hookspecs import RigContext
 from dropwatch.monitor import calibration_procedure as procedure
-from dropwatch.monitor.droplet_sizing import view_silhouette
-from dropwatch.monitor.formation import analyse_formation
-from dropwatch.monitor.formation_size import size_beside_satellites
+from dropwatch.sizing.fitted_size import view_silhouette
+from dropwatch.sizing.formation import analyse_formation
+from dropwatch.sizing.formation_size import size_beside_satellites
 from dropwatch.monitor.locate import detect_views, locate, unlocated_reason
 from dropwatch.monitor.rig import Rig, build_rig
 from dropwatch.plugin_host import PluginError, Registry

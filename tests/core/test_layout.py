@@ -1,5 +1,5 @@
-"""The core's rooms: imports run one way (contracts ← geometry, storage ← process ← monitor ←
-offline ← evaluation ← cli), no module imports another in a circle, nothing in the core imports
+"""The core's rooms: imports run one way (contracts ← geometry, storage ← process, sizing ←
+monitor ← offline ← evaluation ← cli), no module imports another in a circle, nothing in the core imports
 a plugin or the plugin API, and every room says what belongs in it."""
 
 import ast
@@ -8,11 +8,10 @@ from pathlib import Path
 CORE = Path(__file__).resolve().parents[2] / "dropwatch"
 
 # room -> rank: a module may import its own room and rooms of a lower rank only.
-RANKS = {"contracts": 0, "geometry": 1, "storage": 1, "process": 2, "monitor": 3, "offline": 4,
-         "evaluation": 5, "cli": 6, "api": 7}
+RANKS = {"contracts": 0, "geometry": 1, "storage": 1, "process": 2, "sizing": 2, "monitor": 3,
+         "offline": 4, "evaluation": 5, "cli": 6, "api": 7}
 CONTRACTS = {"__init__", "hookspecs", "roles", "types", "units", "config", "validation",
-             "plugin_host", "compiled_cache", "simulation", "pixels", "silhouettes",
-             "silhouette_model", "silhouette_moments", "reasons", "safe_yaml"}
+             "plugin_host", "compiled_cache", "simulation", "pixels", "reasons", "safe_yaml"}
 
 
 def module_name(path: Path) -> str:

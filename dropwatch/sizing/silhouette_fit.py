@@ -7,7 +7,7 @@ contour of that image is not the shape's edge: it lies inside a disk of radius r
 r = 10 px, σ = 6 px. :func:`measure_silhouette` therefore fits the image itself: an
 axis-aligned ellipse (centre, semi-axes) blurred by σ and pixel-integrated, over a background
 and a contrast, by a bounded Levenberg–Marquardt fit with an exact Jacobian
-(:mod:`dropwatch.silhouette_model`). σ is estimated from the image, never
+(:mod:`dropwatch.sizing.silhouette_fit_model`). σ is estimated from the image, never
 assumed. The fitted model is evaluated exactly up to quadrature: the blur of each horizontal
 chord is a difference of two Gaussian CDFs, integrated over the pixel's width in closed form,
 and the chords are summed over the ellipse's height with the rows' own Gaussian weights.
@@ -34,7 +34,7 @@ import numpy as np
 # scipy is imported where it is used: this module is imported by every plugin (dropwatch.api),
 # and scipy.ndimage and scipy.optimize add ~0.7 s to its import that most plugins never use.
 
-from dropwatch.silhouette_model import (SIGMA_MIN_PX, blurred_ellipse,  # noqa: F401
+from dropwatch.sizing.silhouette_fit_model import (SIGMA_MIN_PX, blurred_ellipse,  # noqa: F401
                                        ellipse_and_jacobian, fit_bounded, n_nodes)
 from dropwatch.types import Polarity
 

@@ -1,5 +1,5 @@
 """Silhouette moments: one view's droplet size from its image's moments, blur-invariant, in
-microseconds: the hot path's size (:class:`dropwatch.monitor.droplet_sizer.DropletSizer`).
+microseconds: the hot path's size (:class:`dropwatch.sizing.droplet_sizer.DropletSizer`).
 
 A droplet's image is its shape's coverage blurred by the view's point-spread function and
 integrated over each pixel. Both keep the coverage's integral, so the droplet's area (px²) is
@@ -22,7 +22,7 @@ step, with n_in the inner square's pixels and n_ring the frame's. The second mom
 same sum weighted by x⁴ (their correlation left out: σ(a² − b²) is an upper bound).
 
 What it needs from elsewhere: the full step (``contrast``) of the droplet's dark (or bright)
-level from the background, which the blur-aware fit (:mod:`dropwatch.silhouettes`) measures on
+level from the background, which the blur-aware fit (:mod:`.silhouette_fit`) measures on
 a sample of droplets: the moments alone cannot tell a fainter droplet from a smaller one. Pure
 functions of arrays; a window that leaves the image or holds no droplet gives NaN numbers and a
 reason, never an exception.

@@ -42,8 +42,8 @@ from typing import Sequence
 import numpy as np
 
 from dropwatch.geometry.droplet_size import calibration_scales, droplet_volume
-from dropwatch.monitor.formation_one_view import ray_point_nearest_line
-from dropwatch.monitor.formation_blobs import ViewBlobs, find_blobs, relative_signal, thread_px
+from dropwatch.sizing.formation_one_view import ray_point_nearest_line
+from dropwatch.sizing.formation_blobs import ViewBlobs, find_blobs, relative_signal, thread_px
 from dropwatch.types import Polarity, ViewRect, ViewResult
 
 VIEWS = ("real", "mirror")
@@ -193,7 +193,7 @@ the droplet came from: a first position traced back along the velocity to the je
 the process does; None when not known: the capillary is then only the blob at the view's
 border, the trajectory straight down, and ``attached`` and the ligament are not measured).
 ``size``:
-    the droplet's :class:`~dropwatch.monitor.droplet_sizing.DropletSize` when measured (its
+    the droplet's :class:`~dropwatch.sizing.fitted_size.DropletSize` when measured (its
     silhouettes give each view's contrast and blur, its volume the volume fraction)."""
     rects = {v.name: v for v in views}
     by_view = {r.view: r for r in results}

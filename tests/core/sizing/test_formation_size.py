@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dropwatch.monitor.droplet_sizing import droplet_size
-from dropwatch.monitor.formation_size import size_beside_satellites, without_other_blobs
+from dropwatch.sizing.fitted_size import droplet_size
+from dropwatch.sizing.formation_size import size_beside_satellites, without_other_blobs
 from dropwatch.types import Polarity
 
 from test_formation import VIEWS, shoot, sim_rig

@@ -14,9 +14,9 @@ from typing import Sequence
 
 import numpy as np
 
-from dropwatch.monitor.droplet_sizing import droplet_size
-from dropwatch.monitor.formation import view_blobs
-from dropwatch.silhouettes import SilhouetteStatus
+from dropwatch.sizing.fitted_size import droplet_size
+from dropwatch.sizing.formation import view_blobs
+from dropwatch.sizing.silhouette_fit import SilhouetteStatus
 from dropwatch.types import Polarity, ViewRect, ViewResult
 
 

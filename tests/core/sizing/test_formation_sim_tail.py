@@ -15,8 +15,8 @@ import pytest
 
 from dropwatch.geometry.calibration import Calibration, cube_points_um
 from dropwatch.hookspecs import RigContext
-from dropwatch.monitor.formation import analyse_formation
-from dropwatch.monitor.formation_merge import detect_break_off, predict_merges
+from dropwatch.sizing.formation import analyse_formation
+from dropwatch.process.formation_timing import detect_break_off, predict_merges
 from dropwatch.types import DetectStatus, Polarity, ViewRect, ViewResult
 from dropwatch_plugins.sim.devices import SimCamera, SimStage, SimStrobe
 from dropwatch_plugins.sim.settings import (SimCameraSettings, SimStageSettings,

@@ -1,6 +1,6 @@
 """The loop's size of every droplet, within the hot path's budget: :class:`DropletSizer`.
 
-Two methods behind one call. The blur-aware fit (:func:`droplet_sizing.droplet_size`, 10–40 ms)
+Two methods behind one call. The blur-aware fit (:func:`.fitted_size.droplet_size`, 10–40 ms)
 measures what the moments cannot: each view's full step from the background (for a dark
 droplet as a fraction of the background, so a dimming lamp or the vignetting does not read as
 a smaller droplet), its blur and size (which set the moments' window) and the pixel noise. It
@@ -8,7 +8,7 @@ runs on the first droplet of each cell of the field (the whole field for a dark 
 cells of the direct view for a bright one, whose step is the light on the droplet and follows
 the vignetting, which the dark ground does not show), then once in ``refit_every`` droplets,
 and on the droplet after one the moments could not measure. Every other droplet is sized from
-its views' moments (:mod:`dropwatch.silhouette_moments`, microseconds): blur-invariant area and
+its views' moments (:mod:`.silhouette_moments`, microseconds): blur-invariant area and
 axes with that step, at each view's local scale (cached per 4-px cell of the centroids, 10 µm
 at 2.5 µm/px: the scale changes by ~2e-5 per µm of depth), the solid the two ellipses span: an
 ellipsoid of volume 4/3·A_real·A_mirror/(π·b), both views' areas (µm²) and their shared
@@ -30,10 +30,10 @@ from typing import Sequence
 import numpy as np
 
 from dropwatch.geometry.droplet_size import UM3_PER_PL, calibration_scales
-from dropwatch.monitor.droplet_sizing import VIEWS, WINDOW_PX, DropletSize, droplet_size
-from dropwatch.silhouette_moments import (MomentWindow, Moments, measure_moments, ring_noise,
-                                          two_view_ellipsoid)
-from dropwatch.silhouettes import Silhouette
+from dropwatch.sizing.fitted_size import VIEWS, WINDOW_PX, DropletSize, droplet_size
+from dropwatch.sizing.silhouette_moments import (MomentWindow, Moments, measure_moments,
+                                                 ring_noise, two_view_ellipsoid)
+from dropwatch.sizing.silhouette_fit import Silhouette
 from dropwatch.types import Polarity, ViewRect, ViewResult
 
 REFIT_EVERY = 20000  # droplets between blur-aware fits (a fit costs ~4000 moments)

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from dropwatch.silhouettes import SilhouetteStatus, measure_silhouette
+from dropwatch.sizing.silhouette_fit import SilhouetteStatus, measure_silhouette
 from dropwatch.types import Polarity
 from dropwatch_plugins.sim.render import Disk, disk_coverage
 
@@ -170,7 +170,7 @@ def test_wrong_arguments_are_one_line_errors(args, words):
 @pytest.mark.parametrize("p", [(20.3, 17.2, 10.0, 8.0, 2.0), (20.3, 17.2, 10.0, 11.0, 0.3),
                                (19.0, 16.0, 6.0, 5.0, 5.0)])
 def test_the_fits_analytic_jacobian_is_the_models_derivative(p):
-    from dropwatch.silhouette_model import ellipse_and_jacobian, n_nodes
+    from dropwatch.sizing.silhouette_fit_model import ellipse_and_jacobian, n_nodes
     xx, yy = np.arange(40.0), np.arange(35.0)
     nodes = n_nodes(p[3], p[4])  # fixed, as in a fit
     _, jac = ellipse_and_jacobian(xx, yy, *p, nodes=nodes)
@@ -185,7 +185,8 @@ def test_the_fits_analytic_jacobian_is_the_models_derivative(p):
 
 @pytest.mark.parametrize("b, sigma", [(10.0, 1.0), (30.0, 1.0), (30.0, 3.0), (30.0, 6.0)])
 def test_fewer_quadrature_nodes_for_a_blurred_droplet_keep_the_model_exact(b, sigma):
-    from dropwatch.silhouette_model import blurred_ellipse, ellipse_and_jacobian, n_nodes
+    from dropwatch.sizing.silhouette_fit_model import (blurred_ellipse, ellipse_and_jacobian,
+                                                       n_nodes)
     xx = yy = np.arange(90.0)
     dense = ellipse_and_jacobian(xx, yy, 45.3, 44.6, b, b, sigma, False, nodes=4000)[0]
     assert n_nodes(b, sigma) <= max(16, 4 * b)  # never more than 2 per px of height

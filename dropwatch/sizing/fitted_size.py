@@ -3,8 +3,8 @@ centroid, scaled to µm by that view's local scale at the triangulated point, an
 the solid the two silhouettes span.
 
 :func:`droplet_size` (the blur-aware fit, 10–40 ms a droplet) is what the offline commands use;
-:class:`dropwatch.monitor.droplet_sizer.DropletSizer` is the loop's: the fit on a sample, the
-moments of :mod:`dropwatch.silhouette_moments` on every droplet. Nothing here raises for a
+:class:`dropwatch.sizing.droplet_sizer.DropletSizer` is the loop's: the fit on a sample, the
+moments of :mod:`dropwatch.sizing.silhouette_moments` on every droplet. Nothing here raises for a
 frame that cannot be measured: the result's ``why`` says what stopped it, and its numbers are
 NaN.
 
@@ -35,8 +35,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from dropwatch.geometry.droplet_size import calibration_scales, droplet_volume
-from dropwatch.silhouette_moments import Moments
-from dropwatch.silhouettes import Silhouette, SilhouetteStatus, measure_silhouette
+from dropwatch.sizing.silhouette_moments import Moments
+from dropwatch.sizing.silhouette_fit import Silhouette, SilhouetteStatus, measure_silhouette
 from dropwatch.types import Polarity, ViewRect, ViewResult
 
 VIEWS = ("real", "mirror")

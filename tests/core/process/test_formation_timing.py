@@ -8,8 +8,8 @@ import math
 
 import pytest
 
-from dropwatch.monitor.formation import Formation, Satellite
-from dropwatch.monitor.formation_merge import closing_rate_m_s, detect_break_off, predict_merges
+from dropwatch.sizing.formation import Formation, Satellite
+from dropwatch.process.formation_timing import closing_rate_m_s, detect_break_off, predict_merges
 
 MAIN_D_UM, SAT_D_UM = 60.0, 15.0
 TOUCH_UM = (MAIN_D_UM + SAT_D_UM) / 2

@@ -18,8 +18,8 @@ import pytest
 
 from dropwatch.geometry.calibration import Calibration, cube_points_um
 from dropwatch.hookspecs import RigContext
-from dropwatch.monitor.formation import analyse_formation
-from dropwatch.monitor.formation_blobs import find_blobs, relative_signal, thread_px
+from dropwatch.sizing.formation import analyse_formation
+from dropwatch.sizing.formation_blobs import find_blobs, relative_signal, thread_px
 from dropwatch.types import DetectStatus, Polarity, ViewRect, ViewResult
 from dropwatch_plugins.sim.devices import SimCamera, SimStage, SimStrobe
 from dropwatch_plugins.sim.settings import (SimCameraSettings, SimStageSettings,

@@ -1,4 +1,4 @@
-"""The blurred, pixel-integrated ellipse that :mod:`dropwatch.silhouettes` fits, with its
+"""The blurred, pixel-integrated ellipse that :mod:`dropwatch.sizing.silhouette_fit` fits, with its
 analytic Jacobian.
 
 Coverage of pixel (row y, column x) by the axis-aligned ellipse of centre (u0, v0) and

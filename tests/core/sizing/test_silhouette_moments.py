@@ -10,9 +10,9 @@ import math
 import numpy as np
 import pytest
 
-from dropwatch.silhouette_moments import MomentWindow, measure_moments, ring_noise
+from dropwatch.sizing.silhouette_moments import MomentWindow, measure_moments, ring_noise
 from dropwatch.types import Polarity
-from tests.core.test_silhouettes import BG, CONTRAST, GROUND, disk, ellipse, image
+from tests.core.sizing.test_silhouette_fit import BG, CONTRAST, GROUND, disk, ellipse, image
 
 N = 96
 STEP_8BIT = CONTRAST * BG  # the droplet's full step in grey levels, either polarity

@@ -14,8 +14,8 @@ import pytest
 
 from dropwatch.config import load_config
 from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
-from dropwatch.monitor.droplet_sizer import DropletSizer
-from dropwatch.monitor.droplet_sizing import droplet_size
+from dropwatch.sizing.droplet_sizer import DropletSizer
+from dropwatch.sizing.fitted_size import droplet_size
 from dropwatch.monitor.rig import build_rig
 from dropwatch.plugin_host import build_registry, make_plugin_manager
 
