@@ -38,6 +38,10 @@ class Condition(enum.StrEnum):
     DRIVE_STEP_V = "drive_step_V"  # strobe: a drive-voltage step nobody commanded, V
     DRIVE_STEP_AT_DROPLET = "drive_step_at_droplet"  # strobe: its droplet number (from 1), or None
     CLOG_AT_DROPLET = "clog_at_droplet"  # strobe: droplet number the nozzle clogs at, or None
+    DROPLET_DIAMETER_UM = "droplet_diameter_um"  # strobe: the droplet's equivalent sphere, µm
+    DROPLET_VOLUME_PL = "droplet_volume_pl"  # strobe: its volume, pL, or None: from the diameter
+    DROPLET_ASPECT = "droplet_aspect"  # strobe: a spheroid's vertical ÷ horizontal axis at rest
+    ASPECT_AMPLITUDE = "aspect_amplitude"  # strobe: the aspect's oscillation after break-off
 
     @property
     def role(self) -> str:
@@ -48,7 +52,9 @@ _ROLE_OF = {ErrorSource.SENSOR_NOISE: "camera", ErrorSource.LENS_DISTORTION: "ca
             ErrorSource.STAGE_ERROR: "stage", ErrorSource.DROPLET_JITTER: "strobe",
             Condition.AMBIENT_LIGHT: "camera", Condition.MIRROR_ANGLE_DEG: "camera",
             Condition.NOZZLE_DRIFT_UM_PER_1000: "strobe", Condition.DRIVE_STEP_V: "strobe",
-            Condition.DRIVE_STEP_AT_DROPLET: "strobe", Condition.CLOG_AT_DROPLET: "strobe"}
+            Condition.DRIVE_STEP_AT_DROPLET: "strobe", Condition.CLOG_AT_DROPLET: "strobe",
+            Condition.DROPLET_DIAMETER_UM: "strobe", Condition.DROPLET_VOLUME_PL: "strobe",
+            Condition.DROPLET_ASPECT: "strobe", Condition.ASPECT_AMPLITUDE: "strobe"}
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,8 @@ def grid_shots(ctx: EvalContext, base: Config, cal, points, diameters, aspects=(
     gate = detector_changes(base, min(diameters))
     runs = [(d, a, p) for d in diameters for a in aspects for p in POLARITIES]
     for i, (d, a, p) in enumerate(runs):
-        config = _variant(ctx, base, strobe_changes(base, d, a), gate, {"scene": {"polarity": p}})
+        config = _variant(ctx, base, strobe_changes(base, ctx.registry, d, a), gate,
+                          {"scene": {"polarity": p}})
         shots += shoot(ctx, config, cal, points, diameter_um=d, aspect=a)
         ctx.progress(label, i + 1, len(runs))
     return shots
@@ -123,7 +124,7 @@ def repeatability(ctx: EvalContext, cal, n: int) -> dict:
     c = ctx.config.core.calibration
     out: dict = {"frames": n, "point_um": list(map(float, c.centre_um)), "by_diameter_um": {}}
     for d in QUICK_REPEAT_DIAMETERS_UM if ctx.quick else REPEAT_DIAMETERS_UM:
-        config = ctx.at_rest(_variant(ctx, ctx.config, strobe_changes(ctx.config, d),
+        config = ctx.at_rest(_variant(ctx, ctx.config, strobe_changes(ctx.config, ctx.registry, d),
                                       detector_changes(ctx.config, d)))
         shots = shoot(ctx, config, cal, [c.centre_um], diameter_um=d, aspect=1.0, repeats=n)
         row = {}
@@ -140,7 +141,8 @@ def repeatability(ctx: EvalContext, cal, n: int) -> dict:
 
 def spheroids(ctx: EvalContext, cal, points) -> tuple[list[Shot], str]:
     """The spheroid grid, or no shots and the reason the rig cannot jet spheroids."""
-    why = strobe_changes(ctx.config, SPHEROID_DIAMETERS_UM[0], max(ASPECTS))
+    why = strobe_changes(ctx.config, ctx.registry, SPHEROID_DIAMETERS_UM[0],
+                         max(ASPECTS))
     if isinstance(why, str):
         return [], f"spheroids: not available in this sim ({why})"
     diameters = QUICK_SPHEROID_DIAMETERS_UM if ctx.quick else SPHEROID_DIAMETERS_UM
@@ -149,7 +151,7 @@ def spheroids(ctx: EvalContext, cal, points) -> tuple[list[Shot], str]:
 
 def run(ctx: EvalContext) -> Section:
     section = Section("size", TITLE)
-    why = strobe_changes(ctx.config, DIAMETERS_UM[0])
+    why = strobe_changes(ctx.config, ctx.registry, DIAMETERS_UM[0])
     if isinstance(why, str):
         section.unavailable = f"needs droplets of chosen sizes and their true volumes: {why}"
         return section

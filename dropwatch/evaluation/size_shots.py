@@ -17,9 +17,9 @@ kept), in one polarity, detected, triangulated and then sized by
   local scales, as the ellipsoid spanned by the two views: π/6 · w_real · w_mirror · h, with h
   the mean of the two views' heights.
 
-The droplet's size is set through the simulated strobe's settings ``droplet_diameter_um`` and,
-for spheroids, ``droplet_aspect`` (issue 16's agreed names; :func:`strobe_changes` says why not
-when the rig's strobe has no such setting). The truth is the frame's ``volume_pl`` when the
+The droplet's size is set through the strobe's simulated conditions (the droplet's diameter
+and, for spheroids, its aspect; :func:`strobe_changes` says why not when the rig's strobe
+cannot set them). The truth is the frame's ``volume_pl`` when the
 simulator reports one, else the sphere of the nominal diameter (the aspect keeps the volume).
 """
 
@@ -39,14 +39,11 @@ from dropwatch.monitor.calibration_procedure import visit
 from dropwatch.sizing.droplet_sizer import DropletSizer
 from dropwatch.sizing.fitted_size import VIEWS, droplet_size, view_silhouette
 from dropwatch.monitor.locate import detect_views, locate
-from dropwatch.simulation import ErrorSource
+from dropwatch.simulation import Condition, ErrorSource
 from dropwatch.types import DropletStatus
 
 METHODS = ("full", "sizer", "sizer_parked", "naive")
 PRODUCT = METHODS[:3]  # the methods the targets are for; the naive one is shown beside them
-DIAMETER_SETTING = "droplet_diameter_um"  # the simulated strobe's (SimStrobeSettings)
-VOLUME_SETTING = "droplet_volume_pl"
-ASPECT_SETTINGS = {"droplet_aspect": None, "aspect_amplitude": 0.0}  # at rest, no oscillation
 # The detector's size gate (every detector's min_diameter_um) is set below the smallest droplet
 # measured, at this fraction of it: the default gate (30 µm) calls a 20 µm droplet a satellite.
 DETECTOR_GATE_FRACTION = 0.75
@@ -78,23 +75,24 @@ def sphere_volume_pl(diameter_um: float) -> float:
     return math.pi / 6.0 * diameter_um**3 / UM3_PER_PL
 
 
-def strobe_changes(config: Config, diameter_um: float, aspect: float = 1.0) -> dict | str:
+# The strobe's conditions the section sets: a droplet's size and, for spheroids, its shape.
+SHAPE = (Condition.DROPLET_DIAMETER_UM, Condition.DROPLET_VOLUME_PL, Condition.DROPLET_ASPECT,
+         Condition.ASPECT_AMPLITUDE)
+
+
+def strobe_changes(config: Config, registry, diameter_um: float,
+                   aspect: float = 1.0) -> dict | str:
     """The config changes that make ``config``'s strobe jet droplets of ``diameter_um`` (and
-    ``aspect``, when not 1), or the reason it cannot (a sentence)."""
-    strobe = config.plugins["strobe"]
-    fields = type(strobe.settings).model_fields
-    if DIAMETER_SETTING not in fields:
-        return (f"the strobe ({strobe.type}) has no {DIAMETER_SETTING} setting: only a "
-                "simulated strobe jets droplets of a chosen size")
-    changes: dict = {DIAMETER_SETTING: float(diameter_um)}
-    if VOLUME_SETTING in fields:  # a configured volume would override the diameter
-        changes[VOLUME_SETTING] = None
+    ``aspect``, when not 1, at rest: no oscillation), or the reason it cannot (a sentence)."""
+    values = {Condition.DROPLET_DIAMETER_UM: float(diameter_um),
+              Condition.DROPLET_VOLUME_PL: None}  # a configured volume would override it
     if aspect != 1.0:
-        if "droplet_aspect" not in fields:
-            return f"the strobe ({strobe.type}) has no droplet_aspect setting"
-        changes.update({k: (float(aspect) if v is None else v)
-                        for k, v in ASPECT_SETTINGS.items() if k in fields})
-    return {"strobe": changes}
+        values.update({Condition.DROPLET_ASPECT: float(aspect),
+                       Condition.ASPECT_AMPLITUDE: 0.0})
+    try:
+        return rig_variants.set_conditions(config, registry, values)
+    except rig_variants.NotSimulated as exc:
+        return str(exc)
 
 
 def detector_changes(config: Config, smallest_um: float) -> dict:

@@ -106,7 +106,8 @@ def _shared_contrast(image, rects, by_view, polarity, window_px, sils):
     sharp view: the droplet blocks the same fraction of the light in both, and a fit that
     must find the contrast too trades it against the size (−7 % in volume for a 20 µm
     droplet at σ 3 px, measured on the simulated rig)."""
-    if Polarity(polarity) is not Polarity.DARK or not all(s.ok for s in sils.values()):
+    if (Polarity(polarity) is not Polarity.DARK or len(sils) < 2
+            or not all(s.ok for s in sils.values())):
         return sils
     spread = {name: s.blur_px / (0.5 * min(s.width_px, s.height_px)) for name, s in sils.items()}
     sharp = min(spread, key=spread.get)
@@ -144,16 +145,18 @@ def droplet_size(image: np.ndarray, views: Sequence[ViewRect], results: Sequence
     """The size of the droplet at ``position_um`` (triangulated from ``results``, one per view
     of ``views``, ``real`` and ``mirror``) in the frame ``image``, with ``cal`` the calibration
     that located it. A view whose silhouette cannot be measured, or a position with no scale,
-    gives a :class:`DropletSize` whose ``why`` names the view and the reason."""
+    gives a :class:`DropletSize` whose ``why`` names the view and the reason. Given one view
+    alone (a single-view dataset, the position from elsewhere), the volume is that silhouette's
+    solid of revolution, and ``method`` says ``revolution``."""
     rects = {v.name: v for v in views}
     by_view = {r.view: r for r in results}
-    missing = [name for name in VIEWS if name not in rects or name not in by_view]
-    if missing:
-        return DropletSize(f"size: no {' or '.join(missing)} view")
+    present = [name for name in VIEWS if name in rects and name in by_view]
+    if not present:
+        return DropletSize("size: no real or mirror view")
     if not np.isfinite(np.asarray(position_um, dtype=float)).all():
         return DropletSize("size: the droplet has no position")
     sils = {name: view_silhouette(image, rects[name], by_view[name], polarity, window_px)
-            for name in VIEWS}
+            for name in present}
     sils = _shared_contrast(image, rects, by_view, polarity, window_px, sils)
     bad = [f"{name} silhouette {s.status.value} ({s.why})" for name, s in sils.items()
            if not s.ok]
@@ -164,16 +167,18 @@ def droplet_size(image: np.ndarray, views: Sequence[ViewRect], results: Sequence
     except ValueError as exc:
         return DropletSize(f"size: {exc}", silhouettes=sils)
     profiles, sigmas = [], []
-    for name in VIEWS:
+    for name in present:
         sil, scale = sils[name], scales[name]
         heights_px, widths_px = completed_profile(sil)
         profiles += [heights_px * scale.v_um_per_px, widths_px * scale.u_um_per_px]
         sigmas.append(width_sigma_px(sil, sil.noise) * scale.u_um_per_px)
     if not np.isfinite(sigmas).all():
-        sigmas = [0.0, 0.0]  # no noise estimate: the SE is unknown, not zero, so NaN below
+        sigmas = [0.0] * len(sigmas)  # no noise estimate: the SE is unknown, not zero: NaN
         unknown_se = True
     else:
         unknown_se = False
+    if len(sigmas) == 1:
+        sigmas = sigmas[0]
     try:
         est = droplet_volume(*profiles, width_sigma_um=sigmas)
     except ValueError as exc:

@@ -19,7 +19,11 @@ STROBE = Simulation(
     conditions={Condition.NOZZLE_DRIFT_UM_PER_1000: "drift_um_per_1000",
                 Condition.DRIVE_STEP_V: "drive_step_V",
                 Condition.DRIVE_STEP_AT_DROPLET: "drive_step_at_droplet",
-                Condition.CLOG_AT_DROPLET: "clog_at_droplet"})
+                Condition.CLOG_AT_DROPLET: "clog_at_droplet",
+                Condition.DROPLET_DIAMETER_UM: "droplet_diameter_um",
+                Condition.DROPLET_VOLUME_PL: "droplet_volume_pl",
+                Condition.DROPLET_ASPECT: "droplet_aspect",
+                Condition.ASPECT_AMPLITUDE: "aspect_amplitude"})
 CAMERA = Simulation(
     # Shot noise is negligible at a huge full well, and 16 bits leave no quantisation.
     error_sources={ErrorSource.SENSOR_NOISE: {"read_noise_e": 0.0, "full_well_e": 1e9,

@@ -9,14 +9,15 @@ import copy
 import pytest
 
 from dropwatch.config import parse_config
-from dropwatch.evaluation import budget, closed_loop, rig_variants
+from dropwatch.evaluation import budget, closed_loop, rig_variants, size_shots
 from dropwatch.hookspecs import Registration, Settings, hookimpl
 from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.simulation import Condition, ErrorSource, Simulation
 
 # Every need a section has of the rig, so a new one must be declared by the sim to be used.
 NEEDS = ({s for _, _, s in budget.STEPS if s != budget.ORACLE} | {ErrorSource.DROPLET_JITTER}
-         | set(closed_loop.FAULTS) | {Condition.AMBIENT_LIGHT, Condition.MIRROR_ANGLE_DEG})
+         | set(closed_loop.FAULTS) | {Condition.AMBIENT_LIGHT, Condition.MIRROR_ANGLE_DEG}
+         | set(size_shots.SHAPE))
 
 
 def test_the_sections_need_every_name_the_core_defines():

@@ -133,7 +133,7 @@ def test_unavailable_without_a_strobe_that_jets_a_chosen_size(sim_ctx, monkeypat
     monkeypatch.setattr(ctx, "rig", lambda *a: pytest.fail("built a rig"))
     monkeypatch.setattr(ctx, "calibration", lambda: pytest.fail("calibrated"))
     s = size.run(ctx)
-    assert "(serial) has no droplet_diameter_um setting" in s.unavailable
+    assert "the strobe (serial) cannot set droplet_diameter_um" in s.unavailable
     assert not s.figures and not s.plots
 
 

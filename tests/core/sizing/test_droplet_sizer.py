@@ -147,3 +147,16 @@ def test_a_bright_droplet_is_fitted_once_per_cell_of_the_field_and_sized_there(f
     vols = np.array([s.volume_pl for s in sizes[2:]])
     truth = np.array([true_volume_pl(f) for f, _, _ in shots[2:]])
     assert np.mean(np.abs(vols / truth - 1.0)) < 0.006
+
+
+def test_one_view_alone_is_sized_as_a_solid_of_revolution_and_says_so(sim):
+    # A single-view dataset: the direct view only, the position known from elsewhere
+    rig, cal, shots = sim
+    frame, results, xyz = shots[3]
+    real_only = [r for r in results if r.view == "real"]
+    one = droplet_size(frame.image, rig.views, real_only, rig.polarity, cal, xyz)
+    both = droplet_size(frame.image, rig.views, results, rig.polarity, cal, xyz)
+    assert one.ok and one.method == "revolution" and both.method == "two_views"
+    assert set(one.silhouettes) == {"real"}
+    assert one.volume_pl == pytest.approx(true_volume_pl(frame), rel=0.02)
+    assert one.volume_se_pl > 0
