@@ -75,13 +75,17 @@ def run_command(args: argparse.Namespace) -> int:
         if args.report:
             from dropwatch.storage.report_files import check_report_folder  # matplotlib: lazily
             check_report_folder(args.report, "--report")
+        # Closed by the run itself; this is for an error or a signal before it (nothing
+        # queued: at once), which the run's row then names. Pushed before the recorder is
+        # made: a signal as soon as its row exists (a watcher polling the record for it) is
+        # still written on that row.
+        made: list[Recorder] = []
+        owned.push(lambda kind, exc, tb: bool(made) and made[0].close(
+            section.record.close_timeout_s, _end_reason(exc)) and False)
         recorder = Recorder(record_path, config_source=config.source, rig_name=section.rig.name,
                             calibration=cal_path,
                             max_pending_rows=section.record.max_pending_rows)
-        # Closed by the run itself; this is for an error or a signal before it (nothing
-        # queued: at once), which the run's row then names.
-        owned.push(lambda kind, exc, tb: recorder.close(section.record.close_timeout_s,
-                                                        _end_reason(exc)) and False)
+        made.append(recorder)
         Outbox(section.delivery.outbox_path).close()  # not a database, unreadable: now
         return _calibrate_and_monitor(args, console, config, registry, recorder, cal_path)
 
