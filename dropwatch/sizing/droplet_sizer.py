@@ -1,24 +1,25 @@
 """The loop's size of every droplet, within the hot path's budget: :class:`DropletSizer`.
 
 Two methods behind one call. The blur-aware fit (:func:`.fitted_size.droplet_size`, 10–40 ms)
-measures what the moments cannot: each view's full step from the background (for a dark
-droplet as a fraction of the background, so a dimming lamp or the vignetting does not read as
-a smaller droplet), its blur and size (which set the moments' window) and the pixel noise. It
-runs on the first droplet of each cell of the field (the whole field for a dark droplet; 16-px
-cells of the direct view for a bright one, whose step is the light on the droplet and follows
-the vignetting, which the dark ground does not show), then once in ``refit_every`` droplets,
-and on the droplet after one the moments could not measure. Every other droplet is sized from
-its views' moments (:mod:`.silhouette_moments`, microseconds): blur-invariant area and
-axes with that step, at each view's local scale (cached per 4-px cell of the centroids, 10 µm
-at 2.5 µm/px: the scale changes by ~2e-5 per µm of depth), the solid the two ellipses span: an
-ellipsoid of volume 4/3·A_real·A_mirror/(π·b), both views' areas (µm²) and their shared
-vertical semi-axis b, the inverse-variance mean of the two views' (in a blurred view's wide
-window a small droplet's second moments are mostly noise: a 20 µm droplet's b from the mirror
-alone scatters by ~9 %, from the direct view by under 1 %).
+measures what the moments cannot: each view's full step from the background (for a dark droplet
+as a fraction of the background, so a dimming lamp or the vignetting does not read as a smaller
+droplet), its blur and size (which set the moments' window) and the pixel noise. It runs on the
+first droplet of each cell of the field (48-px cells of the direct view for a dark droplet,
+whose blur changes with its depth; 16-px ones for a bright one, whose step is the light on the
+droplet and follows the vignetting, which the dark ground does not show), then once in
+``refit_every`` droplets (a refit moves the cell's step by an eighth of the way: an exponential
+mean over its fits) and on the droplet after one the moments could not measure. Every other
+droplet is sized from its views' moments (:mod:`.silhouette_moments`, microseconds): blur-
+invariant area and axes with that step, at each view's local scale (cached per 4-px cell of the
+centroids, 10 µm at 2.5 µm/px: the scale changes by ~2e-5 per µm of depth), the solid the two
+ellipses span: an ellipsoid of volume 4/3·A_real·A_mirror/(π·b), both views' areas (µm²) and
+their shared vertical semi-axis b, the inverse-variance mean of the two views' (in a blurred
+view's wide window a small droplet's second moments are mostly noise: a 20 µm droplet's b from
+the mirror alone scatters by ~9 %, from the direct view by under 1 %).
 
-Its standard error: σ(ln V)² = (σ_A/A)²_real + (σ_A/A)²_mirror + (σ_b/b)², with σ_A and σ_D
-(of a² − b², σ_b = σ_D/4b) exact linear functions of the pixel noise (the windows' gains; σ_D
-an upper bound), the noise that of the window's background frame in the fitted frame.
+Its standard error: σ(ln V)² = (σ_A/A)²_real + (σ_A/A)²_mirror + (σ_b/b)², with σ_A and σ_D (of
+a² − b², σ_b = σ_D/4b) exact linear functions of the pixel noise (the windows' gains; σ_D an
+upper bound), the noise that of the window's background frame in the fitted frame.
 """
 
 from __future__ import annotations
@@ -37,13 +38,19 @@ from dropwatch.sizing.silhouette_fit import Silhouette
 from dropwatch.types import Polarity, ViewRect, ViewResult
 
 REFIT_EVERY = 20000  # droplets between blur-aware fits (a fit costs ~4000 moments)
-MOMENT_SIZE_MARGIN = 0.1  # the moments' window holds a droplet 20 % wider than the fit saw
+MOMENT_SIZE_MARGIN = 0.05  # the moments' window holds a droplet 10 % wider than the fit saw
 BLUR_REACH = 3.0  # blur σ beyond the droplet's edge inside the window
 MIN_RING_PX, RING_FRACTION = 4, 0.2  # the background frame's width
-# A bright droplet's step follows the light on it: the vignetting changes it ~0.06 % per px at
-# mid-field on the simulated rig, so a fit serves a 16-px cell (under 0.5 % across it).
-BRIGHT_CELL_PX = 16
+# A fit serves the droplets of one cell of the direct view: a dark droplet's step is a fraction
+# of the background, the same across the field, but its blur changes with its depth (the
+# window it needs), 48 px at a time; a bright droplet's step follows the light on it, which
+# the vignetting changes ~0.06 % per px at mid-field on the simulated rig: 16 px (< 0.5 %).
+DARK_CELL_PX, BRIGHT_CELL_PX = 48, 16
 CACHE_SIZE = 4096  # cells and scale cells kept before they are dropped and made again
+# A refit moves the cell's step and noise this share of the way to its own (an exponential
+# mean over the fits): one fit's own error (~0.1–0.3 % of the step) would otherwise jump every
+# volume after it, and a nozzle's volume chart (subgroup means to ~0.03 %) would see a drift.
+REFIT_SHARE = 0.125
 _UINT8, _UINT16 = np.dtype(np.uint8), np.dtype(np.uint16)
 
 
@@ -59,7 +66,7 @@ class DropletSizer:
                              f"{refit_every!r}")
         self.polarity = Polarity(polarity)
         self._sign = -1.0 if self.polarity is Polarity.DARK else 1.0
-        self._cell_px = BRIGHT_CELL_PX if self.polarity is Polarity.BRIGHT else 0
+        self._cell_px = BRIGHT_CELL_PX if self.polarity is Polarity.BRIGHT else DARK_CELL_PX
         self.cal = cal
         self.window_px = int(window_px)
         self.refit_every = int(refit_every)
@@ -81,7 +88,7 @@ class DropletSizer:
                 return DropletSize("size: no centroid in both views")
             iu0, iv0 = int(round(real.u_px)), int(round(real.v_px))
             iu1, iv1 = int(round(mirror.u_px)), int(round(mirror.v_px))
-            key = (iu0 // self._cell_px, iv0 // self._cell_px) if self._cell_px else 0
+            key = (iu0 // self._cell_px, iv0 // self._cell_px)
             cell = self._cells.get(key)
             if cell is None or cell.refit or self._since_fit >= self.refit_every:
                 return self._fit(key, cell, image, views, results, position_um)
@@ -97,9 +104,12 @@ class DropletSizer:
         if full.ok:
             if len(self._cells) >= CACHE_SIZE:
                 self._cells.clear()
-            self._cells[key] = _Cell({name: _ViewState.from_silhouette(sil, self.polarity,
-                                                                        image)
-                                      for name, sil in full.silhouettes.items()})
+            fitted = {name: _ViewState.from_silhouette(sil, self.polarity, image)
+                      for name, sil in full.silhouettes.items()}
+            if cell is not None and not cell.refit:  # a periodic refit: a share of the way
+                fitted = {name: cell.views[name].blended(state, REFIT_SHARE)
+                          for name, state in fitted.items()}
+            self._cells[key] = _Cell(fitted, fits=1 if cell is None else cell.fits + 1)
         elif cell is not None:
             cell.refit = True  # the next droplet here tries again
         return full
@@ -152,6 +162,7 @@ class _Cell:
     """What one fit told the moments, for the droplets of one cell of the field."""
 
     views: dict  # view name -> _ViewState
+    fits: int = 1  # fits made here so far
     refit: bool = False
     bounds: tuple = ()  # per view: the window centre's pixel range inside the view
     bounds_for: object = None  # the views object ``bounds`` was made for
@@ -205,6 +216,19 @@ class _ViewState:
         return cls(window, None if dark else sil.contrast,
                    sil.contrast / sil.background if dark else None,
                    noise if math.isfinite(noise) else sil.noise)
+
+    def blended(self, new: "_ViewState", share: float) -> "_ViewState":
+        """This view's state moved ``share`` of the way to ``new`` (a periodic refit's): the
+        step and the noise. The window is kept (another would size the same droplet from
+        other pixels); a droplet that outgrows it is refitted from scratch."""
+        def mix(old, fresh):
+            if old is None or fresh is None or not math.isfinite(old):
+                return fresh
+            return old + share * (fresh - old)
+
+        return _ViewState(self.window, mix(self.contrast, new.contrast),
+                          mix(self.contrast_ratio, new.contrast_ratio),
+                          mix(self.noise, new.noise))
 
     def params(self, scale) -> np.ndarray:
         """The kernel's parameters of this view at ``scale`` (see ``two_view_ellipsoid``)."""

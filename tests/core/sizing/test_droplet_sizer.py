@@ -14,6 +14,7 @@ import pytest
 
 from dropwatch.config import load_config
 from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
+from dropwatch.sizing import droplet_sizer
 from dropwatch.sizing.droplet_sizer import DropletSizer
 from dropwatch.sizing.fitted_size import droplet_size
 from dropwatch.monitor.rig import build_rig
@@ -72,15 +73,16 @@ def test_every_droplet_is_sized_and_the_moments_agree_with_the_fit(sim):
     sizer = DropletSizer(rig.polarity, cal)
     sizes = [sizer.size(f.image, rig.views, res, xyz) for f, res, xyz in shots]
     assert all(s.ok for s in sizes), [s.why for s in sizes if not s.ok]
-    assert sizes[0].method == "two_views"  # the first droplet is fitted
-    assert {s.method for s in sizes[1:]} == {"two_views_moments"}
+    # the first droplet of each delay (120 px apart: two cells of the field) is fitted
+    assert [s.method for s in sizes[:2]] == ["two_views", "two_views"]
+    assert {s.method for s in sizes[2:]} == {"two_views_moments"}
     fit = [droplet_size(f.image, rig.views, res, rig.polarity, cal, xyz).volume_pl
-           for f, res, xyz in shots[1:]]
-    moments = np.array([s.volume_pl for s in sizes[1:]])
+           for f, res, xyz in shots[2:]]
+    moments = np.array([s.volume_pl for s in sizes[2:]])
     # the same droplets: the two methods' means within 0.3 % and each droplet within 1 %
     assert moments.mean() == pytest.approx(np.mean(fit), rel=3e-3)
     assert np.max(np.abs(moments / np.array(fit) - 1.0)) < 0.01
-    truth = np.array([true_volume_pl(f) for f, _, _ in shots[1:]])
+    truth = np.array([true_volume_pl(f) for f, _, _ in shots[2:]])
     assert np.mean(np.abs(moments / truth - 1.0)) < 0.006
     # the equivalent sphere's diameter is the volume's
     s = sizes[5]
@@ -90,7 +92,7 @@ def test_every_droplet_is_sized_and_the_moments_agree_with_the_fit(sim):
 def test_the_standard_error_is_the_scatter_between_droplets(sim):
     rig, cal, shots = sim
     sizer = DropletSizer(rig.polarity, cal)
-    sizes = [sizer.size(f.image, rig.views, res, xyz) for f, res, xyz in shots][1:]
+    sizes = [sizer.size(f.image, rig.views, res, xyz) for f, res, xyz in shots][2:]
     for delay in (0, 1):  # each delay's droplets are one population (they differ in place)
         vols = np.array([s.volume_pl for s in sizes[delay::2]])
         se = np.median([s.volume_se_pl for s in sizes[delay::2]])
@@ -101,9 +103,10 @@ def test_the_standard_error_is_the_scatter_between_droplets(sim):
 def test_the_fit_runs_once_in_refit_every(sim):
     rig, cal, shots = sim
     sizer = DropletSizer(rig.polarity, cal, refit_every=5)
-    methods = [sizer.size(f.image, rig.views, res, xyz).method for f, res, xyz in shots[:13]]
+    methods = [sizer.size(f.image, rig.views, res, xyz).method for f, res, xyz in shots[:14]]
     fitted = [i for i, m in enumerate(methods) if m == "two_views"]
-    assert fitted == [0, 6, 12]
+    # each delay's first droplet (a cell each), then one droplet in six (five sized between)
+    assert fitted == [0, 1, 7, 13]
 
 
 def test_a_droplet_at_the_views_edge_says_why_and_the_next_is_fitted_again(sim):
@@ -160,3 +163,28 @@ def test_one_view_alone_is_sized_as_a_solid_of_revolution_and_says_so(sim):
     assert set(one.silhouettes) == {"real"}
     assert one.volume_pl == pytest.approx(true_volume_pl(frame), rel=0.02)
     assert one.volume_se_pl > 0
+
+
+def test_a_refit_moves_the_volume_by_an_eighth_of_what_it_would_alone(sim, monkeypatch):
+    # A nozzle's volume chart sees subgroup means to ~0.03 %: a refit (once in refit_every)
+    # must not jump every later volume by a fit's own error; it moves the step an eighth.
+    rig, cal, shots = sim
+    probe = shots[3]  # a droplet of the cell the refits land in
+
+    def jumps(share):
+        monkeypatch.setattr(droplet_sizer, "REFIT_SHARE", share)
+        sizer = DropletSizer(rig.polarity, cal, refit_every=3)
+        out, last = [], None
+        for f, res, xyz in shots:
+            if sizer.size(f.image, rig.views, res, xyz).method == "two_views" and last:
+                now = sizer.size(probe[0].image, rig.views, probe[1], probe[2]).volume_pl
+                out.append(abs(now / last - 1.0))
+            if sizer._cells and len(sizer._cells) == 2:
+                sizer._since_fit -= 1  # the probe is not a droplet of the run
+                last = sizer.size(probe[0].image, rig.views, probe[1], probe[2]).volume_pl
+        return np.array(out)
+
+    share = droplet_sizer.REFIT_SHARE
+    alone, blended = jumps(1.0), jumps(share)
+    assert len(alone) >= 4 and alone.max() > 1e-3  # one fit's own error moves the volume
+    assert blended.max() <= 0.2 * alone.max()
