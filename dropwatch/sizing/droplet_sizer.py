@@ -4,8 +4,8 @@ Two methods behind one call. The blur-aware fit (:func:`.fitted_size.droplet_siz
 measures what the moments cannot: each view's full step from the background (for a dark droplet
 as a fraction of the background, so a dimming lamp or the vignetting does not read as a smaller
 droplet), its blur and size (which set the moments' window) and the pixel noise. It runs on the
-first droplet of each cell of the field (48-px cells of the direct view for a dark droplet,
-whose blur changes with its depth; 16-px ones for a bright one, whose step is the light on the
+first droplet of each cell of the field (48-px cells of both views for a dark droplet, whose
+blur changes with its depth; 16-px ones for a bright one, whose step is the light on the
 droplet and follows the vignetting, which the dark ground does not show), then once in
 ``refit_every`` droplets (a refit moves the cell's step by an eighth of the way: an exponential
 mean over its fits) and on the droplet after one the moments could not measure. Every other
@@ -41,10 +41,11 @@ REFIT_EVERY = 20000  # droplets between blur-aware fits (a fit costs ~4000 momen
 MOMENT_SIZE_MARGIN = 0.05  # the moments' window holds a droplet 10 % wider than the fit saw
 BLUR_REACH = 3.0  # blur σ beyond the droplet's edge inside the window
 MIN_RING_PX, RING_FRACTION = 4, 0.2  # the background frame's width
-# A fit serves the droplets of one cell of the direct view: a dark droplet's step is a fraction
-# of the background, the same across the field, but its blur changes with its depth (the
-# window it needs), 48 px at a time; a bright droplet's step follows the light on it, which
-# the vignetting changes ~0.06 % per px at mid-field on the simulated rig: 16 px (< 0.5 %).
+# A fit serves the droplets of one cell of the field (by the direct view's pixel and the mirror
+# view's column, which is the depth): a dark droplet's step is a fraction of the background,
+# the same across the field, but its blur changes with its depth (the window it needs), 48 px
+# at a time; a bright droplet's step follows the light on it, which the vignetting changes
+# ~0.06 % per px at mid-field on the simulated rig: 16 px (< 0.5 %).
 DARK_CELL_PX, BRIGHT_CELL_PX = 48, 16
 CACHE_SIZE = 4096  # cells and scale cells kept before they are dropped and made again
 # A refit moves the cell's step and noise this share of the way to its own (an exponential
@@ -88,7 +89,9 @@ class DropletSizer:
                 return DropletSize("size: no centroid in both views")
             iu0, iv0 = int(round(real.u_px)), int(round(real.v_px))
             iu1, iv1 = int(round(mirror.u_px)), int(round(mirror.v_px))
-            key = (iu0 // self._cell_px, iv0 // self._cell_px)
+            # both views' pixels: points that differ in depth alone share the direct view's
+            c = self._cell_px
+            key = (iu0 // c, iv0 // c, iu1 // c)
             cell = self._cells.get(key)
             if cell is None or cell.refit or self._since_fit >= self.refit_every:
                 return self._fit(key, cell, image, views, results, position_um)

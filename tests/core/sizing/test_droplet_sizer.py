@@ -73,29 +73,33 @@ def test_every_droplet_is_sized_and_the_moments_agree_with_the_fit(sim):
     sizer = DropletSizer(rig.polarity, cal)
     sizes = [sizer.size(f.image, rig.views, res, xyz) for f, res, xyz in shots]
     assert all(s.ok for s in sizes), [s.why for s in sizes if not s.ok]
-    # the first droplet of each delay (120 px apart: two cells of the field) is fitted
-    assert [s.method for s in sizes[:2]] == ["two_views", "two_views"]
-    assert {s.method for s in sizes[2:]} == {"two_views_moments"}
-    fit = [droplet_size(f.image, rig.views, res, rig.polarity, cal, xyz).volume_pl
-           for f, res, xyz in shots[2:]]
-    moments = np.array([s.volume_pl for s in sizes[2:]])
+    # the first droplet of each cell of the field is fitted (each delay's, 120 px apart; one
+    # sitting on a cell's edge may make two), every other sized from its moments
+    fitted = [i for i, s in enumerate(sizes) if s.method == "two_views"]
+    assert fitted[:2] == [0, 1] and len(fitted) == len(sizer._cells) <= 4
+    rest = [i for i in range(len(shots)) if i not in fitted]
+    assert {sizes[i].method for i in rest} == {"two_views_moments"}
+    fit = [droplet_size(shots[i][0].image, rig.views, shots[i][1], rig.polarity, cal,
+                        shots[i][2]).volume_pl for i in rest]
+    moments = np.array([sizes[i].volume_pl for i in rest])
     # the same droplets: the two methods' means within 0.3 % and each droplet within 1 %
     assert moments.mean() == pytest.approx(np.mean(fit), rel=3e-3)
     assert np.max(np.abs(moments / np.array(fit) - 1.0)) < 0.01
-    truth = np.array([true_volume_pl(f) for f, _, _ in shots[2:]])
+    truth = np.array([true_volume_pl(shots[i][0]) for i in rest])
     assert np.mean(np.abs(moments / truth - 1.0)) < 0.006
     # the equivalent sphere's diameter is the volume's
-    s = sizes[5]
+    s = sizes[rest[3]]
     assert s.diameter_um == pytest.approx((6.0 * s.volume_pl * 1000.0 / math.pi) ** (1 / 3))
 
 
 def test_the_standard_error_is_the_scatter_between_droplets(sim):
     rig, cal, shots = sim
     sizer = DropletSizer(rig.polarity, cal)
-    sizes = [sizer.size(f.image, rig.views, res, xyz) for f, res, xyz in shots][2:]
+    sizes = [sizer.size(f.image, rig.views, res, xyz) for f, res, xyz in shots]
     for delay in (0, 1):  # each delay's droplets are one population (they differ in place)
-        vols = np.array([s.volume_pl for s in sizes[delay::2]])
-        se = np.median([s.volume_se_pl for s in sizes[delay::2]])
+        mine = [s for s in sizes[delay::2] if s.method == "two_views_moments"]
+        vols = np.array([s.volume_pl for s in mine])
+        se = np.median([s.volume_se_pl for s in mine])
         # the SE is an upper bound (the second moments' correlation is left out) within 2.5×
         assert 0.8 * vols.std(ddof=1) <= se <= 2.5 * vols.std(ddof=1)
 
@@ -103,10 +107,15 @@ def test_the_standard_error_is_the_scatter_between_droplets(sim):
 def test_the_fit_runs_once_in_refit_every(sim):
     rig, cal, shots = sim
     sizer = DropletSizer(rig.polarity, cal, refit_every=5)
-    methods = [sizer.size(f.image, rig.views, res, xyz).method for f, res, xyz in shots[:14]]
-    fitted = [i for i, m in enumerate(methods) if m == "two_views"]
-    # each delay's first droplet (a cell each), then one droplet in six (five sized between)
-    assert fitted == [0, 1, 7, 13]
+    fitted, cells = [], 0
+    for i, (f, res, xyz) in enumerate(shots):
+        if sizer.size(f.image, rig.views, res, xyz).method == "two_views":
+            if len(sizer._cells) > cells:  # a cell's first droplet
+                cells = len(sizer._cells)
+            else:
+                fitted.append(i)
+    # besides each cell's first droplet, one in six (five sized between)
+    assert len(fitted) >= 2 and set(np.diff(fitted)) == {6}
 
 
 def test_a_droplet_at_the_views_edge_says_why_and_the_next_is_fitted_again(sim):
@@ -144,11 +153,12 @@ def test_a_bright_droplet_is_fitted_once_per_cell_of_the_field_and_sized_there(f
     rig, cal, shots = frontlit
     sizer = DropletSizer(rig.polarity, cal)
     sizes = [sizer.size(f.image, rig.views, res, xyz) for f, res, xyz in shots]
-    assert [s.method for s in sizes[:4]] == ["two_views", "two_views", "two_views_moments",
-                                             "two_views_moments"]
-    assert {s.method for s in sizes[2:]} == {"two_views_moments"}
-    vols = np.array([s.volume_pl for s in sizes[2:]])
-    truth = np.array([true_volume_pl(f) for f, _, _ in shots[2:]])
+    fitted = [i for i, s in enumerate(sizes) if s.method == "two_views"]
+    assert fitted[:2] == [0, 1] and len(fitted) == len(sizer._cells) <= 4
+    rest = [i for i in range(len(shots)) if i not in fitted]
+    assert {sizes[i].method for i in rest} == {"two_views_moments"}
+    vols = np.array([sizes[i].volume_pl for i in rest])
+    truth = np.array([true_volume_pl(shots[i][0]) for i in rest])
     assert np.mean(np.abs(vols / truth - 1.0)) < 0.006
 
 
