@@ -54,12 +54,25 @@ class ToyPlugin:
 def toy_config() -> dict:
     return {
         "rig": {"name": "toy"},
-        "scene": {"polarity": "dark", "views": {"real": [0, 0, 32, 48], "mirror": [32, 0, 32, 48]}},
+        "scene": {"polarity": "dark",
+                  "views": {"real": [0, 0, 32, 48], "mirror": [32, 0, 32, 48]}},
         "stage": {"type": "toy"},
         "strobe": {"type": "toy"},
         "camera": {"type": "toy", "speed_um_s": 5},
         "detector": {"type": "toy"},
         "alarms": [{"type": "toy"}],
+    }
+
+
+def sim_rig_config() -> dict:
+    """A minimal config of the simulated rig, views side by side, the ``paper`` detector: what
+    the sim plugin's settings tests build on (a fresh dict each call)."""
+    return {
+        "rig": {"name": "sim"},
+        "scene": {"polarity": "dark", "views": {"real": [0, 0, 320, 480],
+                                                "mirror": [320, 0, 320, 480]}},
+        "stage": {"type": "sim"}, "strobe": {"type": "sim"}, "camera": {"type": "sim"},
+        "detector": {"type": "paper"},
     }
 
 

@@ -283,33 +283,31 @@ def plot_landing_error(runs: Sequence[tuple[str, ProcessRun]],
 
 def plot_speed(runs: Sequence[tuple[str, ProcessRun]]) -> Figure:
     """Droplet speed per cycle, each run overlaid; dashed: the speed chart's alarms."""
-    fig = Figure(figsize=(9, 3))
-    ax = fig.add_subplot()
-    for (label, run), colour in zip(runs, COLOURS):
-        ax.plot(run.cycle, run.speed_m_s, color=colour, lw=0.6, label=label)
-        for c in run.event_cycles("process_drift", quantity="speed"):
-            ax.axvline(c, color=colour, ls="--", lw=0.7, alpha=0.7)
-    ax.set_xlabel("cycle")
-    ax.set_ylabel("speed, m/s")
-    ax.set_title("Droplet speed; dashed: speed drift alarm", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    return fig
+    return _plot_quantity(runs, "speed", lambda run: run.speed_m_s, "speed, m/s",
+                          "Droplet speed; dashed: speed drift alarm")
 
 
 def plot_volume(runs: Sequence[tuple[str, ProcessRun]]) -> Figure:
     """Each cycle's mean droplet volume, each run overlaid; dashed: the volume chart's
     alarms."""
+    return _plot_quantity(runs, "volume", lambda run: run.volume_pl, "volume, pL",
+                          "Droplet volume (the cycle's mean); dashed: volume drift alarm")
+
+
+def _plot_quantity(runs, quantity: str, values_of, ylabel: str, title: str) -> Figure:
+    """One quantity per cycle, each run overlaid (a run without it left out), and dashed the
+    cycles where its chart raised ``process_drift``."""
     fig = Figure(figsize=(9, 3))
     ax = fig.add_subplot()
     for (label, run), colour in zip(runs, COLOURS):
-        if run.volume_pl is not None:
-            ax.plot(run.cycle, run.volume_pl, color=colour, lw=0.6, label=label)
-        for c in run.event_cycles("process_drift", quantity="volume"):
+        values = values_of(run)
+        if values is not None:
+            ax.plot(run.cycle, values, color=colour, lw=0.6, label=label)
+        for c in run.event_cycles("process_drift", quantity=quantity):
             ax.axvline(c, color=colour, ls="--", lw=0.7, alpha=0.7)
     ax.set_xlabel("cycle")
-    ax.set_ylabel("volume, pL")
-    ax.set_title("Droplet volume (the cycle's mean); dashed: volume drift alarm", fontsize=9)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return fig

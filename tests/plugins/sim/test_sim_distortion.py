@@ -3,7 +3,6 @@ model, where the droplet and the nozzle land in the frames, and the detector fol
 
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
@@ -15,6 +14,8 @@ from dropwatch.types import Polarity
 from dropwatch_plugins.sim import crlb
 from dropwatch_plugins.sim.optics import (VIEWS, RadialDistortion, k1_for_corner_shift,
                                           radial_distort_px, radial_distortion_jacobian)
+
+from helpers import sim_rig_config
 
 from cli_helpers import config_error
 
@@ -179,23 +180,16 @@ def test_the_paper_detector_follows_the_distorted_centre(make_rig, shoot, regist
 
 # --- the setting ---------------------------------------------------------------------------------
 
-CONFIG = {
-    "rig": {"name": "sim"},
-    "scene": {"polarity": "dark", "views": {"real": [0, 0, 320, 480],
-                                            "mirror": [320, 0, 320, 480]}},
-    "stage": {"type": "sim"}, "strobe": {"type": "sim"}, "camera": {"type": "sim"},
-    "detector": {"type": "paper"},
-}
 
 
 def _config_error(registry, value) -> str:
-    data = copy.deepcopy(CONFIG)
+    data = sim_rig_config()
     data["camera"]["distortion_corner_px"] = value
     return config_error(registry, data)
 
 
 def test_the_setting_is_read_from_the_config(registry):
-    data = copy.deepcopy(CONFIG)
+    data = sim_rig_config()
     data["camera"]["distortion_corner_px"] = -1.5
     config = parse_config(data, registry, "rig.yaml")
     assert config.plugins["camera"].settings.distortion_corner_px == -1.5

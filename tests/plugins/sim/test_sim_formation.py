@@ -4,7 +4,6 @@ fall behind or catch up and merge; the settings refuse bad values in one line.""
 
 from __future__ import annotations
 
-import copy
 import math
 
 import numpy as np
@@ -14,6 +13,8 @@ from dropwatch_plugins.sim.optics import VIEWS
 from dropwatch_plugins.sim.render import ViewContent
 
 from dropwatch.config import load_config
+
+from helpers import sim_rig_config
 
 from cli_helpers import config_error
 
@@ -160,13 +161,6 @@ def test_a_speed_ratio_of_one_keeps_the_fixed_gap_behind_the_droplet(make_rig, s
         assert gaps == pytest.approx([80.0, 160.0], rel=1e-9)
 
 
-CONFIG = {
-    "rig": {"name": "sim"},
-    "scene": {"polarity": "dark", "views": {"real": [0, 0, 320, 480],
-                                            "mirror": [320, 0, 320, 480]}},
-    "stage": {"type": "sim"}, "strobe": {"type": "sim"}, "camera": {"type": "sim"},
-    "detector": {"type": "paper"},
-}
 
 
 @pytest.mark.parametrize("key, value, why", [
@@ -183,7 +177,7 @@ CONFIG = {
     ("satellite_speed_ratio", "fast", "valid number"),
 ])
 def test_the_formation_settings_refuse_bad_values_in_one_line(registry, key, value, why):
-    data = copy.deepcopy(CONFIG)
+    data = sim_rig_config()
     data["strobe"][key] = value
     msg = config_error(registry, data)
     assert msg.startswith(f"rig.yaml: strobe.{key}: ") and why in msg, msg
