@@ -53,6 +53,11 @@ CACHE_SIZE = 4096  # cells and scale cells kept before they are dropped and made
 # volume after it, and a nozzle's volume chart (subgroup means to ~0.03 %) would see a drift.
 REFIT_SHARE = 0.125
 _UINT8, _UINT16 = np.dtype(np.uint8), np.dtype(np.uint16)
+# A satellite inside a moments window is summed into the droplet: a droplet the detector saw
+# satellites beside is left unsized (never a volume with a satellite's in it); ``measure`` and
+# ``sweep`` size it apart from them (sizing.formation_size).
+SATELLITES_WHY = ("size: satellites beside the droplet (the loop's moments would sum them in; "
+                  "measure and sweep size it apart from them)")
 
 
 class DropletSizer:
@@ -87,6 +92,8 @@ class DropletSizer:
                     mirror = r
             if real is None or mirror is None or not (real.ok and mirror.ok):
                 return DropletSize("size: no centroid in both views")
+            if real.satellites or mirror.satellites:  # one in a window would be summed in
+                return DropletSize(SATELLITES_WHY)
             iu0, iv0 = int(round(real.u_px)), int(round(real.v_px))
             iu1, iv1 = int(round(mirror.u_px)), int(round(mirror.v_px))
             # both views' pixels: points that differ in depth alone share the direct view's

@@ -198,3 +198,14 @@ def test_a_refit_moves_the_volume_by_an_eighth_of_what_it_would_alone(sim, monke
     alone, blended = jumps(1.0), jumps(share)
     assert len(alone) >= 4 and alone.max() > 1e-3  # one fit's own error moves the volume
     assert blended.max() <= 0.2 * alone.max()
+
+
+def test_a_droplet_with_satellites_beside_it_is_left_unsized_not_sized_with_them(sim):
+    rig, cal, shots = sim
+    sizer = DropletSizer(rig.polarity, cal)
+    frame, results, xyz = shots[0]
+    assert sizer.size(frame.image, rig.views, results, xyz).ok
+    seen = [dataclasses.replace(r, satellites=1) if r.view == "mirror" else r for r in results]
+    got = sizer.size(frame.image, rig.views, seen, xyz)
+    assert not got.ok and "satellites beside the droplet" in got.why
+    assert math.isnan(got.volume_pl)
