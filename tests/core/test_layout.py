@@ -1,6 +1,7 @@
 """The core's rooms: imports run one way (contracts ← geometry, storage ← process, sizing ←
-monitor ← offline ← evaluation ← cli), no module imports another in a circle, nothing in the core imports
-a plugin or the plugin API, and every room says what belongs in it."""
+monitor ← offline ← evaluation ← cli), no module imports another in a circle, nothing in the
+core imports a plugin or the plugin API, every room says what belongs in it, and the wheel
+installs every package."""
 
 import ast
 from pathlib import Path
@@ -100,3 +101,20 @@ def test_every_room_says_what_belongs_in_it_and_what_it_may_import():
         assert "belongs" in doc or "Each section" in doc, f"{init} says nothing of what belongs"
         if init.parent.name in RANKS:
             assert "May import" in doc, f"{init} does not say what it may import"
+
+
+def test_every_package_of_the_tree_is_one_the_wheel_installs():
+    # pyproject lists the packages (find_packages cannot see through its package-dir mapping):
+    # a new folder left off the list imports from the checkout and is missing from the wheel.
+    import tomllib
+
+    root = CORE.parent
+    project = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(project["packages"])
+    found = {".".join(init.parent.relative_to(root).parts)
+             for init in CORE.rglob("__init__.py") if "__pycache__" not in init.parts}
+    found |= {"dropwatch_plugins" + "".join("." + p for p in init.parent.relative_to(
+        root / "plugins").parts) for init in (root / "plugins").rglob("__init__.py")
+        if "__pycache__" not in init.parts}
+    found.add("dropwatch.configs")
+    assert found == listed, f"not listed: {sorted(found - listed)}; gone: {sorted(listed - found)}"
