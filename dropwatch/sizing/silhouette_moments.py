@@ -106,7 +106,6 @@ class Moments:
 
 _INT_SUM = np.zeros(1, np.int32)
 _FLOAT_SUM = np.zeros(1, np.float64)
-_INT_SUM_KERNEL = np.zeros(1, np.int32)  # a global the compiled kernel freezes in
 
 
 def accumulator(image: np.ndarray) -> np.ndarray:
@@ -192,22 +191,32 @@ def measure_moments(image: np.ndarray, u_px: float, v_px: float, window: MomentW
     if not (step > 0.0):
         return Moments(f"no droplet contrast to scale the moments by ({step})")
     sign = -1.0 if polarity is Polarity.DARK or polarity == "dark" else 1.0
-    scale = sign / step
-    area = float(sums[0]) * scale
+    area, du, dv, a, b, blur2 = _ellipse(sums, float(step), sign)
     if not area > 1.0:
         return Moments(f"the window holds no droplet (area {area:.3g} px²)")
-    du, dv = float(sums[1]) * scale / area, float(sums[2]) * scale / area
-    var_u = float(sums[3]) * scale / area - du * du
-    var_v = float(sums[4]) * scale / area - dv * dv
+    return Moments("", iu + du, iv + dv, 2.0 * a, 2.0 * b, area,
+                   noise * window.area_gain / step,
+                   4.0 * math.sqrt(2.0) * noise * window.second_gain / (step * area),
+                   math.sqrt(blur2) if blur2 >= 0.0 else math.nan, background, float(step))
+
+
+@njit(cache=True, nogil=True)
+def _ellipse(sums, step, sign):
+    """(area px², du, dv px, a, b px, blur σ² px²) of a window's :func:`window_sums` with the
+    droplet's full ``step`` (grey levels) and ``sign`` (−1 dark, +1 bright): the closed form
+    of the module's docstring. An area not over 1 px² is no droplet (the rest then 0)."""
+    scale = sign / step
+    area = sums[0] * scale
+    if not area > 1.0:
+        return area, 0.0, 0.0, 0.0, 0.0, 0.0
+    du, dv = sums[1] * scale / area, sums[2] * scale / area
+    var_u = sums[3] * scale / area - du * du
+    var_v = sums[4] * scale / area - dv * dv
     ab = area / math.pi
     d = 4.0 * (var_u - var_v)  # a² − b²
     a2 = 0.5 * (d + math.sqrt(d * d + 4.0 * ab * ab))
     a = math.sqrt(a2)
-    blur2 = var_u - a2 / 4.0 - PIXEL_VARIANCE_PX2
-    return Moments("", iu + du, iv + dv, 2.0 * a, 2.0 * ab / a, area,
-                   noise * window.area_gain / step,
-                   4.0 * math.sqrt(2.0) * noise * window.second_gain / (step * area),
-                   math.sqrt(blur2) if blur2 >= 0.0 else math.nan, background, float(step))
+    return area, du, dv, a, ab / a, var_u - a2 / 4.0 - PIXEL_VARIANCE_PX2
 
 
 def ring_noise(image: np.ndarray, u_px: float, v_px: float, window: MomentWindow) -> float:
@@ -234,20 +243,13 @@ def _axes(sums, sign, contrast, contrast_ratio, inner):
     step = contrast if contrast > 0.0 else contrast_ratio * sums[5]
     if not step > 0.0:
         return math.nan, 0.0, 0.0, step
-    scale = sign / step
-    area = sums[0] * scale
+    area, _, _, a, b, blur2 = _ellipse(sums, step, sign)
     if not area > 1.0:
         return math.nan, 0.0, 0.0, step
-    du, dv = sums[1] * scale / area, sums[2] * scale / area
-    var_u = sums[3] * scale / area - du * du
-    d = 4.0 * (var_u - (sums[4] * scale / area - dv * dv))
-    ab = area / math.pi
-    a2 = 0.5 * (d + math.sqrt(d * d + 4.0 * ab * ab))
-    a = math.sqrt(a2)
-    blur = math.sqrt(max(var_u - a2 / 4.0 - PIXEL_VARIANCE_PX2, 0.0))
-    if max(a, ab / a) + 3.0 * blur > inner + 1.0:
-        return -1.0, a, ab / a, step
-    return area, a, ab / a, step
+    blur = math.sqrt(max(blur2, 0.0))
+    if max(a, b) + 3.0 * blur > inner + 1.0:
+        return -1.0, a, b, step
+    return area, a, b, step
 
 
 @njit(cache=True, nogil=True)
@@ -260,7 +262,7 @@ def two_view_ellipsoid(image, sign, iv0, iu0, iv1, iu1, params):
     when view k failed (its window holds no droplet or no step; :func:`measure_moments` says
     why), k + 3 when view k's droplet outgrew its window. The caller checks that each window
     lies inside its view."""
-    zero = _INT_SUM_KERNEL
+    zero = _INT_SUM  # a camera's 8- or 16-bit frame: integer sums (a global numba freezes in)
     f0, f1 = params[0], params[1]
     w0, w1 = int(f0[0]), int(f1[0])
     s0 = window_sums(image, iv0, iu0, w0, int(f0[1]), f0[8:12], zero)
