@@ -116,7 +116,8 @@ def _ordered(bounds: tuple[float, float]) -> tuple[float, float]:
 
 NonNegative = Annotated[float, Field(ge=0)]
 Bounds = Annotated[tuple[float, float], AfterValidator(_ordered)]
-SpeedBounds = Annotated[tuple[NonNegative, NonNegative], AfterValidator(_ordered)]  # magnitudes
+# [min, max] of a magnitude (a speed, a volume): neither below 0
+MagnitudeBounds = Annotated[tuple[NonNegative, NonNegative], AfterValidator(_ordered)]
 
 
 class ToleranceSection(_Section):
@@ -124,9 +125,9 @@ class ToleranceSection(_Section):
         default_factory=dict,
         description="Allowed [min, max] stage position per axis of the droplet at the first "
                     "delay; an axis left out is not checked.")
-    speed_m_s: SpeedBounds | None = Field(
+    speed_m_s: MagnitudeBounds | None = Field(
         None, description="Allowed [min, max] droplet speed; None: not checked.")
-    volume_pl: SpeedBounds | None = Field(
+    volume_pl: MagnitudeBounds | None = Field(
         None, description="Allowed [min, max] droplet volume, pL (picolitres), of each cycle's "
                           "mean measured volume; None: not checked. Needs monitor.size on.")
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from dropwatch.config import ToleranceSection
 from dropwatch.monitor.locate import unlocated_reason
-from dropwatch.types import Droplet, DropletStatus, Event, EventKind, Velocity
+from dropwatch.types import Droplet, DropletStatus, Event, EventKind, Velocity, sized_mean
 
 AXES = ("x", "y", "z")
 
@@ -94,13 +94,11 @@ def volume_events(droplets: Sequence[Droplet], tolerance: ToleranceSection, cycl
     the speed's. A cycle whose droplets were not sized is not checked (not measured)."""
     if tolerance.volume_pl is None:
         return []
-    sized = [d for d in droplets if math.isfinite(d.volume_pl)]
-    if not sized:
-        return []
+    volume = sized_mean(droplets, "volume_pl")
     lo, hi = tolerance.volume_pl
-    volume = sum(d.volume_pl for d in sized) / len(sized)
-    if lo <= volume <= hi:
+    if not math.isfinite(volume) or lo <= volume <= hi:
         return []
+    sized = [d for d in droplets if d.volume_pl == d.volume_pl]  # as sized_mean takes them
     return [Event(EventKind.OUT_OF_TOLERANCE, cycle=cycle, t_s=t_s,
                   message=f"volume {volume:.2f} pL outside [{lo:g}, {hi:g}] pL",
                   details={"volume_pl": volume,
