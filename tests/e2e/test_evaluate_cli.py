@@ -2,10 +2,15 @@
 
 import json
 
+import pytest
+
 from dropwatch.cli.main import main
 from dropwatch.evaluation.sections import section_keys
 
 
+# Every section's quick run in one process: 57 s on a quiet machine, and past the suite's 120 s
+# with the other worker busy (the size section added ~12 s): a hang still ends it.
+@pytest.mark.timeout(300)
 def test_quick_report_has_every_section_its_figures_and_plots(tmp_path, capsys):
     out = tmp_path / "report"
     assert main(["evaluate", "--quick", "--out", str(out)]) == 0
