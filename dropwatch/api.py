@@ -15,6 +15,8 @@ first-party plugin and fails when one imports anything else of the core.
   :class:`Camera`, :class:`Detector`, :class:`Alarm`, :class:`Policy`).
 - **Data types** that cross a hook: frames, view rectangles and results, droplets, events, the
   process state a policy reads and the proposal it returns, the record of a cycle.
+- **A head of many nozzles**: :class:`HeadLayout` (``RigContext.head``), its
+  :class:`NozzleRow` and :class:`Nozzle` objects and :func:`parse_nozzle_id`.
 - **Units**: :mod:`units`, every conversion in one place.
 - **Corrections and refusals**: a target that takes corrections declares a
   :class:`CorrectionSpec` and gets each as a :class:`CorrectionCommand` the core has clamped,
@@ -42,6 +44,7 @@ from __future__ import annotations
 from dropwatch import units
 from dropwatch.hookspecs import Registration, RigContext, Settings, SweepSetting, hookimpl
 from dropwatch.monitor.target_worker import RecentEvents
+from dropwatch.nozzles import HeadLayout, Nozzle, NozzleRow, parse_nozzle_id
 from dropwatch.pixels import BAYER_PATTERNS, CHANNELS, to_luminance
 from dropwatch.process.controllers import IntegralController, Proposal
 from dropwatch.process.correction_limits import correction_numbers
@@ -67,6 +70,8 @@ __all__ = [
     "CorrectionProposal", "CycleRecord", "DetectStatus", "Droplet", "DropletStatus", "Event",
     "EventKind", "Frame", "Polarity", "ProcessSample", "ProcessState", "Velocity", "ViewRect",
     "ViewResult",
+    # a head of many nozzles
+    "HeadLayout", "Nozzle", "NozzleRow", "parse_nozzle_id",
     # units
     "units",
     # corrections and refusals

@@ -14,6 +14,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, Field, ValidationError, field_validator
 
+from dropwatch.nozzles import HeadLayout, NozzleRow, parse_nozzle_id
 from dropwatch.plugin_host import BLOCK_ENV, Registry
 from dropwatch.types import Polarity, ViewRect
 from dropwatch.validation import (StrictModel, check_views, describe_validation_error,
@@ -240,6 +241,62 @@ class ProcessSection(_Section):
                                         "the window that raises nozzle_fault.")
 
 
+class NozzleRowSection(_Section):
+    name: str = Field("A", description="The row's letters: its nozzles are NAME1…NAMEcount.")
+    count: int = Field(ge=1, le=8192, description="Nozzles in the row.")
+    pitch_um: float = Field(gt=0, description="Centre-to-centre spacing of neighbouring "
+                                              "nozzles, µm (254 µm: 100 dpi).")
+    direction_deg: float = Field(
+        0.0, description="The row's direction in the stage's XY plane, degrees from +X toward "
+                         "+Y. A row along a view's line of sight is end-on there: its nozzles "
+                         "overlap in that view (the README's geometry section).")
+    offset_um: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="Where the row's first nozzle sits relative to the "
+                                     "head's reference (the point the stage positions), µm.")
+
+
+class HeadSection(_Section):
+    """A print head of many nozzles (absent: one nozzle, the process section's)."""
+
+    rows: list[NozzleRowSection] = Field(min_length=1, description="The head's nozzle rows.")
+    fire_every: int = Field(
+        1, ge=1, description="Firing pattern: nozzles this many apart in a row fire together "
+                             "(1: every nozzle of a field at once; 2: odd, then even).")
+    field_span_um: float = Field(
+        500.0, gt=0, description="The longest stretch of a row one field of view holds, µm: "
+                                 "the survey steps the head by fields of this span.")
+    field_centre_um: tuple[float, float, float] | None = Field(
+        None, description="Where the stage puts a field's middle nozzle, µm (None: the "
+                          "calibration cube's centre).")
+    monitor_nozzles: list[str] | None = Field(
+        None, description="The nozzles `dropwatch run` watches, all in one field of view "
+                          "(None: the head's first field).")
+
+    @field_validator("rows")
+    @classmethod
+    def _valid_rows(cls, rows):
+        HeadLayout([NozzleRow(r.name, r.count, r.pitch_um, r.direction_deg, r.offset_um)
+                    for r in rows])  # names, counts and pitches, in the layout's own words
+        return rows
+
+    @field_validator("monitor_nozzles")
+    @classmethod
+    def _known_nozzles(cls, ids, info):
+        rows = info.data.get("rows")
+        if ids is None or rows is None:
+            return ids
+        for nozzle_id in ids:
+            row, number = parse_nozzle_id(nozzle_id)
+            match = [r for r in rows if r.name == row]
+            if not match or number > match[0].count:
+                raise ValueError(f"{nozzle_id!r} is not a nozzle of the head")
+        return ids
+
+    def layout(self) -> HeadLayout:
+        return HeadLayout([NozzleRow(r.name, r.count, r.pitch_um, r.direction_deg, r.offset_um)
+                           for r in self.rows])
+
+
 class RecordSection(_Section):
     path: str = Field("dropwatch-run.sqlite", description="SQLite file every measurement is "
                                                           "appended to (relative to the cwd).")
@@ -287,6 +344,7 @@ class CoreConfig(_Section):
     detector: PluginSection
     alarms: list[PluginSection] = Field(default_factory=lambda: [PluginSection(type="log")])
     process: ProcessSection | None = None
+    head: HeadSection | None = None
     correction: PluginSection | None = None
     calibration: CalibrationSection = Field(default_factory=CalibrationSection)
     monitor: MonitorSection = Field(default_factory=MonitorSection)

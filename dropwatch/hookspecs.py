@@ -20,6 +20,7 @@ from typing import Any, Callable, Iterable
 
 import pluggy
 
+from dropwatch.nozzles import HeadLayout
 from dropwatch.simulation import Simulation
 from dropwatch.types import Polarity, ViewRect
 from dropwatch.validation import StrictModel
@@ -45,7 +46,9 @@ class RigContext:
     YAML config, for resolving relative paths in settings. ``seed``: the run's random seed, for
     plugins that simulate. ``um_per_px``: the image's scale at the droplet, µm per pixel (the
     lens's magnification over the sensor's pixel pitch; ``scene.um_per_px``), None when the config
-    does not say: detectors size the droplets they look for from it.
+    does not say: detectors size the droplets they look for from it. ``head``: the print
+    head's nozzles (:class:`dropwatch.nozzles.HeadLayout`, the config's ``head``), None for a
+    rig of one nozzle: a simulated head jets from them, a printer's stage moves by them.
     """
 
     polarity: Polarity
@@ -54,6 +57,7 @@ class RigContext:
     seed: int | None = None
     shared: dict[str, Any] | None = None
     um_per_px: float | None = None
+    head: HeadLayout | None = None
 
     def __post_init__(self) -> None:
         if self.shared is None:

@@ -57,6 +57,11 @@ class Strobe(Protocol):
     # made so far (it may restart from 0 after a reconnect), or None when it does not know it
     # now. It must be cheap (no I/O wait on most calls): the loop sets it beside the camera's
     # count to tell whether the frame is the flash it should be (``trigger_mismatch``).
+    #
+    # Optional, for a head of many nozzles (the config's ``head``): ``select_nozzles(ids)``,
+    # the firing pattern: from the next ``arm``/``fire`` on, exactly the nozzles ``ids``
+    # (:mod:`dropwatch.nozzles` ids, e.g. ``A12``) jet together; an id the head does not have
+    # raises. A strobe without it jets the one nozzle it drives.
 
 
 @runtime_checkable
@@ -82,6 +87,11 @@ class Detector(Protocol):
         coordinates. Must find the droplet, not the nozzle tip above it nor a satellite, and
         report what it could not do through ``status`` instead of raising. Must not modify
         ``image``."""
+
+    # Optional, for several nozzles jetting at once: ``detect_all(image, views, polarity) ->
+    # list[list[ViewResult]]``, one list per view in the order given, holding every droplet
+    # found in that view (status ``ok``, or ``edge`` for one cut by the view's border; an
+    # empty list when it sees none), each with its own ``satellites``. Pure, like ``detect``.
 
 
 @runtime_checkable

@@ -59,6 +59,7 @@ class TruthKey(enum.StrEnum):
     DIAMETER_PX = "diameter_px"
     SATELLITES = "satellites"
     DROPLET_NUMBER = "droplet_number"
+    NOZZLES = "nozzles"
 
 
 @dataclass(frozen=True)
@@ -80,6 +81,9 @@ class Frame:
     - ``diameter_px``: view name → the droplet's imaged diameter, px;
     - ``satellites``: how many satellites trail the droplet;
     - ``droplet_number``: the droplet's number, counted from 1 at start-up.
+    - ``nozzles``: for a head of many nozzles, one mapping per nozzle that was fired, with its
+      ``nozzle`` id and the keys above for its droplet (``droplet_um``, ``present``,
+      ``centres_px``, …) plus ``velocity_m_s``; the top-level keys then describe the first.
 
     ``exposure_count`` is the camera's own count of the exposures it made (a GenICam camera's
     frame id), None when the camera keeps none: set beside the strobe's count of its flashes, it
@@ -164,6 +168,9 @@ class Droplet:
     volume_pl: float = float("nan")
     volume_se_pl: float = float("nan")
     size_why: str = ""
+    # The nozzle it came from (dropwatch.nozzles id) on a head of many nozzles; "" on a rig of
+    # one nozzle, whose name is the process section's.
+    nozzle: str = ""
 
     @property
     def position_um(self) -> np.ndarray:

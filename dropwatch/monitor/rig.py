@@ -107,7 +107,8 @@ def build_rig(config: Config, registry: Registry, overrides: dict[str, PluginCho
     scene = config.core.scene
     context = context or RigContext(polarity=scene.polarity, views=scene.view_rects(),
                                     config_dir=config.config_dir, seed=config.core.rig.seed,
-                                    um_per_px=scene.um_per_px)
+                                    um_per_px=scene.um_per_px,
+                                    head=config.core.head.layout() if config.core.head else None)
     built: dict[str, Any] = {}
     alarms: list[tuple[str, Any]] = []
     rig = None
