@@ -144,6 +144,9 @@ class DropletStatus(str, enum.Enum):
     # The strobe's and the camera's counts disagree: the frame is not (or may not be) the flash
     # it was grabbed for, so it is not measured (see dropwatch.monitor.trigger_check).
     WRONG_FLASH = "wrong_flash"
+    # Several nozzles jetted at once and the two views' droplets cannot be paired without a
+    # guess (a row seen end-on in one view overlaps there): never a position, never ok.
+    AMBIGUOUS = "ambiguous"
 
 
 @dataclass(frozen=True)
