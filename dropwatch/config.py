@@ -297,6 +297,35 @@ class HeadSection(_Section):
                            for r in self.rows])
 
 
+class SurveySection(_Section):
+    """``dropwatch survey``: how many droplets it measures per nozzle and when a nozzle is bad.
+    The relative limits are taken from the head's median over its jetting nozzles, which a few
+    bad nozzles do not move."""
+
+    droplets_per_nozzle: int = Field(
+        20, ge=1, le=10_000, description="Cycles (two droplets each, at the monitor's two "
+                                         "delays) per firing pattern: the droplets each "
+                                         "nozzle is measured over (--droplets overrides).")
+    min_jetting_fraction: float = Field(
+        0.8, gt=0, le=1, description="A nozzle whose droplet is found in fewer of its cycles "
+                                     "than this is dead.")
+    min_speed_fraction: float = Field(
+        0.9, gt=0, lt=1, description="A jetting nozzle slower than this fraction of the head's "
+                                     "median speed is weak.")
+    min_speed_m_s: float | None = Field(
+        None, gt=0, description="An absolute lower speed limit instead of the fraction "
+                                "(None: the fraction).")
+    min_volume_fraction: float = Field(
+        0.9, gt=0, lt=1, description="A jetting nozzle whose mean volume is below this fraction "
+                                     "of the head's median volume is weak (needs "
+                                     "monitor.size on).")
+    min_volume_pl: float | None = Field(
+        None, gt=0, description="An absolute lower volume limit, pL, instead of the fraction.")
+    max_angle_deg: float = Field(
+        0.5, gt=0, lt=45, description="A jetting nozzle whose trajectory is further than this "
+                                      "from the head's median direction is misdirected.")
+
+
 class RecordSection(_Section):
     path: str = Field("dropwatch-run.sqlite", description="SQLite file every measurement is "
                                                           "appended to (relative to the cwd).")
@@ -345,6 +374,7 @@ class CoreConfig(_Section):
     alarms: list[PluginSection] = Field(default_factory=lambda: [PluginSection(type="log")])
     process: ProcessSection | None = None
     head: HeadSection | None = None
+    survey: SurveySection = Field(default_factory=SurveySection)
     correction: PluginSection | None = None
     calibration: CalibrationSection = Field(default_factory=CalibrationSection)
     monitor: MonitorSection = Field(default_factory=MonitorSection)

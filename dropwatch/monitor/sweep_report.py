@@ -6,10 +6,7 @@ temporary name and renamed when whole, ``sweep.html`` last.
 
 from __future__ import annotations
 
-import base64
-import csv
 import html
-import io
 import math
 from pathlib import Path
 from typing import Sequence
@@ -19,30 +16,13 @@ from matplotlib.figure import Figure
 
 from dropwatch.monitor.sweep import COLUMNS, SweepResult
 from dropwatch.storage.partial_files import write_bytes_whole, write_text_whole
-from dropwatch.storage.report_files import png
+from dropwatch.storage.report_files import embedded_png, html_page, html_table, png, rows_csv
 
 SWEEP_FILES = ("sweep.html", "sweep.csv", "filmstrip.png")
 
 
-def _cell(value) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, (bool, np.bool_)):
-        return str(bool(value)).lower()
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    if isinstance(value, (float, np.floating)):
-        return "" if not math.isfinite(value) else f"{float(value):.6g}"
-    return str(value)
-
-
 def csv_text(rows: Sequence[dict]) -> str:
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(COLUMNS), extrasaction="ignore", restval="")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: _cell(v) for k, v in row.items()})
-    return buf.getvalue()
+    return rows_csv(rows, COLUMNS)
 
 
 def _series(rows, x: str, y: str):
@@ -74,12 +54,6 @@ def plot_rows(rows, x: str, xlabel: str, panels, marks=()) -> Figure:
     return fig
 
 
-def _img(data: bytes, alt: str) -> str:
-    return (f"<figure><img alt='{html.escape(alt)}' src='data:image/png;base64,"
-            f"{base64.b64encode(data).decode()}'><figcaption>{html.escape(alt)}</figcaption>"
-            "</figure>")
-
-
 def write_sweep(result: SweepResult, filmstrip_png: bytes | None, out_dir: str | Path,
                 meta: dict) -> Path:
     """Write the sweep's files into ``out_dir``; returns the HTML page's path."""
@@ -102,29 +76,22 @@ def write_sweep(result: SweepResult, filmstrip_png: bytes | None, out_dir: str |
                 else html.escape(getattr(b, "why", "") or "break-off not measured"))
         parts.append(f"<h2>Against the strobe delay</h2><p>{said}.</p>")
         if filmstrip_png:
-            parts.append(_img(filmstrip_png, "drop-formation filmstrip (real | mirror per "
-                                             "delay)"))
+            parts.append(embedded_png(filmstrip_png, "drop-formation filmstrip (real | mirror "
+                                                     "per delay)"))
         marks = ([(b.break_off_us, "break-off")] if b is not None
                  and math.isfinite(b.break_off_us) else [])
         fig = plot_rows(delay, "delay_us", "strobe delay (µs)", [
             ("speed_m_s", "speed (m/s)"), ("ligament_length_um", "ligament (µm)"),
             ("satellites", "satellites"), ("volume_pl", "volume (pl)")], marks)
-        parts.append(_img(png(fig), "formation against the delay"))
+        parts.append(embedded_png(png(fig), "formation against the delay"))
     if drive:
         parts.append("<h2>Against the drive voltage: the jetting window</h2>")
         fig = plot_rows(drive, "drive_voltage_V", "drive voltage (V)", [
             ("speed_m_s", "speed (m/s)"), ("volume_pl", "volume (pl)"),
             ("satellites", "satellites"), ("satellites_merging", "merging before landing")])
-        parts.append(_img(png(fig), "jetting window"))
-    head = "".join(f"<th>{html.escape(c)}</th>" for c in COLUMNS)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(_cell(r.get(c)))}</td>"
-                                    for c in COLUMNS) + "</tr>" for r in result.rows)
-    parts.append(f"<h2>Every step</h2><table><tr>{head}</tr>{body}</table>")
-    style = ("body{font-family:sans-serif;max-width:80em;margin:auto}table{border-collapse:"
-             "collapse;font-size:80%}td,th{border:1px solid #999;padding:2px 4px}"
-             "img{max-width:100%}")
-    page = (f"<!doctype html><html><head><meta charset='utf-8'><title>dropwatch sweep</title>"
-            f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
+        parts.append(embedded_png(png(fig), "jetting window"))
+    parts.append(f"<h2>Every step</h2>{html_table(result.rows, COLUMNS)}")
+    page = html_page("dropwatch sweep", parts)
     write_text_whole(out / "sweep.csv", csv_text(result.rows))
     if filmstrip_png:
         write_bytes_whole(out / "filmstrip.png", filmstrip_png)

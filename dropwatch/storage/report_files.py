@@ -10,15 +10,18 @@ the previous report's files stay as they were."""
 from __future__ import annotations
 
 import base64
+import csv
 import datetime as _dt
 import html
 import io
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 import matplotlib
+import numpy as np
 
 from dropwatch.storage.paths import check_folder_output
 from dropwatch.storage.partial_files import write_bytes_whole, write_text_whole
@@ -65,6 +68,57 @@ def _cell(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:.4g}"
     return html.escape(str(value))
+
+
+def csv_cell(value: Any) -> str:
+    """A CSV cell: empty for None and NaN, ``true``/``false``, integers as integers, floats to
+    6 significant digits."""
+    if value is None:
+        return ""
+    if isinstance(value, (bool, np.bool_)):
+        return str(bool(value)).lower()
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        return "" if not math.isfinite(value) else f"{float(value):.6g}"
+    return str(value)
+
+
+def rows_csv(rows: Sequence[dict], columns: Sequence[str]) -> str:
+    """``rows`` (mappings) as CSV text with the header ``columns`` (other keys are left out)."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", restval="")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: csv_cell(v) for k, v in row.items()})
+    return buf.getvalue()
+
+
+def embedded_png(data: bytes, alt: str) -> str:
+    """An HTML figure holding the PNG ``data`` inline (a data URI), captioned ``alt``."""
+    return (f"<figure><img alt='{html.escape(alt)}' src='data:image/png;base64,"
+            f"{base64.b64encode(data).decode()}'><figcaption>{html.escape(alt)}</figcaption>"
+            "</figure>")
+
+
+def html_table(rows: Sequence[dict], columns: Sequence[str]) -> str:
+    """``rows`` (mappings) as an HTML table of ``columns``, cells as :func:`csv_cell` has them."""
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in columns)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(csv_cell(r.get(c)))}</td>"
+                                    for c in columns) + "</tr>" for r in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+PAGE_STYLE = ("body{font-family:sans-serif;max-width:80em;margin:auto}table{border-collapse:"
+              "collapse;font-size:80%}td,th{border:1px solid #999;padding:2px 4px}"
+              "img{max-width:100%}")
+
+
+def html_page(title: str, parts: Sequence[str], style: str = "") -> str:
+    """A self-contained page of the HTML ``parts``, in the commands' shared style."""
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+            f"</title><style>{PAGE_STYLE}{style}</style></head><body>{''.join(parts)}"
+            "</body></html>")
 
 
 def check_report_folder(out_dir: str | Path, what: str, also: tuple[str, ...] = ()) -> Path:
