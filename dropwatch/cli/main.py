@@ -15,9 +15,9 @@ from dropwatch.cli.common import EXIT_INPUT, INPUT_ERRORS
 def _commands():
     # Imported here so `dropwatch --help` stays fast and each command lives in its own module.
     from dropwatch.cli import evaluate_command, offline_commands, run_command
-    from dropwatch.cli import sweep_command
+    from dropwatch.cli import survey_command, sweep_command
 
-    return [run_command, offline_commands, evaluate_command, sweep_command]
+    return [run_command, offline_commands, evaluate_command, sweep_command, survey_command]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -17,8 +17,8 @@ from rich.console import Console
 from dropwatch.cli.common import EXIT_RUNTIME, NumberArg
 from dropwatch.cli.console import progress_bar
 from dropwatch.config import ConfigError, ProcessSection, load_config
-from dropwatch.geometry import calibration as cal_mod
-from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
+from dropwatch.cli.rig_calibration import rig_calibration
+from dropwatch.monitor.calibration_procedure import visit
 from dropwatch.monitor.rig import build_rig
 from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.reasons import error_text
@@ -125,12 +125,7 @@ def sweep_command(args: argparse.Namespace) -> int:
     standoff_um = (section.process or ProcessSection()).standoff_um
     rig = build_rig(config, registry)
     try:
-        if args.calibration:
-            cal = cal_mod.load_calibration(args.calibration)
-            cal_mod.check_rig(cal, section.rig.name, config.rig_fingerprint(), args.calibration)
-        else:
-            with progress_bar(console, "calibrating") as advance:
-                cal = calibrate_rig(rig, config, progress=advance)
+        cal = rig_calibration(rig, config, console, args.calibration)
         visit(rig, section.monitor.stage_um or section.calibration.centre_um,
               section.calibration.approach_um, section.calibration.settle_timeout_s)
         settings = sweep_settings(pm, {"stage": rig.stage, "strobe": rig.strobe,
