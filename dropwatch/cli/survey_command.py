@@ -149,7 +149,8 @@ def survey_command(args: argparse.Namespace) -> int:
         raise
     finally:
         rig.close()
-    path, summary = _write(config, layout, fields, state, plan, slope, slope_source, out)
+    path, summary = _write(config, layout, fields, state, plan, slope, slope_source, out,
+                           (surveyor, rig.views, cal))
     console.print(f"survey: {len(layout)} nozzles in {len(fields)} fields, {droplets} cycles "
                   f"per pattern: {summary}; {time.monotonic() - t0:.1f} s; wrote {path}",
                   highlight=False, soft_wrap=True)
@@ -171,11 +172,11 @@ def _slope(args, state, surveyor, fields, pm, rig, sweep_settings):
     return state.speed_per_volt_m_s, f"measured by stepping {DRIVE} ± 1 V"
 
 
-def _write(config, layout, fields, state, plan, slope, slope_source, out):
+def _write(config, layout, fields, state, plan, slope, slope_source, out, shots):
     from dropwatch.process.landing import stokes_tau_us
     from dropwatch.survey.head_health import judge_head
     from dropwatch.survey.nozzle_measures import measure_nozzle
-    from dropwatch.survey.report import write_survey
+    from dropwatch.survey.report import fields_strip, write_survey
     from dropwatch.survey.trims import drive_trims
 
     section = config.core
@@ -198,7 +199,14 @@ def _write(config, layout, fields, state, plan, slope, slope_source, out):
             "standoff_um": process.standoff_um, "fields": len(fields),
             "speed_per_volt_m_s": slope if math.isfinite(slope) else None,
             "slope_source": slope_source, "survey": section.survey.model_dump()}
-    path = write_survey(layout, measures, health, trims, out, meta)
+    surveyor, views, cal = shots
+    # m/s is µm/µs: the tips are the flight to the calibration delay above the nominal
+    # positions, the first delay's droplets that flight's difference below them
+    speed = health.median_speed_m_s if math.isfinite(health.median_speed_m_s) else 1.0
+    d1 = plan.delays_us[0]
+    strip = fields_strip(surveyor.snapshots, views, cal, layout, fields[0],
+                         speed * cal.delay_us, speed * max(d1 - cal.delay_us, 0.0) + 40.0)
+    path = write_survey(layout, measures, health, trims, out, meta, strip)
     counts = health.counts()
     bad = health.bad()
     said = ", ".join(f"{n} {s}" for s, n in counts.items() if n)

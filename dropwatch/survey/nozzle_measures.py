@@ -4,11 +4,17 @@ landing offset, volume and satellites. Pure: samples in, numbers out.
 A cycle is the monitor's two strobe delays, one droplet of the nozzle at each: both located, they
 give the cycle's velocity (the two-delay method, :func:`dropwatch.geometry.stereo.velocity_m_s`)
 and from it the trajectory angles from the vertical (as :class:`dropwatch.types.ProcessSample`
-has them) and where the first droplet lands on a substrate ``standoff_um`` below the nozzle's
-nominal tip (:func:`dropwatch.process.landing.land_one`); the landing offset is that point less
-the nozzle's nominal position. A cycle jetted when its droplet was located in either frame; it
-missed when both frames found nothing traced to the nozzle (``missing``); a lost frame or an
-ambiguous droplet counts neither way.
+has them) and where the first droplet lands (:func:`dropwatch.process.landing.land_one`) on a
+substrate ``standoff_um`` below the nozzle's tip. The tip's height is where the droplets came
+from, each first droplet traced back along its velocity to the pulse (as the process and the
+sweep locate it: positions are in the calibration's frame, in which a droplet at the calibration
+delay is at the stage position, so the tip is not at the stage's height). The landing offset is
+the landing point less the nozzle's nominal position (the head's reference and the nozzle's
+offset in the layout) across the substrate.
+
+A cycle jetted when its droplet was located in either frame; it missed when both frames found
+nothing traced to the nozzle (``missing``); a lost frame or an ambiguous droplet counts neither
+way.
 """
 
 from __future__ import annotations
@@ -104,11 +110,10 @@ def measure_nozzle(nozzle: str, field: int, samples, nominal_um, delays_us: tupl
     delays of a cycle and the substrate's stand-off below the tip."""
     d1, d2 = delays_us
     nominal = np.asarray(nominal_um, dtype=float)
-    substrate_z_um = float(nominal[2]) - float(standoff_um)
     jetted = sum(s.jetted for s in samples)
     missed = sum(s.missed for s in samples)
     judged = jetted + missed
-    speeds, ax, ay, a, lx, ly = [], [], [], [], [], []
+    speeds, ax, ay, a, lx, ly, flights = [], [], [], [], [], [], []
     for s in samples:
         if s.first_um is None or s.second_um is None:
             continue
@@ -119,7 +124,11 @@ def measure_nozzle(nozzle: str, field: int, samples, nominal_um, delays_us: tupl
         ax.append(angles[0])
         ay.append(angles[1])
         a.append(angles[2])
-        landed = land_one(s.first_um, v, substrate_z_um, drag_tau_us=drag_tau_us)
+        flights.append((s.first_um, v))
+    if flights:  # µm/µs is numerically m/s: the tip is the first droplet less v·d1
+        substrate_z_um = float(np.mean([p[2] - v[2] * d1 for p, v in flights])) - standoff_um
+    for p, v in flights:
+        landed = land_one(p, v, substrate_z_um, drag_tau_us=drag_tau_us)
         if landed is not None:
             lx.append(landed[0] - nominal[0])
             ly.append(landed[1] - nominal[1])

@@ -37,6 +37,7 @@ from dropwatch.types import DropletStatus
 
 LOST = "lost"
 MIN_WINDOW_PX = 16  # below this a droplet's silhouette cannot be measured: leave it unsized
+MAX_SNAPSHOTS = 32  # patterns whose first frame the page shows (a big head's would not fit)
 DRIVE_STEP_V = 1.0  # ± about the drive in force, for the speed-per-volt slope
 
 
@@ -97,6 +98,9 @@ class Surveyor:
         self.progress = progress
         self._sizers: dict[int, LoopSizer] = {}
         self.done, self.total = 0, 0
+        # (label, image) of each pattern's first frame at the first delay, for the page
+        self.snapshots: list[tuple[str, object]] = []
+        self._last_image = None
 
     def _sizer(self, window: int) -> LoopSizer | None:
         if not self.size.enabled:
@@ -126,6 +130,7 @@ class Surveyor:
             frame = rig.camera.grab(p.grab_timeout_s)
         except Exception:  # a lost frame is this frame's, not the survey's end
             return None
+        self._last_image = frame.image
         per_view = detect_all_views(rig.detector, frame.image, rig.views, rig.polarity)
         found = locate_all(per_view, self.pair, self.layout, reference_um, tuple(pattern),
                            cycle=cycle, frame=frame)
@@ -145,12 +150,17 @@ class Surveyor:
         visit(self.rig, np.asarray(field.reference_um, float), p.approach_um, p.settle_timeout_s)
         samples: dict[str, list[CycleSample]] = {n: [] for n in field.nozzles}
         cycle = first_cycle
-        for pattern in field.patterns:
+        for k, pattern in enumerate(field.patterns):
             select(self.rig.strobe, pattern)
             tips = self.layout.positions_um(field.reference_um, pattern)
             sizer = self._sizer(window_px(self.cal, self.rig.views, tips))
-            for _ in range(p.droplets):
+            for n in range(p.droplets):
+                self._last_image = None
                 a = self.shoot(p.delays_us[0], field.reference_um, pattern, cycle, sizer)
+                if n == 0 and self._last_image is not None \
+                        and len(self.snapshots) < MAX_SNAPSHOTS:
+                    self.snapshots.append((f"{field.name} {k + 1}/{len(field.patterns)}",
+                                           self._last_image))
                 b = self.shoot(p.delays_us[1], field.reference_um, pattern, cycle, sizer)
                 for nozzle in pattern:
                     samples[nozzle].append(cycle_sample(cycle, (a or {}).get(nozzle),

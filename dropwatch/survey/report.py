@@ -14,8 +14,10 @@ import math
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 from matplotlib.figure import Figure
 
+from dropwatch.monitor.sweep_filmstrip import STRIP_WIDTH_PX, filmstrip, png_bytes
 from dropwatch.storage.partial_files import write_text_whole
 from dropwatch.storage.report_files import (csv_cell, embedded_png, html_page, html_table, png,
                                             rows_csv)
@@ -116,8 +118,36 @@ def plot_nozzles(rows, health: HeadHealth) -> Figure:
     return fig
 
 
+FIELD_MARGIN_PX = 40  # beside a field's outer nozzles in its strip
+PANELS_PER_LINE = 4  # panels side by side; more go on the next line of the composite
+
+
+def fields_strip(snapshots, views, cal, layout, field, rise_um: float,
+                 drop_um: float) -> bytes | None:
+    """The drop-formation filmstrip's pieces for the head: one panel per ``snapshots``
+    ((label, image): a pattern's first frame), both views, each wide enough for ``field``'s
+    nozzles (every field is brought to the same place), from ``rise_um`` above their nominal
+    positions (the tips: a droplet at the calibration delay is at the stage position) to
+    ``drop_um`` below."""
+    if not snapshots:
+        return None
+    tips = layout.positions_um(field.reference_um, field.nozzles)
+    width = STRIP_WIDTH_PX
+    for v in views:
+        u = [float(cal.project(v.name, t)[0]) for t in tips]
+        width = max(width, int(max(u) - min(u)) + 2 * FIELD_MARGIN_PX)
+    centre = tips.mean(axis=0)
+    top = centre + np.array([0.0, 0.0, float(rise_um)])
+    low = centre - np.array([0.0, 0.0, float(drop_um)])
+    lines = [filmstrip(snapshots[i:i + PANELS_PER_LINE], views, cal, top, low,
+                       width_px=width) for i in range(0, len(snapshots), PANELS_PER_LINE)]
+    wide = max(line.shape[1] for line in lines)
+    return png_bytes(np.vstack([np.pad(line, ((0, 8), (0, wide - line.shape[1])),
+                                       constant_values=255) for line in lines]))
+
+
 def write_survey(layout, measures, health: HeadHealth, trims, out_dir: str | Path,
-                 meta: dict) -> Path:
+                 meta: dict, strip_png: bytes | None = None) -> Path:
     """Write the survey's files into ``out_dir``; returns the HTML page's path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -138,6 +168,9 @@ def write_survey(layout, measures, health: HeadHealth, trims, out_dir: str | Pat
             f"{html.escape('; '.join(v.reasons))}</li>" for v in bad) + "</ul>")
     parts.append(embedded_png(png(plot_nozzles(rows, health)),
                               "speed, angle and volume per nozzle, with the limits"))
+    if strip_png:
+        parts.append(embedded_png(strip_png, "each pattern's first frame at the first delay "
+                                             "(field, pattern; real | mirror)"))
     slope = meta.get("speed_per_volt_m_s")
     parts.append("<h2>Drive trims</h2><p>" + (
         f"Proposed from a speed gain of {csv_cell(slope)} m/s per V "

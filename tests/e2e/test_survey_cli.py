@@ -218,3 +218,20 @@ def test_a_strobe_that_cannot_fire_patterns_is_one_line(tmp_path, capsys, monkey
 def test_bad_arguments_are_one_line(tmp_path, capsys, argv, says):
     code, _, err = run(capsys, "survey", SIM_HEAD, "--out", tmp_path / "o", *argv)
     assert code == EXIT_INPUT and len(err.splitlines()) == 1 and says in err
+
+
+def test_the_page_shows_each_pattern_s_first_frame(surveyed):
+    """24 patterns (12 fields of odd and even nozzles), four panels a line: six lines, each a
+    panel's two views of a field's six nozzles."""
+    import base64
+    import re
+
+    import cv2
+
+    page = (surveyed["out"] / "survey.html").read_text()
+    images = re.findall(r"base64,([^']+)'", page)
+    assert len(images) == 2
+    strip = cv2.imdecode(np.frombuffer(base64.b64decode(images[1]), np.uint8),
+                         cv2.IMREAD_GRAYSCALE)
+    line_px = strip.shape[0] / 6
+    assert line_px == int(line_px) and "each pattern's first frame" in page

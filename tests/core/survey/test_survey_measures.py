@@ -35,17 +35,23 @@ def test_speed_and_angles_are_the_flight_s():
     assert m.velocities == 4 and m.speed_sigma_m_s == pytest.approx(0.0, abs=1e-12)
 
 
-def test_landing_offset_is_from_the_nominal_tip_at_the_standoff():
-    tip, v, standoff = np.array([100.0, 50.0, 10.0]), (0.02, 0.01, -1.0), 1000.0
-    m = measure_nozzle("A1", 1, cycles(tip, v, 3), tip, (D1, D2), standoff)
+def test_landing_offset_is_from_the_nominal_position_at_the_standoff_below_the_tip():
+    """The tip is found from the droplets (traced back), not taken from the nominal position:
+    in the calibration's frame the two differ in height by the flight to the calibration
+    delay (here 400 µm)."""
+    tip, v, standoff = np.array([100.0, 50.0, 410.0]), (0.02, 0.01, -1.0), 1000.0
+    nominal = tip - np.array([0.0, 0.0, 400.0])
+    m = measure_nozzle("A1", 1, cycles(tip, v, 3), nominal, (D1, D2), standoff)
     # independent: the time the flight takes from the tip to standoff below it
     t = np.roots([0.5 * G_UM_US2, -v[2], -standoff])
     t = float(t[t > 0][0])
     landed = flight(tip, v, t)
     # the two-delay velocity is the flight's at mid-interval, 150 µs of gravity (1.5e-3 m/s)
-    # slower in z than at the first droplet it is flown from: ~0.02 µm further along x here
-    assert m.landing_offset_x_um == pytest.approx(landed[0] - tip[0], abs=0.03)
-    assert m.landing_offset_y_um == pytest.approx(landed[1] - tip[1], abs=0.015)
+    # faster downward than at the first droplet it is flown from, and the tip traced with it
+    # g·D1·D2/2 = 1.4 µm high: both shorten the flight, by 0.044 µm along x and half that along
+    # y here (the method's bias under gravity, 0.2 %)
+    assert m.landing_offset_x_um == pytest.approx(landed[0] - tip[0], abs=0.05)
+    assert m.landing_offset_y_um == pytest.approx(landed[1] - tip[1], abs=0.025)
     assert m.landing_offset_x_um == pytest.approx(20.0, rel=0.01)  # 1 ms of flight at 0.02
 
 
