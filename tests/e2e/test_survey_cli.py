@@ -233,5 +233,8 @@ def test_the_page_shows_each_pattern_s_first_frame(surveyed):
     assert len(images) == 2
     strip = cv2.imdecode(np.frombuffer(base64.b64decode(images[1]), np.uint8),
                          cv2.IMREAD_GRAYSCALE)
-    line_px = strip.shape[0] / 6
-    assert line_px == int(line_px) and "each pattern's first frame" in page
+    # the lines are parted by 8 white rows (each line's own label band starts white too)
+    white = np.r_[False, (strip == 255).all(axis=1), False].astype(int)
+    edges = np.flatnonzero(np.diff(white))
+    runs = edges[1::2] - edges[::2]
+    assert int((runs >= 8).sum()) == 6 and "first frame at the first delay" in page
