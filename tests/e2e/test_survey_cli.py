@@ -6,7 +6,9 @@ files and the trims, it resumes an interrupted survey, and bad input is one line
 Bounds. Speed: each nozzle within 0.5 % of its truth, the single-nozzle bound of `dropwatch
 sweep`'s test (a two-delay speed of a few droplets; 0.25 µm jitter over 300 µs is 0.12 % a
 droplet). Angles: within 4 standard errors of a nozzle's mean over its cycles, a droplet's
-angle scattering by √2·0.25 µm / 300 µm = 0.068° per axis."""
+angle scattering by √2·0.25 µm / 300 µm = 0.068° per axis. Volume: within 2 %, the sweep's
+bound for one droplet (the fitted calibration's scale): every nozzle's, so no sizer window held a
+neighbouring droplet (fire_every 2: 80 px apart)."""
 
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ DROPLETS = 3
 JITTER_UM, DT_US = 0.25, 300.0
 ANGLE_SE_DEG = math.degrees(math.sqrt(2) * JITTER_UM / DT_US) / math.sqrt(DROPLETS)
 SPEED_REL = 0.005
+VOLUME_REL = 0.02
 
 
 def truth_of(config_path) -> dict:
@@ -77,7 +80,7 @@ def test_the_survey_finds_exactly_the_planted_nozzles(surveyed):
     assert [r["nozzle"] for r in surveyed["rows"]] == list(surveyed["truth"])
 
 
-def test_speeds_and_angles_agree_with_the_truth(surveyed):
+def test_speeds_angles_and_volumes_agree_with_the_truth(surveyed):
     errors = []
     for r in surveyed["rows"]:
         t = surveyed["truth"][r["nozzle"]]
@@ -86,11 +89,13 @@ def test_speeds_and_angles_agree_with_the_truth(surveyed):
             continue
         errors.append((float(r["speed_m_s"]) / t["speed_m_s"] - 1,
                        float(r["angle_x_deg"]) - t["angle_x_deg"],
-                       float(r["angle_y_deg"]) - t["angle_y_deg"]))
+                       float(r["angle_y_deg"]) - t["angle_y_deg"],
+                       float(r["volume_pl"]) / t["volume_pl"] - 1))
     e = np.abs(np.array(errors))
     assert len(e) == 62
     assert e[:, 0].max() < SPEED_REL, e[:, 0].max()
-    assert e[:, 1:].max() < 4 * ANGLE_SE_DEG, e[:, 1:].max()
+    assert e[:, 1:3].max() < 4 * ANGLE_SE_DEG, e[:, 1:3].max()
+    assert e[:, 3].max() < VOLUME_REL, e[:, 3].max()
 
 
 def test_the_printer_files_mask_the_bad_nozzles(surveyed):
