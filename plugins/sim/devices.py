@@ -9,17 +9,17 @@ import time
 import numpy as np
 
 from dropwatch.api import (CorrectionCommand, CorrectionSpec, Frame, OffsetReading, RigContext,
-                           TruthKey, units)
+                           units)
 
 from . import crlb
 from .flight import (DropletSample, FlightModel, position_at, sample_droplet,
                      sphere_diameter_um)
+from .head import SimHead, nozzle_traits
 from .optics import VIEWS, CatadioptricRig, design_rig, view_centre_px
-from .render import Capillary, Disk, Ligament, Look, Renderer, ViewContent
+from .render import Look, Renderer, ViewContent
+from .scene import _t3, head_scene, one_nozzle_scene
 from .settings import SimCameraSettings, SimPrinterSettings, SimStageSettings, SimStrobeSettings
 from .world import world_for
-
-NOZZLE_AXIS_PROBE_UM = 1000.0  # a point this far up the capillary gives its image direction
 
 
 class SimStage:
@@ -101,6 +101,45 @@ class SimStrobe:
         pass
 
 
+class SimHeadStrobe(SimStrobe):
+    """The sim strobe driving a head of many nozzles (``context.head``): each jet fires the
+    selected nozzles together, each with its own physics (:mod:`.head`)."""
+
+    def __init__(self, settings: SimStrobeSettings, context: RigContext) -> None:
+        super().__init__(settings, context)
+        s = settings
+        traits = nozzle_traits(
+            context.head, speed_spread_m_s=s.nozzle_speed_spread_m_s,
+            angle_spread_deg=s.nozzle_angle_spread_deg, volume_spread=s.nozzle_volume_spread,
+            dead=s.dead_nozzles, weak=s.weak_nozzles, misdirected=s.misdirected_nozzles,
+            rng=np.random.default_rng(self.world.head_seed))
+        self.world.head = SimHead(context.head, traits, s.crosstalk_speed_m_s)
+
+    def select_nozzles(self, ids) -> None:
+        """The nozzles that jet together from the next ``arm``/``fire`` on (ids such as
+        ``A12``); ValueError names an id the head does not have."""
+        self.world.head.select(ids)
+
+    def nozzle_truth(self) -> dict[str, dict]:
+        """Each nozzle's true state, speed (m/s), trajectory angles from vertical (degrees)
+        and volume (pL), jetting alone at the drive of the next jet (see
+        :meth:`.head.SimHead.nozzle_truth`): what a survey should find."""
+        return self.world.head.nozzle_truth(self.world.flight, self.world.droplets_jetted + 1)
+
+
+def sim_strobe(settings: SimStrobeSettings, context: RigContext) -> SimStrobe:
+    """The sim strobe's factory: a head's strobe when the config has a ``head`` section. The
+    head's settings name its nozzles, so a rig without one refuses them (ValueError: the
+    rig's one-line config error)."""
+    if context.head is not None:
+        return SimHeadStrobe(settings, context)
+    changed = settings.head_only_settings()
+    if changed:
+        raise ValueError(f"{', '.join(changed)} need a head of many nozzles: add a head: "
+                         "section or remove them")
+    return SimStrobe(settings, context)
+
+
 class SimPrinter:
     """The simulated printer's controller as a correction target: a correction moves the head
     (the world's head offset) by its step and changes the drive voltage, as a real printer
@@ -141,7 +180,7 @@ class SimCamera:
     def __init__(self, settings: SimCameraSettings, context: RigContext) -> None:
         self.settings = settings
         self.world = world_for(context)
-        rects = {v.name: v for v in context.views}
+        rects = self._rects = {v.name: v for v in context.views}
         missing = [v for v in VIEWS if v not in rects]
         if missing:
             raise ValueError(f"sim camera needs views named {VIEWS}; missing {missing}")
@@ -261,10 +300,13 @@ class SimCamera:
         # A doubled trigger makes two exposures of one flash; the camera hands over the newer.
         self._exposures += 2 if number == self.settings.double_frame_at_droplet else 1
         nozzle = self.world.stage.actual_um + self.world.head_offset_um
-        droplet = sample_droplet(self.world.flight, nozzle, flash.delay_us,
-                                 flash.pulse_width_us, flash.droplet_number,
-                                 self.world.rng_flight)
-        contents, truth = self._scene(nozzle, droplet)
+        if flash.nozzles:
+            contents, truth = self._head_flash(nozzle, flash)
+        else:
+            droplet = sample_droplet(self.world.flight, nozzle, flash.delay_us,
+                                     flash.pulse_width_us, flash.droplet_number,
+                                     self.world.rng_flight)
+            contents, truth = self._scene(nozzle, droplet)
         image = self.renderer.render(contents, self.world.rng_noise)
         image.flags.writeable = False
         truth["stage_commanded_um"] = _t3(self.world.stage.commanded_um)
@@ -274,121 +316,33 @@ class SimCamera:
         self._index += 1
         return frame
 
-    def _scene(self, nozzle: np.ndarray, droplet: DropletSample):
-        """The view contents and the truth of one flash. Every image position goes through the
-        lens distortion (``rig.image_px``). The droplet and satellites are small, so each is
-        drawn as the image of its spheroid under the first-order map at its centre: the
-        pinhole's Jacobian (the local scale and the obliquity off the axis) times the lens's
-        (:meth:`CatadioptricRig.image_jacobian`); what that neglects is second order in
-        size / distance (a few 1e-6 of the area, tests/plugins/sim/test_sim_size.py). The
-        capillary is drawn straight, through its distorted tip along the distorted direction
-        at the tip, where a detector looks at it."""
-        s, rig = self.settings, self.rig
-        contents, centres, diameters, sigmas, tips, areas, extents = [], {}, {}, {}, {}, {}, {}
-        half_width_um, half_height_um = droplet.semi_axes_um()
-        _, ligament_um = droplet.ligament_um(nozzle)
-        for view in VIEWS:
-            cam = rig.camera(view)
-            tip_ideal = cam.project(nozzle)
-            up_ideal = cam.project(nozzle + np.array([0.0, 0.0, NOZZLE_AXIS_PROBE_UM]))
-            tip_uv = rig.distort(tip_ideal)
-            # The lens's Jacobian at the tip turns the pinhole axis into the distorted one (and
-            # is exactly the identity without distortion, so that image is unchanged).
-            up_dir = rig.distortion_jacobian(tip_ideal) @ (up_ideal - tip_ideal)
-            axis = up_dir / np.linalg.norm(up_dir)
-            capillary = Capillary(
-                tip_u_px=float(tip_uv[0]), tip_v_px=float(tip_uv[1]),
-                axis=(float(axis[0]), float(axis[1])),
-                tip_width_px=s.nozzle_od_um * rig.scale_px_per_um(view, nozzle),
-                widening=2.0 * math.tan(math.radians(s.nozzle_taper_deg)),
-                sigma_px=rig.blur_sigma_px(view, nozzle))
-            centre = rig.image_px(view, droplet.position_um)
-            smear = rig.image_px(view, droplet.end_um) - rig.image_px(view, droplet.start_um)
-            diameter = droplet.diameter_um * rig.scale_px_per_um(view, droplet.position_um)
-            sigma = rig.blur_sigma_px(view, droplet.position_um)
-            disks = []
-            if droplet.present:
-                tail = None
-                if ligament_um > 0:
-                    # Down to the droplet's centre: the part inside it is hidden by the union.
-                    width = droplet.ligament_diameter_um
-                    tail = Ligament(float(tip_uv[0]), float(tip_uv[1]), float(centre[0]),
-                                    float(centre[1]),
-                                    width * rig.scale_px_per_um(view, nozzle),
-                                    width * rig.scale_px_per_um(view, droplet.position_um))
-                head = _body_disk(rig, view, droplet.position_um, centre, half_width_um,
-                                  half_height_um, sigma, smear, tail)
-                disks.append(head)
-                areas[view], extents[view] = head.area_px2, head.extent_px
-                r_sat = droplet.satellite_diameter_um / 2.0
-                sat_smear = smear * droplet.satellite_smear_ratio
-                for sat in droplet.satellites_um:
-                    disks.append(_body_disk(rig, view, sat, rig.image_px(view, sat), r_sat, r_sat,
-                                            rig.blur_sigma_px(view, sat), sat_smear))
-            contents.append(ViewContent(view, tuple(disks), (capillary,)))
-            centres[view] = (float(centre[0]), float(centre[1]))
-            diameters[view] = float(diameter)
-            sigmas[view] = float(sigma)
-            tips[view] = (float(tip_uv[0]), float(tip_uv[1]))
-        truth = {  # Frame.truth: the core's keys (TruthKey), then this simulator's own
-            TruthKey.DROPLET_UM: _t3(droplet.position_um),
-            TruthKey.STAGE_UM: _t3(nozzle),
-            TruthKey.PRESENT: bool(droplet.present),
-            TruthKey.CENTRES_PX: centres,
-            TruthKey.DIAMETER_PX: diameters,
-            TruthKey.SATELLITES: len(droplet.satellites_um),
-            TruthKey.DROPLET_NUMBER: int(droplet.number),
-            "blur_sigma_px": sigmas,
-            "satellites_um": [_t3(p) for p in droplet.satellites_um],
-            "nozzle_tip_px": tips,
-            "velocity_m_s": _t3(droplet.velocity_m_s),
-            "delay_us": float(droplet.delay_us),
-            # Size and formation (issue 16): the head droplet (merged satellites included; the
-            # ligament's liquid is not its volume), its equivalent sphere, its shape, and the
-            # area and full width × height (u, v) of its outline in each view, px.
-            "volume_pl": float(droplet.volume_pl) if droplet.present else 0.0,
-            "diameter_um": float(droplet.diameter_um) if droplet.present else 0.0,
-            "aspect": float(droplet.aspect),
-            "semi_axes_um": (float(half_width_um), float(half_height_um)),
-            "droplet_area_px": areas,
-            "droplet_extent_px": extents,
-            "satellite_volumes_pl": [float(v) for v in droplet.satellite_volumes_pl],
-            "attached": bool(droplet.attached),
-            "ligament_length_um": float(ligament_um),
-            "break_off_us": droplet.break_off_us,
-        }
+    def _head_flash(self, reference_um: np.ndarray, flash) -> tuple[list[ViewContent], dict]:
+        """A head's flash: one droplet from each fired nozzle, drawn in firing order from the
+        flight stream, at its tip (the head's reference + its layout offset)."""
+        head, world = self.world.head, self.world
+        tips_um = head.layout.offsets_um + reference_um
+        fired = []
+        for index in flash.nozzles:
+            model = head.flight_for(world.flight, index, flash.nozzles)
+            droplet = sample_droplet(model, tips_um[index], flash.delay_us,
+                                     flash.pulse_width_us, flash.droplet_number,
+                                     world.rng_flight)
+            fired.append((head.layout.nozzles[index].id, index, droplet))
+        contents, truth = head_scene(self.rig, self._rects, tips_um, fired,
+                                     od_um=self.settings.nozzle_od_um,
+                                     taper_deg=self.settings.nozzle_taper_deg)
+        truth["head_reference_um"] = _t3(reference_um)
         return contents, truth
+
+    def _scene(self, nozzle: np.ndarray, droplet: DropletSample):
+        """The view contents and the truth of one nozzle's flash (:mod:`.scene`)."""
+        return one_nozzle_scene(self.rig, nozzle, droplet, od_um=self.settings.nozzle_od_um,
+                                taper_deg=self.settings.nozzle_taper_deg)
 
     def close(self) -> None:
         self._closed = True
 
 
-def _body_disk(rig: CatadioptricRig, view: str, point_um, centre_px, half_width_um: float,
-               half_height_um: float, sigma_px: float, smear_px, tail=None) -> Disk:
-    """The image of a spheroid (horizontal semi-axis ``half_width_um``, vertical axis
-    ``half_height_um``) at ``point_um``: the ellipse J·diag(a, a, c)·(unit ball), J the view's
-    observed-image Jacobian there. Its radius is that of the circle of equal area, its shape
-    the unimodular rest."""
-    jm = rig.image_jacobian(view, point_um) * np.array([half_width_um, half_width_um,
-                                                        half_height_um])
-    (s00, s01), (_, s11) = (jm @ jm.T).tolist()
-    det = s00 * s11 - s01 * s01
-    if not det > 0.0:  # nothing to draw (a zero size)
-        return Disk(float(centre_px[0]), float(centre_px[1]), 0.0, sigma_px)
-    # The symmetric square root of the 2×2 Σ = J·M²·Jᵀ: (Σ + √det·I)/√(tr + 2√det).
-    root_det = math.sqrt(det)
-    norm = math.sqrt(s00 + s11 + 2.0 * root_det)
-    radius = math.sqrt(root_det)  # √|det √Σ|
-    k = 1.0 / (norm * radius)
-    return Disk(float(centre_px[0]), float(centre_px[1]), radius, sigma_px,
-                (float(smear_px[0]), float(smear_px[1])),
-                shape=(((s00 + root_det) * k, s01 * k), (s01 * k, (s11 + root_det) * k)),
-                tail=tail)
-
-
 def _xywh(rect) -> tuple[int, int, int, int]:
     return rect.x_px, rect.y_px, rect.w_px, rect.h_px
 
-
-def _t3(v) -> tuple[float, float, float]:
-    return float(v[0]), float(v[1]), float(v[2])

@@ -57,6 +57,9 @@ class FlightModel:
     ligament_diameter_um: float = 10.0
     satellite_volume_pl: float | None = None  # None: the sphere of satellite_diameter_um
     satellite_speed_ratio: float = 1.0  # a satellite's velocity ÷ the main droplet's
+    # On a head (issue 17): the change of the fall speed its fired neighbours' pulses make
+    # (crosstalk). The lateral speed is held, as when the drive changes.
+    crosstalk_fall_m_s: float = 0.0
 
     def voltage_V(self, droplet_number: int | None = None) -> float:
         """The drive voltage a droplet is jetted at, the step included once it has happened."""
@@ -67,7 +70,7 @@ class FlightModel:
     def fall_speed_m_s(self, droplet_number: int | None = None) -> float:
         """Nominal downward speed at the drive voltage (linear model about the reference)."""
         return self.speed_at_ref_m_s + self.speed_per_volt_m_s * (
-            self.voltage_V(droplet_number) - self.ref_voltage_V)
+            self.voltage_V(droplet_number) - self.ref_voltage_V) + self.crosstalk_fall_m_s
 
     def clogged(self, droplet_number: int) -> bool:
         return self.clog_at_droplet is not None and droplet_number >= self.clog_at_droplet

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dropwatch.api import (Condition, ErrorSource, Registration, Simulation, SweepSetting,
                            hookimpl)
 
-from .devices import SimCamera, SimPrinter, SimStage, SimStrobe
+from .devices import SimCamera, SimPrinter, SimStage, SimStrobe, sim_strobe
 from .settings import SimCameraSettings, SimPrinterSettings, SimStageSettings, SimStrobeSettings
 
 # What the evaluation may ask of each type (dropwatch.api.Simulation): the core's error sources
@@ -43,7 +43,7 @@ def dropwatch_stages():
 
 @hookimpl
 def dropwatch_strobes():
-    yield Registration("sim", SimStrobe, SimStrobeSettings,
+    yield Registration("sim", sim_strobe, SimStrobeSettings,
                        "Simulated printhead and strobe: droplet flight, timing and jetting "
                        "faults.",
                        simulation=STROBE, process_safe=True)

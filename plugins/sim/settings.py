@@ -3,15 +3,18 @@
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
-from pydantic import Field, ValidationInfo, field_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
-from dropwatch.api import Settings
+from dropwatch.api import Settings, parse_nozzle_id
 
 from .optics import corner_radius_px
 
 Vec3 = tuple[float, float, float]
+HEAD_SETTINGS = ("nozzle_speed_spread_m_s", "nozzle_angle_spread_deg", "nozzle_volume_spread",
+                 "dead_nozzles", "weak_nozzles", "misdirected_nozzles", "crosstalk_speed_m_s")
 
 
 class SimStageSettings(Settings):
@@ -112,6 +115,74 @@ class SimStrobeSettings(Settings):
     max_delay_us: float = Field(20000.0, gt=0.0, description="Longest delay the timing "
                                 "controller can produce, µs; longer ones are rejected.")
     max_pulse_width_us: float = Field(100.0, gt=0.0, description="Longest flash, µs.")
+    # A head of many nozzles (the config's head section; each needs one, see devices.py).
+    nozzle_speed_spread_m_s: float = Field(
+        0.0, ge=0.0, le=0.5, description="Head: σ of the nozzles' speeds about the nominal, "
+        "m/s (drawn once per nozzle from the seed).")
+    nozzle_angle_spread_deg: float = Field(
+        0.0, ge=0.0, le=10.0, description="Head: σ of each nozzle's trajectory angle about "
+        "the strobe's tilt, per axis, degrees.")
+    nozzle_volume_spread: float = Field(
+        0.0, ge=0.0, le=0.3, description="Head: relative σ of the nozzles' droplet volumes "
+        "(0.01: 1 %).")
+    dead_nozzles: list[str] = Field(
+        default_factory=list, description="Head: nozzles that never jet, e.g. [A7, B3].")
+    weak_nozzles: dict[str, float] = Field(
+        default_factory=dict, description="Head: nozzle id → factor (0 < f < 1) on its speed "
+        "and volume, e.g. {A5: 0.7}.")
+    misdirected_nozzles: dict[str, tuple[float, float]] = Field(
+        default_factory=dict, description="Head: nozzle id → extra trajectory tilt [toward "
+        "+X, toward +Y], degrees, e.g. {A9: [1.5, 0]}.")
+    crosstalk_speed_m_s: float = Field(
+        0.0, ge=-0.5, le=0.5, description="Head: change of a fired nozzle's speed per fired "
+        "immediate neighbour (same row, number ± 1), m/s.")
+
+    @field_validator("dead_nozzles")
+    @classmethod
+    def _dead_ids(cls, ids: list[str]) -> list[str]:
+        for nozzle_id in ids:
+            parse_nozzle_id(nozzle_id)
+        return ids
+
+    @field_validator("weak_nozzles")
+    @classmethod
+    def _weak_factors(cls, weak: dict[str, float]) -> dict[str, float]:
+        for nozzle_id, factor in weak.items():
+            parse_nozzle_id(nozzle_id)
+            if not (0.0 < factor < 1.0):
+                raise ValueError(f"{nozzle_id}: a weak nozzle's factor must be in (0, 1), "
+                                 f"got {factor!r}")
+        return weak
+
+    @field_validator("misdirected_nozzles")
+    @classmethod
+    def _misdirections(cls, tilts: dict) -> dict:
+        for nozzle_id, tilt in tilts.items():
+            parse_nozzle_id(nozzle_id)
+            if not all(math.isfinite(t) and abs(t) < 45.0 for t in tilt):
+                raise ValueError(f"{nozzle_id}: a misdirection must be two finite tilts "
+                                 f"within ±45°, got {list(tilt)!r}")
+        return tilts
+
+    @model_validator(mode="after")
+    def _one_fault_per_nozzle(self):
+        # One state per nozzle: a nozzle planted twice would be reported as only one of them.
+        planted = (("dead_nozzles", set(self.dead_nozzles)),
+                   ("weak_nozzles", set(self.weak_nozzles)),
+                   ("misdirected_nozzles", set(self.misdirected_nozzles)))
+        for a, (key_a, ids_a) in enumerate(planted):
+            for key_b, ids_b in planted[a + 1:]:
+                both = sorted(ids_a & ids_b)
+                if both:
+                    raise ValueError(f"nozzle {both[0]} is planted in both {key_a} and "
+                                     f"{key_b}; give each nozzle one fault")
+        return self
+
+    def head_only_settings(self) -> list[str]:
+        """The head's settings this section changes from their defaults (a rig without a head
+        section cannot honour them)."""
+        return [k for k in HEAD_SETTINGS if getattr(self, k) != type(self).model_fields[k]
+                .get_default(call_default_factory=True)]
 
 
 class SimPrinterSettings(Settings):

@@ -2,8 +2,8 @@
 
 Whichever sim plugin is built first creates it in ``context.shared["sim.world"]``; the others
 find it there. It holds the stage mechanics, the strobe's timing and queued flashes, the jetting
-physics, the droplet counter, the rig geometry (once the camera is built) and the random
-streams, all seeded from ``context.seed``.
+physics (on a head, each nozzle's: :mod:`.head`), the droplet counter, the rig geometry (once
+the camera is built) and the random streams, all seeded from ``context.seed``.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 from dropwatch.api import RigContext
 
 from .flight import FlightModel
+from .head import SimHead
 from .optics import CatadioptricRig
 
 WORLD_KEY = "sim.world"
@@ -83,12 +84,14 @@ class Flash:
     delay_us: float
     pulse_width_us: float
     droplet_number: int
+    nozzles: tuple[int, ...] = ()  # on a head: the layout indices of the nozzles that jet
 
 
 class SimWorld:
     def __init__(self, seed: int | None = None) -> None:
         # Independent streams, so e.g. an extra stage move does not change the image noise.
-        stage_seq, flight_seq, noise_seq = np.random.SeedSequence(seed).spawn(3)
+        # The fourth, the head's nozzle traits, leaves the first three as they were before it.
+        stage_seq, flight_seq, noise_seq, self.head_seed = np.random.SeedSequence(seed).spawn(4)
         self.rng_stage = np.random.default_rng(stage_seq)
         self.rng_flight = np.random.default_rng(flight_seq)
         self.rng_noise = np.random.default_rng(noise_seq)
@@ -100,6 +103,7 @@ class SimWorld:
         # The print head's offset the printer applied for corrections (its work offset): the
         # nozzle sits here relative to where the stage puts it.
         self.head_offset_um = np.zeros(3)
+        self.head: SimHead | None = None  # a head of many nozzles (set by the sim strobe)
         self._flashes: deque[Flash] = deque(maxlen=MAX_QUEUED_FLASHES)
 
     def jet(self) -> Flash:
@@ -108,7 +112,8 @@ class SimWorld:
             raise RuntimeError("sim strobe: call set_timing(delay_us, pulse_width_us) before "
                                "arm() or fire()")
         self.droplets_jetted += 1
-        flash = Flash(self.timing[0], self.timing[1], self.droplets_jetted)
+        pattern = self.head.pattern if self.head is not None else ()
+        flash = Flash(self.timing[0], self.timing[1], self.droplets_jetted, pattern)
         self._flashes.append(flash)
         return flash
 
