@@ -1,0 +1,290 @@
+"""The simulated print head (issue 17): the nozzles a jet fires, each nozzle's own physics, the
+planted faults, crosstalk, the truth a survey is checked against, and configs/sim-head.yaml."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from dropwatch import RigContext
+from dropwatch.api import HeadLayout, NozzleRow, TruthKey
+from dropwatch.config import ConfigError, load_config
+from dropwatch.head.fields import plan_fields
+from dropwatch.monitor.rig import RigError, build_rig
+from dropwatch.types import DetectStatus, Polarity, ViewRect
+
+ROOT = Path(__file__).resolve().parents[3]
+SIM_HEAD = ROOT / "configs" / "sim-head.yaml"
+VIEWS = (ViewRect("real", 0, 0, 320, 480), ViewRect("mirror", 320, 0, 320, 480))
+EXACT_STAGE = {"backlash_um": (0.0, 0.0, 0.0), "position_error_um": 0.0}
+# Two rows of 8 at 180 dpi along 45°: neighbours 100 µm (≈ 40 px) apart in both views.
+HEAD = HeadLayout([NozzleRow("A", 8, 141.1, 45.0),
+                   NozzleRow("B", 8, 141.1, 45.0, (-550.0, 650.0, 0.0))])
+# The stage puts the middle of A1…A6 at the cube's centre.
+FIELD_A = (-249.43, -249.43, 0.0)
+SPREADS = {"nozzle_speed_spread_m_s": 0.01, "nozzle_angle_spread_deg": 0.05,
+           "nozzle_volume_spread": 0.01}
+
+
+@pytest.fixture
+def make_head_rig(registry):
+    """make_head_rig(strobe={...}, seed=1, head=HEAD) → (stage, strobe, camera) of a sim rig
+    with a head, the stage exact and at FIELD_A."""
+
+    def make(strobe=None, seed=1, head=HEAD, camera=None):
+        context = RigContext(polarity=Polarity.DARK, views=VIEWS, config_dir=Path("."),
+                             seed=seed, head=head)
+        built = []
+        for role, overrides in (("stage", EXACT_STAGE), ("strobe", strobe), ("camera", camera)):
+            reg = registry.get(role, "sim")
+            built.append(reg.factory(reg.settings(**(overrides or {})), context))
+        built[0].move_to(*FIELD_A)
+        return tuple(built)
+
+    return make
+
+
+def jet(strobe, camera, ids=None, delay_us=550.0):
+    strobe.set_timing(delay_us, 1.0)
+    if ids is not None:
+        strobe.select_nozzles(ids)
+    strobe.fire()
+    return camera.grab(timeout_s=1.0)
+
+
+def by_nozzle(frame) -> dict[str, dict]:
+    return {e["nozzle"]: e for e in frame.truth[TruthKey.NOZZLES]}
+
+
+def test_a_jet_fires_every_selected_nozzle_from_its_own_tip(make_head_rig, blob_centroid):
+    stage, strobe, camera = make_head_rig()
+    first = jet(strobe, camera)
+    assert [e["nozzle"] for e in first.truth[TruthKey.NOZZLES]] == ["A1"]  # before selection
+    frame = jet(strobe, camera, ["A5", "A1", "A3"])
+    entries = frame.truth[TruthKey.NOZZLES]
+    assert [e["nozzle"] for e in entries] == ["A5", "A1", "A3"]  # in the order selected
+    tips = HEAD.positions_um(stage.position_um(), ["A5", "A1", "A3"])
+    for e, tip in zip(entries, tips):
+        assert e[TruthKey.STAGE_UM] == pytest.approx(tuple(tip), abs=1e-9)
+        fall = np.subtract(e[TruthKey.DROPLET_UM], e[TruthKey.STAGE_UM])
+        # It left its own tip: the drop from the tip is its velocity × the time to mid-flash.
+        assert fall == pytest.approx(np.array(e["velocity_m_s"]) * 550.5, abs=1e-6)
+        for view in ("real", "mirror"):  # and each droplet is drawn where its truth says
+            assert blob_centroid(frame.image, e[TruthKey.CENTRES_PX][view], half=15) == \
+                pytest.approx(e[TruthKey.CENTRES_PX][view], abs=0.15)
+    # The top-level keys are the first fired nozzle's droplet, for single-droplet code.
+    assert frame.truth[TruthKey.CENTRES_PX] == entries[0][TruthKey.CENTRES_PX]
+    assert frame.truth[TruthKey.STAGE_UM] == entries[0][TruthKey.STAGE_UM]
+
+
+def test_every_droplet_of_a_jet_has_its_own_satellites(make_head_rig):
+    _, strobe, camera = make_head_rig({"satellite_probability": 1.0, "satellite_count": 2})
+    frame = jet(strobe, camera, ["A1", "A3", "A5"])
+    for e in frame.truth[TruthKey.NOZZLES]:
+        assert e[TruthKey.SATELLITES] == 2 and len(e["satellites_um"]) == 2
+        above = np.subtract(e["satellites_um"][0], e[TruthKey.DROPLET_UM])
+        assert above[2] == pytest.approx(80.0, rel=0.01)  # trailing its own droplet
+
+
+def test_an_unknown_nozzle_is_refused_naming_it_and_the_rows(make_head_rig):
+    _, strobe, _ = make_head_rig()
+    with pytest.raises(ValueError, match=r"no nozzle 'C3' in the head \(rows A1…A8, B1…B8\)"):
+        strobe.select_nozzles(["A1", "C3"])
+    with pytest.raises(ValueError, match="at least one nozzle"):
+        strobe.select_nozzles([])
+
+
+def test_a_rig_without_a_head_has_no_nozzle_selection(make_rig):
+    _, strobe, _, _ = make_rig()
+    assert not hasattr(strobe, "select_nozzles") and not hasattr(strobe, "nozzle_truth")
+
+
+def test_planted_faults_show_in_the_truth_and_the_frame(make_head_rig):
+    planted = {"dead_nozzles": ["A2"], "weak_nozzles": {"A3": 0.7},
+               "misdirected_nozzles": {"A4": [1.5, -0.5]}}
+    _, healthy, _ = make_head_rig(SPREADS)
+    _, strobe, camera = make_head_rig({**SPREADS, **planted})
+    want, got = healthy.nozzle_truth(), strobe.nozzle_truth()
+    assert {k: v["state"] for k, v in got.items() if v["state"] != "ok"} == {
+        "A2": "dead", "A3": "weak", "A4": "misdirected"}
+    # The same nozzles, with the fault on top of each one's own spread.
+    assert got["A2"]["speed_m_s"] is None and got["A2"]["volume_pl"] == 0.0
+    assert got["A3"]["speed_m_s"] == pytest.approx(0.7 * want["A3"]["speed_m_s"], rel=1e-12)
+    assert got["A3"]["volume_pl"] == pytest.approx(0.7 * want["A3"]["volume_pl"], rel=1e-12)
+    assert got["A3"]["angle_x_deg"] == pytest.approx(want["A3"]["angle_x_deg"], abs=1e-12)
+    assert got["A4"]["angle_x_deg"] - want["A4"]["angle_x_deg"] == pytest.approx(1.5, abs=1e-9)
+    assert got["A4"]["angle_y_deg"] - want["A4"]["angle_y_deg"] == pytest.approx(-0.5, abs=1e-9)
+    for nozzle_id in ("A1", "A5", "B1"):
+        assert got[nozzle_id] == want[nozzle_id]
+    frame = jet(strobe, camera, ["A2", "A3", "A4"])
+    seen = by_nozzle(frame)
+    assert not seen["A2"][TruthKey.PRESENT]
+    u, v = (int(round(x)) for x in seen["A2"][TruthKey.CENTRES_PX]["real"])
+    lit = np.median(frame.image[300:400, 100:220])
+    assert frame.image[v, u] > 0.9 * lit  # nothing drawn where it would have been
+    for nozzle_id in ("A3", "A4"):  # the frame's droplets fly as the truth says (no jitter)
+        e, t = seen[nozzle_id], got[nozzle_id]
+        assert float(np.linalg.norm(e["velocity_m_s"])) == pytest.approx(t["speed_m_s"],
+                                                                          rel=1e-12)
+        assert e["angle_x_deg"] == pytest.approx(t["angle_x_deg"], abs=1e-9)
+        assert e["volume_pl"] == pytest.approx(t["volume_pl"], rel=1e-12)
+
+
+def test_crosstalk_changes_a_nozzles_speed_per_fired_neighbour(make_head_rig):
+    _, strobe, camera = make_head_rig({"crosstalk_speed_m_s": -0.005})
+
+    def fall(ids, nozzle_id):
+        return -by_nozzle(jet(strobe, camera, ids))[nozzle_id]["velocity_m_s"][2]
+
+    alone = fall(["A2"], "A2")
+    assert fall(["A1", "A2"], "A2") == pytest.approx(alone - 0.005, abs=1e-12)
+    assert fall(["A1", "A2", "A3"], "A2") == pytest.approx(alone - 0.010, abs=1e-12)
+    # Nozzles two apart, or in the other row, are no immediate neighbours.
+    assert fall(["A2", "A4", "B2", "B3"], "A2") == pytest.approx(alone, abs=1e-12)
+    assert strobe.nozzle_truth()["A2"]["speed_m_s"] == pytest.approx(math.hypot(
+        alone, *by_nozzle(jet(strobe, camera, ["A2"]))["A2"]["velocity_m_s"][:2]), rel=1e-12)
+
+
+def test_the_nozzles_spread_is_drawn_from_the_seed(make_head_rig, make_rig):
+    def speeds(seed, sigma):
+        t = make_head_rig({"nozzle_speed_spread_m_s": sigma}, seed=seed)[1].nozzle_truth()
+        return np.array([t[i]["speed_m_s"] for i in HEAD.ids])
+
+    nominal = speeds(5, 0.0)
+    assert np.ptp(nominal) == pytest.approx(0.0, abs=1e-12)
+    once, again, other = speeds(5, 0.01), speeds(5, 0.01), speeds(6, 0.01)
+    np.testing.assert_array_equal(once, again)
+    assert not np.allclose(once, other)
+    # Each nozzle keeps its draw when the spread changes: twice the σ, twice the offset.
+    np.testing.assert_allclose(speeds(5, 0.02) - nominal, 2.0 * (once - nominal), rtol=1e-6,
+                               atol=1e-12)
+    # The head's draws come from a stream of their own: the first nozzle's droplets (at the
+    # head's reference, no spread) are the one-nozzle rig's, draw for draw.
+    jitter = {"position_jitter_um": 1.0, "speed_jitter_m_s": 0.01}
+    stage, strobe, camera, _ = make_rig(seed=5, stage=EXACT_STAGE, strobe=jitter)
+    stage.move_to(*FIELD_A)
+    _, head_strobe, head_camera = make_head_rig({**jitter, "crosstalk_speed_m_s": 0.0},
+                                                seed=5)
+    for _ in range(2):
+        plain = jet(strobe, camera).truth
+        head = jet(head_strobe, head_camera, ["A1"]).truth
+        assert head[TruthKey.DROPLET_UM] == plain[TruthKey.DROPLET_UM]
+
+
+def test_the_drive_voltage_moves_every_nozzle(make_head_rig):
+    _, strobe, camera = make_head_rig({**SPREADS, "weak_nozzles": {"A3": 0.75}})
+    before = strobe.nozzle_truth()
+    strobe.set_drive_voltage_V(44.0)  # +2 V at 0.05 m/s per V
+    after = strobe.nozzle_truth()
+    for nozzle_id in ("A1", "A3", "B8"):
+        b, a = before[nozzle_id], after[nozzle_id]
+        tx, ty = (math.tan(math.radians(b[k])) for k in ("angle_x_deg", "angle_y_deg"))
+        fall = b["speed_m_s"] / math.sqrt(1.0 + tx * tx + ty * ty)
+        # The fall speed gains 0.10 m/s (× a weak nozzle's factor); the lateral speed is held.
+        gain = 0.10 * (0.75 if nozzle_id == "A3" else 1.0)
+        assert a["speed_m_s"] == pytest.approx(math.hypot(fall * tx, fall * ty, fall + gain),
+                                               rel=1e-12)
+        assert a["volume_pl"] == b["volume_pl"]  # volume_per_volt_pl is 0 here
+    e = by_nozzle(jet(strobe, camera, ["A3"]))["A3"]
+    assert float(np.linalg.norm(e["velocity_m_s"])) == pytest.approx(after["A3"]["speed_m_s"],
+                                                                      rel=1e-12)
+
+
+def _config_with(tmp_path, **strobe):
+    data = yaml.safe_load(SIM_HEAD.read_text())
+    data["strobe"].update(strobe)
+    data["record"]["path"] = str(tmp_path / "run.sqlite")
+    path = tmp_path / "rig.yaml"
+    path.write_text(yaml.safe_dump(data, allow_unicode=True))
+    return path
+
+
+def test_config_errors_name_the_nozzle_and_the_key(tmp_path, registry):
+    config = load_config(_config_with(tmp_path, dead_nozzles=["A9", "C40"]), registry)
+    with pytest.raises(RigError) as info:
+        build_rig(config, registry)
+    text = str(info.value)
+    assert "\n" not in text
+    assert text == ("strobe (sim): cannot start: dead_nozzles: no nozzle 'C40' in the head "
+                    "(rows A1…A32, B1…B32)")
+    for bad, words in (({"weak_nozzles": {"A3": 1.2}}, ["strobe", "weak_nozzles",
+                                                         "(0, 1)", "1.2"]),
+                       ({"weak_nozzles": {"A9": 0.7}}, ["A9", "dead_nozzles",
+                                                         "weak_nozzles"]),
+                       ({"misdirected_nozzles": {"9A": [1.0, 0.0]}}, ["9A", "nozzle id"])):
+        with pytest.raises(ConfigError) as info:
+            load_config(_config_with(tmp_path, **bad), registry)
+        assert "\n" not in str(info.value)
+        assert all(w in str(info.value) for w in words), str(info.value)
+    # Without a head the planted nozzles cannot be honoured: a one-line error, not a no-op.
+    data = yaml.safe_load((ROOT / "configs" / "sim.yaml").read_text())
+    data["strobe"]["weak_nozzles"] = {"A1": 0.7}
+    data["record"]["path"] = str(tmp_path / "run.sqlite")
+    (tmp_path / "one.yaml").write_text(yaml.safe_dump(data, allow_unicode=True))
+    with pytest.raises(RigError, match=r"^strobe \(sim\): cannot start: weak_nozzles need a "
+                                       r"head of many nozzles: add a head: section"):
+        build_rig(load_config(tmp_path / "one.yaml", registry), registry)
+
+
+@pytest.fixture(scope="module")
+def sim_head_rig(registry):
+    config = load_config(SIM_HEAD, registry)
+    rig = build_rig(config, registry)
+    yield config, rig
+    rig.close()
+
+
+def test_sim_head_yaml_plants_its_faults_and_every_field_fits_both_views(sim_head_rig):
+    config, rig = sim_head_rig
+    head = config.core.head
+    states = {}
+    for nozzle_id, t in rig.strobe.nozzle_truth().items():
+        states.setdefault(t["state"], []).append(nozzle_id)
+    assert {k: sorted(v) for k, v in states.items() if k != "ok"} == {
+        "dead": ["A9", "B20"], "weak": ["A14", "B5"], "misdirected": ["A22", "B27"]}
+    assert len(states["ok"]) == 58
+    fields = plan_fields(head.layout(), span_um=head.field_span_um,
+                         centre_um=config.core.calibration.centre_um,
+                         fire_every=head.fire_every)
+    assert sorted(n for f in fields for n in f.nozzles) == sorted(head.layout().ids)
+    views = {v.name: v for v in rig.views}
+    m = config.core.monitor
+    for field in fields:
+        rig.stage.move_to(*field.reference_um)  # the stage's travel reaches every field
+        for delay_us in m.delays_us:
+            for pattern in field.patterns:
+                rig.strobe.set_timing(delay_us, m.pulse_width_us)
+                rig.strobe.select_nozzles(pattern)
+                rig.strobe.fire()
+                entries = rig.camera.grab(1.0).truth[TruthKey.NOZZLES]
+                assert [e["nozzle"] for e in entries] == list(pattern)
+                for e in entries:
+                    for name, (u, v) in e[TruthKey.CENTRES_PX].items():
+                        r, half = views[name], e[TruthKey.DIAMETER_PX][name] / 2.0
+                        margin = min(u - r.x_px, r.x_px + r.w_px - u, v - r.y_px,
+                                     r.y_px + r.h_px - v) - half
+                        assert margin >= 30.0, (field.name, e["nozzle"], name, margin)
+
+
+@pytest.mark.parametrize("detector_type", ["fast", "paper"])
+def test_detectors_find_one_fired_droplet_under_a_row_of_tips(sim_head_rig, registry,
+                                                              detector_type):
+    config, rig = sim_head_rig
+    reg = registry.get("detector", detector_type)
+    detector = (rig.detector if detector_type == config.plugins["detector"].type
+                else reg.factory(reg.settings(), rig.context))
+    rig.stage.move_to(-249.43, -249.43, 0.0)  # field A1-6: A1…A7's tips in both views
+    for delay_us in config.core.monitor.delays_us:
+        rig.strobe.set_timing(delay_us, 2.0)
+        rig.strobe.select_nozzles(["A3"])
+        rig.strobe.fire()
+        frame = rig.camera.grab(1.0)
+        assert len(frame.truth[TruthKey.NOZZLES]) == 1
+        for r in detector.detect(frame.image, rig.views, rig.polarity):
+            assert r.status is DetectStatus.OK, (delay_us, r)
+            assert (r.u_px, r.v_px) == pytest.approx(frame.truth[TruthKey.CENTRES_PX][r.view],
+                                                     abs=0.5)
