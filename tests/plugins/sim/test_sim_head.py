@@ -288,3 +288,13 @@ def test_detectors_find_one_fired_droplet_under_a_row_of_tips(sim_head_rig, regi
             assert r.status is DetectStatus.OK, (delay_us, r)
             assert (r.u_px, r.v_px) == pytest.approx(frame.truth[TruthKey.CENTRES_PX][r.view],
                                                      abs=0.5)
+
+
+def test_a_head_frame_carries_every_truth_key_and_each_nozzles_keys(make_head_rig):
+    _, strobe, camera = make_head_rig()
+    truth = jet(strobe, camera, ["A1", "A2"]).truth
+    assert set(TruthKey) <= set(truth)
+    for e in truth[TruthKey.NOZZLES]:
+        assert {"nozzle", "present", "droplet_um", "stage_um", "centres_px", "diameter_px",
+                "velocity_m_s", "volume_pl", "diameter_um", "satellites", "angle_x_deg",
+                "angle_y_deg"} <= set(e)

@@ -38,7 +38,9 @@ def test_the_roles_together_cover_every_name_the_core_defines(registry):
 def test_a_frame_carries_every_documented_truth_key(make_rig, shoot):
     stage, strobe, camera, _ = make_rig()
     truth = shoot(strobe, camera).truth
-    assert set(TruthKey) <= set(truth)
+    # ``nozzles`` is a head's (tests/plugins/sim/test_sim_head.py); one nozzle has the rest.
+    assert set(TruthKey) - {TruthKey.NOZZLES} <= set(truth)
+    assert TruthKey.NOZZLES not in truth
     assert len(truth[TruthKey.DROPLET_UM]) == len(truth[TruthKey.STAGE_UM]) == 3
     assert truth[TruthKey.PRESENT] is True
     assert set(truth[TruthKey.CENTRES_PX]) == set(truth[TruthKey.DIAMETER_PX]) == {"real",
