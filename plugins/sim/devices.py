@@ -17,7 +17,7 @@ from .flight import (DropletSample, FlightModel, position_at, sample_droplet,
 from .head import SimHead, nozzle_traits
 from .optics import VIEWS, CatadioptricRig, design_rig, view_centre_px
 from .render import Look, Renderer, ViewContent
-from .scene import _t3, head_scene, one_nozzle_scene
+from .scene import _t3, head_capillaries, head_scene, one_nozzle_scene
 from .settings import SimCameraSettings, SimPrinterSettings, SimStageSettings, SimStrobeSettings
 from .world import world_for
 
@@ -206,6 +206,7 @@ class SimCamera:
                     black_level_grey=s.black_level_grey)
         self.renderer = Renderer(look, context.views,
                                  gains={"real": 1.0, "mirror": s.mirror_reflectance})
+        self._head_caps: tuple[bytes, dict] | None = None
         self._index = 0
         self._exposures = 0  # Frame.exposure_count: the camera's own count, like a frame id
         self._closed = False
@@ -328,9 +329,12 @@ class SimCamera:
                                      flash.pulse_width_us, flash.droplet_number,
                                      world.rng_flight)
             fired.append((head.layout.nozzles[index].id, index, droplet))
-        contents, truth = head_scene(self.rig, self._rects, tips_um, fired,
-                                     od_um=self.settings.nozzle_od_um,
-                                     taper_deg=self.settings.nozzle_taper_deg)
+        key = tips_um.tobytes()  # the tips move only with the stage: keep their capillaries
+        if self._head_caps is None or self._head_caps[0] != key:
+            self._head_caps = (key, head_capillaries(self.rig, self._rects, tips_um,
+                                                     od_um=self.settings.nozzle_od_um,
+                                                     taper_deg=self.settings.nozzle_taper_deg))
+        contents, truth = head_scene(self.rig, self._head_caps[1], tips_um, fired)
         truth["head_reference_um"] = _t3(reference_um)
         return contents, truth
 

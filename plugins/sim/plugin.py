@@ -45,7 +45,7 @@ def dropwatch_stages():
 def dropwatch_strobes():
     yield Registration("sim", sim_strobe, SimStrobeSettings,
                        "Simulated printhead and strobe: droplet flight, timing and jetting "
-                       "faults.",
+                       "faults; with a head: section, every nozzle of the head.",
                        simulation=STROBE, process_safe=True)
 
 

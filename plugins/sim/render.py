@@ -137,6 +137,7 @@ class Renderer:
             self._ambient[rows, cols] = look.ambient_grey * self._e_per_grey
         ground = look.background_grey if look.polarity is Polarity.DARK else look.ground_grey
         self._base = self._throughput * (ground * self._e_per_grey) + self._ambient
+        self._capillary_layer: tuple[tuple, np.ndarray] | None = None
 
     def render(self, contents: Sequence[ViewContent], rng: np.random.Generator) -> np.ndarray:
         """A new frame (uint8 or uint16) with noise."""
@@ -144,6 +145,26 @@ class Renderer:
 
     def render_electrons(self, contents: Sequence[ViewContent]) -> np.ndarray:
         """The noiseless expected signal in electrons, float32."""
+        img = self._with_capillaries(contents).copy()
+        for content in contents:
+            rect = self.views.get(content.view)
+            if rect is None:
+                continue
+            for disk in content.disks:
+                if not _may_reach(disk, rect):  # it would be clipped away whole
+                    continue
+                patch = disk_coverage(disk)
+                if patch is not None:
+                    self._composite(img, rect, *patch, is_nozzle=False)
+        return img
+
+    def _with_capillaries(self, contents: Sequence[ViewContent]) -> np.ndarray:
+        """The static layer with every view's capillaries composited, kept for the next
+        frame: they move only when the stage does, and a head has many (the same operations
+        in the same order as drawing them afresh, so the frame is the same to the bit)."""
+        key = tuple((c.view, c.capillaries) for c in contents if c.view in self.views)
+        if self._capillary_layer is not None and self._capillary_layer[0] == key:
+            return self._capillary_layer[1]
         img = self._base.copy()
         for content in contents:
             rect = self.views.get(content.view)
@@ -153,10 +174,7 @@ class Renderer:
                 patch = capillary_coverage(cap, rect)
                 if patch is not None:
                     self._composite(img, rect, *patch, is_nozzle=True)
-            for disk in content.disks:
-                patch = disk_coverage(disk)
-                if patch is not None:
-                    self._composite(img, rect, *patch, is_nozzle=False)
+        self._capillary_layer = (key, img)
         return img
 
     def _composite(self, img: np.ndarray, rect: ViewRect, row0: int, col0: int,
@@ -212,6 +230,20 @@ def _blur(cov: np.ndarray, sigma_px: float) -> np.ndarray:
 
 def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
+
+
+def _may_reach(disk: Disk, rect: ViewRect) -> bool:
+    """Whether any of the disk's patch (:func:`disk_coverage`) can fall inside ``rect``: a
+    bound that never excludes a disk that would be drawn (the shape's largest semi-axis is
+    at most its Frobenius norm × the radius), so skipping the others changes no pixel."""
+    if disk.tail is not None or not _finite(disk.u_px, disk.v_px, disk.radius_px,
+                                            disk.sigma_px, *disk.smear_px):
+        return True  # a ligament reaches up to its nozzle: leave it to the exact clip
+    (a, b), (c, d) = disk.shape or ((1.0, 0.0), (0.0, 1.0))
+    reach = (disk.radius_px * math.sqrt(a * a + b * b + c * c + d * d)
+             + 0.5 * math.hypot(*disk.smear_px) + 4.0 * disk.sigma_px + 8.0)
+    return (disk.u_px + reach > rect.x_px and disk.u_px - reach < rect.x_px + rect.w_px
+            and disk.v_px + reach > rect.y_px and disk.v_px - reach < rect.y_px + rect.h_px)
 
 
 def disk_coverage(disk: Disk) -> tuple[int, int, np.ndarray] | None:

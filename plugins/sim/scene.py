@@ -131,17 +131,23 @@ NOZZLE_TRUTH_KEYS = (TruthKey.PRESENT, TruthKey.DROPLET_UM, TruthKey.STAGE_UM,
                      "blur_sigma_px")
 
 
-def head_scene(rig: CatadioptricRig, rects: Mapping[str, ViewRect], all_tips_um: np.ndarray,
-               fired: Sequence[tuple[str, int, DropletSample]], *, od_um: float,
-               taper_deg: float) -> tuple[list[ViewContent], dict]:
-    """The view contents and the truth of a head's flash: the capillary of every nozzle whose
-    tip (``all_tips_um``, (N, 3) in layout order) a view holds, and the droplet of each fired
-    nozzle (id, layout index, droplet). The top-level truth is the first fired nozzle's
-    droplet's; ``truth["nozzles"]`` has one entry per fired nozzle, in firing order."""
-    caps: dict[str, dict[int, Capillary]] = {}
-    for view in VIEWS:
-        caps[view] = {i: capillary(rig, view, all_tips_um[i], od_um, taper_deg)
-                      for i in _tips_in_view(rig, view, rects[view], all_tips_um, od_um)}
+def head_capillaries(rig: CatadioptricRig, rects: Mapping[str, ViewRect],
+                     all_tips_um: np.ndarray, *, od_um: float, taper_deg: float
+                     ) -> dict[str, dict[int, Capillary]]:
+    """view → {layout index: capillary} of every nozzle whose tip (``all_tips_um``, (N, 3) in
+    layout order) can show in that view."""
+    return {view: {i: capillary(rig, view, all_tips_um[i], od_um, taper_deg)
+                   for i in _tips_in_view(rig, view, rects[view], all_tips_um, od_um)}
+            for view in VIEWS}
+
+
+def head_scene(rig: CatadioptricRig, caps: Mapping[str, Mapping[int, Capillary]],
+               all_tips_um: np.ndarray, fired: Sequence[tuple[str, int, DropletSample]]
+               ) -> tuple[list[ViewContent], dict]:
+    """The view contents and the truth of a head's flash: the capillaries ``caps``
+    (:func:`head_capillaries`) and the droplet of each fired nozzle (id, layout index,
+    droplet). The top-level truth is the first fired nozzle's droplet's; ``truth["nozzles"]``
+    has one entry per fired nozzle, in firing order."""
     images, entries = [], []
     for nozzle_id, index, droplet in fired:
         tip_um = all_tips_um[index]
