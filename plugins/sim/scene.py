@@ -14,12 +14,14 @@ detector looks at it.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
 
 from dropwatch.api import TruthKey, ViewRect
 
+from .batch_optics import ViewOptics
 from .flight import DropletSample
 from .optics import VIEWS, CatadioptricRig
 from .render import Capillary, Disk, Ligament, ViewContent
@@ -47,21 +49,73 @@ def capillary(rig: CatadioptricRig, view: str, tip_um: np.ndarray, od_um: float,
                      sigma_px=rig.blur_sigma_px(view, tip_um))
 
 
-class DropletImage:
-    """One droplet (with its satellites and ligament) in both views, and its truth."""
+@dataclass(frozen=True)
+class Seen:
+    """One droplet as one view images it: its centre and motion smear (px), the scale (px per
+    µm) and blur σ (px) at its depth, the observed-image Jacobian there (2×3), the scale at
+    its nozzle's tip (for the ligament), and each satellite's (centre, σ, Jacobian)."""
 
-    def __init__(self, rig: CatadioptricRig, nozzle_um: np.ndarray, droplet: DropletSample,
-                 tips_px: Mapping[str, tuple[float, float]]) -> None:
+    centre_px: np.ndarray
+    smear_px: np.ndarray
+    scale_px_per_um: float
+    sigma_px: float
+    jacobian: np.ndarray | None  # None when nothing is drawn (no droplet)
+    tip_scale_px_per_um: float
+    satellites: tuple[tuple[np.ndarray, float, np.ndarray], ...] = ()
+
+
+def seen_one(rig: CatadioptricRig, view: str, nozzle_um: np.ndarray,
+             droplet: DropletSample) -> Seen:
+    """:class:`Seen` from the rig's pointwise optics (the one-nozzle frames' arithmetic)."""
+    p = droplet.position_um
+    return Seen(
+        centre_px=rig.image_px(view, p),
+        smear_px=rig.image_px(view, droplet.end_um) - rig.image_px(view, droplet.start_um),
+        scale_px_per_um=rig.scale_px_per_um(view, p), sigma_px=rig.blur_sigma_px(view, p),
+        jacobian=rig.image_jacobian(view, p) if droplet.present else None,
+        tip_scale_px_per_um=rig.scale_px_per_um(view, nozzle_um),
+        satellites=tuple((rig.image_px(view, sat), rig.blur_sigma_px(view, sat),
+                          rig.image_jacobian(view, sat)) for sat in droplet.satellites_um))
+
+
+def seen_many(rig: CatadioptricRig, view: str, nozzles_um: Sequence[np.ndarray],
+              droplets: Sequence[DropletSample]) -> list[Seen]:
+    """:class:`Seen` of many droplets from one array evaluation of the optics
+    (:mod:`.batch_optics`): a head's jet. Each droplet's rows: centre, flash start, flash end,
+    nozzle tip, then its satellites."""
+    rows, starts = [], []
+    for nozzle, d in zip(nozzles_um, droplets):
+        starts.append(len(rows))
+        rows.extend((d.position_um, d.start_um, d.end_um, nozzle, *d.satellites_um))
+    optics = ViewOptics(rig, view, np.array(rows))
+    uv, scale, sigma, jac = (optics.uv, optics.scale_px_per_um, optics.sigma_px,
+                             optics.jacobian)
+    out = []
+    for i, d in zip(starts, droplets):
+        sats = tuple((uv[j], float(sigma[j]), jac[j])
+                     for j in range(i + 4, i + 4 + len(d.satellites_um)))
+        out.append(Seen(centre_px=uv[i], smear_px=uv[i + 2] - uv[i + 1],
+                        scale_px_per_um=float(scale[i]), sigma_px=float(sigma[i]),
+                        jacobian=jac[i] if d.present else None,
+                        tip_scale_px_per_um=float(scale[i + 3]), satellites=sats))
+    return out
+
+
+class DropletImage:
+    """One droplet (with its satellites and ligament) in both views, and its truth, from how
+    each view sees it (``seen``: view → :class:`Seen`)."""
+
+    def __init__(self, nozzle_um: np.ndarray, droplet: DropletSample,
+                 tips_px: Mapping[str, tuple[float, float]], seen: Mapping[str, Seen]) -> None:
         self.nozzle_um, self.droplet = nozzle_um, droplet
         self.disks: dict[str, list[Disk]] = {}
         centres, diameters, sigmas, areas, extents = {}, {}, {}, {}, {}
         half_width_um, half_height_um = droplet.semi_axes_um()
         _, ligament_um = droplet.ligament_um(nozzle_um)
         for view in VIEWS:
-            centre = rig.image_px(view, droplet.position_um)
-            smear = rig.image_px(view, droplet.end_um) - rig.image_px(view, droplet.start_um)
-            diameter = droplet.diameter_um * rig.scale_px_per_um(view, droplet.position_um)
-            sigma = rig.blur_sigma_px(view, droplet.position_um)
+            look = seen[view]
+            centre, smear, sigma = look.centre_px, look.smear_px, look.sigma_px
+            diameter = droplet.diameter_um * look.scale_px_per_um
             disks = []
             if droplet.present:
                 tail = None
@@ -70,17 +124,17 @@ class DropletImage:
                     width = droplet.ligament_diameter_um
                     tip_u, tip_v = tips_px[view]
                     tail = Ligament(tip_u, tip_v, float(centre[0]), float(centre[1]),
-                                    width * rig.scale_px_per_um(view, nozzle_um),
-                                    width * rig.scale_px_per_um(view, droplet.position_um))
-                body = _body_disk(rig, view, droplet.position_um, centre, half_width_um,
-                                  half_height_um, sigma, smear, tail)
+                                    width * look.tip_scale_px_per_um,
+                                    width * look.scale_px_per_um)
+                body = _body_disk(look.jacobian, centre, half_width_um, half_height_um, sigma,
+                                  smear, tail)
                 disks.append(body)
                 areas[view], extents[view] = body.area_px2, body.extent_px
                 r_sat = droplet.satellite_diameter_um / 2.0
                 sat_smear = smear * droplet.satellite_smear_ratio
-                for sat in droplet.satellites_um:
-                    disks.append(_body_disk(rig, view, sat, rig.image_px(view, sat), r_sat, r_sat,
-                                            rig.blur_sigma_px(view, sat), sat_smear))
+                for sat_px, sat_sigma, sat_jacobian in look.satellites:
+                    disks.append(_body_disk(sat_jacobian, sat_px, r_sat, r_sat, sat_sigma,
+                                            sat_smear))
             self.disks[view] = disks
             centres[view] = (float(centre[0]), float(centre[1]))
             diameters[view] = float(diameter)
@@ -119,7 +173,8 @@ def one_nozzle_scene(rig: CatadioptricRig, nozzle_um: np.ndarray, droplet: Dropl
     """The view contents and the truth of one nozzle's flash."""
     caps = {v: capillary(rig, v, nozzle_um, od_um, taper_deg) for v in VIEWS}
     tips = {v: (c.tip_u_px, c.tip_v_px) for v, c in caps.items()}
-    image = DropletImage(rig, nozzle_um, droplet, tips)
+    image = DropletImage(nozzle_um, droplet, tips,
+                         {v: seen_one(rig, v, nozzle_um, droplet) for v in VIEWS})
     contents = [ViewContent(v, tuple(image.disks[v]), (caps[v],)) for v in VIEWS]
     return contents, image.truth
 
@@ -149,14 +204,16 @@ def head_scene(rig: CatadioptricRig, caps: Mapping[str, Mapping[int, Capillary]]
     droplet). The top-level truth is the first fired nozzle's droplet's; ``truth["nozzles"]``
     has one entry per fired nozzle, in firing order."""
     images, entries = [], []
-    for nozzle_id, index, droplet in fired:
-        tip_um = all_tips_um[index]
+    tips_um = [all_tips_um[index] for _, index, _ in fired]
+    droplets = [droplet for _, _, droplet in fired]
+    seen = {v: seen_many(rig, v, tips_um, droplets) for v in VIEWS}
+    for k, (nozzle_id, index, droplet) in enumerate(fired):
         tips = {}
         for view in VIEWS:  # a fired tip outside the view still has an image position
             cap = caps[view].get(index)
             tips[view] = ((cap.tip_u_px, cap.tip_v_px) if cap is not None
-                          else tuple(float(x) for x in rig.image_px(view, tip_um)))
-        image = DropletImage(rig, tip_um, droplet, tips)
+                          else tuple(float(x) for x in rig.image_px(view, tips_um[k])))
+        image = DropletImage(tips_um[k], droplet, tips, {v: seen[v][k] for v in VIEWS})
         images.append(image)
         entry = {"nozzle": nozzle_id}
         entry.update({str(k): image.truth[k] for k in NOZZLE_TRUTH_KEYS})
@@ -182,14 +239,13 @@ def _tips_in_view(rig: CatadioptricRig, view: str, rect: ViewRect, tips_um: np.n
     return [int(i) for i in np.flatnonzero(inside)]
 
 
-def _body_disk(rig: CatadioptricRig, view: str, point_um, centre_px, half_width_um: float,
-               half_height_um: float, sigma_px: float, smear_px, tail=None) -> Disk:
+def _body_disk(jacobian: np.ndarray, centre_px, half_width_um: float, half_height_um: float,
+               sigma_px: float, smear_px, tail=None) -> Disk:
     """The image of a spheroid (horizontal semi-axis ``half_width_um``, vertical axis
-    ``half_height_um``) at ``point_um``: the ellipse J·diag(a, a, c)·(unit ball), J the view's
-    observed-image Jacobian there. Its radius is that of the circle of equal area, its shape
-    the unimodular rest."""
-    jm = rig.image_jacobian(view, point_um) * np.array([half_width_um, half_width_um,
-                                                        half_height_um])
+    ``half_height_um``) whose centre the view's observed-image Jacobian ``jacobian`` (2×3)
+    maps: the ellipse J·diag(a, a, c)·(unit ball). Its radius is that of the circle of equal
+    area, its shape the unimodular rest."""
+    jm = jacobian * np.array([half_width_um, half_width_um, half_height_um])
     (s00, s01), (_, s11) = (jm @ jm.T).tolist()
     det = s00 * s11 - s01 * s01
     if not det > 0.0:  # nothing to draw (a zero size)

@@ -16,6 +16,8 @@ from dropwatch.config import ConfigError, load_config
 from dropwatch.head.fields import plan_fields
 from dropwatch.monitor.rig import RigError, build_rig
 from dropwatch.types import DetectStatus, Polarity, ViewRect
+from dropwatch_plugins.sim.flight import sample_droplet
+from dropwatch_plugins.sim.scene import seen_many, seen_one
 
 ROOT = Path(__file__).resolve().parents[3]
 SIM_HEAD = ROOT / "configs" / "sim-head.yaml"
@@ -298,3 +300,27 @@ def test_a_head_frame_carries_every_truth_key_and_each_nozzles_keys(make_head_ri
         assert {"nozzle", "present", "droplet_um", "stage_um", "centres_px", "diameter_px",
                 "velocity_m_s", "volume_pl", "diameter_um", "satellites", "angle_x_deg",
                 "angle_y_deg"} <= set(e)
+
+
+def test_a_heads_batched_optics_agree_with_the_pointwise_ones(make_head_rig):
+    _, strobe, camera = make_head_rig({"satellite_probability": 1.0, "satellite_count": 2},
+                                      camera={"distortion_corner_px": 2.0})
+    frame = jet(strobe, camera, ["A1", "A4", "A6", "B2"])
+    world = camera.world
+    fired = [(HEAD.index(e["nozzle"]), e) for e in frame.truth[TruthKey.NOZZLES]]
+    tips = [np.array(e[TruthKey.STAGE_UM]) for _, e in fired]
+    droplets = [sample_droplet(world.head.flight_for(world.flight, i), tip, 550.0, 1.0, 1,
+                               np.random.default_rng(i)) for (i, _), tip in zip(fired, tips)]
+    for view in ("real", "mirror"):
+        for a, b in zip(seen_many(camera.rig, view, tips, droplets),
+                        [seen_one(camera.rig, view, t, d) for t, d in zip(tips, droplets)]):
+            np.testing.assert_allclose(a.centre_px, b.centre_px, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(a.smear_px, b.smear_px, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(a.jacobian, b.jacobian, rtol=1e-12, atol=0)
+            assert (a.scale_px_per_um, a.sigma_px, a.tip_scale_px_per_um) == pytest.approx(
+                (b.scale_px_per_um, b.sigma_px, b.tip_scale_px_per_um), rel=1e-12)
+            assert len(a.satellites) == len(b.satellites) == 2
+            for (pa, sa, ja), (pb, sb, jb) in zip(a.satellites, b.satellites):
+                np.testing.assert_allclose(pa, pb, rtol=0, atol=1e-9)
+                assert sa == pytest.approx(sb, rel=1e-12)
+                np.testing.assert_allclose(ja, jb, rtol=1e-12, atol=0)
