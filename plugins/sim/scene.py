@@ -183,7 +183,7 @@ def one_nozzle_scene(rig: CatadioptricRig, nozzle_um: np.ndarray, droplet: Dropl
 NOZZLE_TRUTH_KEYS = (TruthKey.PRESENT, TruthKey.DROPLET_UM, TruthKey.STAGE_UM,
                      TruthKey.CENTRES_PX, TruthKey.DIAMETER_PX, "velocity_m_s", "volume_pl",
                      "diameter_um", TruthKey.SATELLITES, "satellites_um", "nozzle_tip_px",
-                     "blur_sigma_px")
+                     "blur_sigma_px", "attached", "ligament_length_um")
 
 
 def head_capillaries(rig: CatadioptricRig, rects: Mapping[str, ViewRect],

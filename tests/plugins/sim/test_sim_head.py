@@ -83,13 +83,21 @@ def test_a_jet_fires_every_selected_nozzle_from_its_own_tip(make_head_rig, blob_
     assert frame.truth[TruthKey.STAGE_UM] == entries[0][TruthKey.STAGE_UM]
 
 
-def test_every_droplet_of_a_jet_has_its_own_satellites(make_head_rig):
+def test_every_droplet_of_a_jet_has_its_own_satellites_and_ligament(make_head_rig):
     _, strobe, camera = make_head_rig({"satellite_probability": 1.0, "satellite_count": 2})
     frame = jet(strobe, camera, ["A1", "A3", "A5"])
     for e in frame.truth[TruthKey.NOZZLES]:
         assert e[TruthKey.SATELLITES] == 2 and len(e["satellites_um"]) == 2
         above = np.subtract(e["satellites_um"][0], e[TruthKey.DROPLET_UM])
         assert above[2] == pytest.approx(80.0, rel=0.01)  # trailing its own droplet
+    _, strobe, camera = make_head_rig({"break_off_us": 400.0})
+    frame = jet(strobe, camera, ["A1", "A3", "A5"], delay_us=200.0)
+    lit = np.median(frame.image[300:400, 100:220])
+    for e in frame.truth[TruthKey.NOZZLES]:
+        assert e["attached"] and e["ligament_length_um"] > 100.0
+        # Dark halfway between its own tip and its droplet in the direct view: the tail.
+        (tu, tv), (du, dv) = e["nozzle_tip_px"]["real"], e[TruthKey.CENTRES_PX]["real"]
+        assert frame.image[int(round((tv + dv) / 2)), int(round((tu + du) / 2))] < 0.6 * lit
 
 
 def test_an_unknown_nozzle_is_refused_naming_it_and_the_rows(make_head_rig):
