@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dropwatch.types import Polarity, ViewRect
-from dropwatch_plugins.sim.render import Disk, Ligament, Look, Renderer, ViewContent
+from dropwatch_plugins.sim.render import Capillary, Disk, Ligament, Look, Renderer, ViewContent
 
 VIEWS = (ViewRect("real", 0, 0, 320, 480), ViewRect("mirror", 320, 0, 320, 480))
 
@@ -106,3 +106,30 @@ def test_a_droplet_and_its_tail_are_one_silhouette():
     extra = (joined - alone).sum() / full_shadow
     assert extra == pytest.approx(4.0 * (200.0 - 12.0), rel=0.01)
     assert joined[150, 160] == pytest.approx(full_shadow, rel=0.01)
+
+
+def test_the_kept_capillary_layer_follows_the_capillaries():
+    """The renderer keeps the capillaries' layer between frames (a head has dozens): a frame
+    is the same to the bit as a fresh renderer's, and a moved capillary is drawn where it now
+    is, never where it was."""
+    def scene(tip_u):
+        cap = Capillary(tip_u, 40.0, (0.0, -1.0), 60.0, 0.17, 1.0)
+        return [ViewContent("real", (Disk(150.3, 200.7, 12.0, 0.5),), (cap,))]
+
+    kept = Renderer(Look(), VIEWS, {"real": 1.0, "mirror": 0.8})
+    for tip_u in (100.0, 100.0, 220.0, 100.0):
+        fresh = Renderer(Look(), VIEWS, {"real": 1.0, "mirror": 0.8})
+        np.testing.assert_array_equal(kept.render_electrons(scene(tip_u)),
+                                      fresh.render_electrons(scene(tip_u)))
+    assert not np.array_equal(kept.render_electrons(scene(220.0)),
+                              kept.render_electrons(scene(100.0)))
+
+
+def test_a_disk_reaching_into_a_view_from_outside_is_drawn():
+    """Disks wholly outside a view are skipped; one whose blurred edge reaches in is not."""
+    renderer = Renderer(Look(vignetting=0.0), VIEWS, {"real": 1.0, "mirror": 0.8})
+    empty = renderer.render_electrons([])
+    for u_px, drawn in ((330.0, True), (340.0, True), (400.0, False)):
+        # Beyond the real view's right edge (x < 320) by 10, 20 and 80 px, radius 12, σ 3.
+        image = renderer.render_electrons([ViewContent("real", (Disk(u_px, 200.0, 12.0, 3.0),))])
+        assert (not np.array_equal(image, empty)) is drawn, u_px
