@@ -30,6 +30,8 @@ def test_run_caches_both_kernels_in_the_cache_dir_not_in_the_package(tmp_path):
     # the fast detector's window kernel (a plugin) and the one-droplet triangulation (the core)
     rig = yaml.safe_load((importlib.resources.files("dropwatch.configs") / "sim.yaml").read_text())
     rig["detector"] = {"type": "fast"}
+    # The loop's size kernel would compile too, and cost the suite seconds that tell nothing new.
+    rig["monitor"]["size"] = {"enabled": False}
     (tmp_path / "rig.yaml").write_text(yaml.safe_dump(rig))
     packages = [Path(dropwatch.__file__).parent, Path(dropwatch_plugins.__file__).parent]
     before = {folder: compiled_files(folder) for folder in packages}
