@@ -137,6 +137,7 @@ def survey_command(args: argparse.Namespace) -> int:
                     surveyor.tick(surveyor.cycles_in(f))
                 else:
                     state.fields[f.number] = surveyor.survey_field(f, first_cycle=first_cycle)
+                    state.notes[f.number] = surveyor.notes[f.number]
                     state.save(out)
                 first_cycle += surveyor.cycles_in(f)
     except SurveyError as exc:
@@ -198,7 +199,10 @@ def _write(config, layout, fields, state, plan, slope, slope_source, out, shots)
             "droplets": plan.droplets, "delays_us": list(plan.delays_us),
             "standoff_um": process.standoff_um, "fields": len(fields),
             "speed_per_volt_m_s": slope if math.isfinite(slope) else None,
-            "slope_source": slope_source, "survey": section.survey.model_dump()}
+            "slope_source": slope_source, "survey": section.survey.model_dump(),
+            "fields_surveyed": [{"field": f.number, "name": f.name,
+                                 "reference_um": list(f.reference_um),
+                                 **state.notes.get(f.number, {})} for f in fields]}
     surveyor, views, cal = shots
     # m/s is µm/µs: the tips are the flight to the calibration delay above the nominal
     # positions, the first delay's droplets that flight's difference below them

@@ -38,6 +38,7 @@ from dropwatch.types import DropletStatus
 LOST = "lost"
 MIN_WINDOW_PX = 16  # below this a droplet's silhouette cannot be measured: leave it unsized
 MAX_SNAPSHOTS = 32  # patterns whose first frame the page shows (a big head's would not fit)
+MAX_AMBIGUITIES = 10  # kept per field, each once: the page names them, the count says how many
 DRIVE_STEP_V = 1.0  # ± about the drive in force, for the speed-per-volt slope
 
 
@@ -101,6 +102,9 @@ class Surveyor:
         # (label, image) of each pattern's first frame at the first delay, for the page
         self.snapshots: list[tuple[str, object]] = []
         self._last_image = None
+        # per field number: droplets traced to no fired nozzle, and the ambiguities met
+        self.notes: dict[int, dict] = {}
+        self._notes = {"strays": 0, "ambiguous_frames": 0, "ambiguities": []}
 
     def _sizer(self, window: int) -> LoopSizer | None:
         if not self.size.enabled:
@@ -134,6 +138,12 @@ class Surveyor:
         per_view = detect_all_views(rig.detector, frame.image, rig.views, rig.polarity)
         found = locate_all(per_view, self.pair, self.layout, reference_um, tuple(pattern),
                            cycle=cycle, frame=frame)
+        notes = self._notes
+        notes["strays"] += len(found.strays)
+        notes["ambiguous_frames"] += bool(found.ambiguities)
+        for line in found.ambiguities:
+            if line not in notes["ambiguities"] and len(notes["ambiguities"]) < MAX_AMBIGUITIES:
+                notes["ambiguities"].append(line)
         out = {}
         for d in found.droplets:
             if sizer is not None and d.status is DropletStatus.OK:
@@ -149,6 +159,8 @@ class Surveyor:
         p = self.plan
         visit(self.rig, np.asarray(field.reference_um, float), p.approach_um, p.settle_timeout_s)
         samples: dict[str, list[CycleSample]] = {n: [] for n in field.nozzles}
+        self._notes = self.notes[field.number] = {"strays": 0, "ambiguous_frames": 0,
+                                                  "ambiguities": []}
         cycle = first_cycle
         for k, pattern in enumerate(field.patterns):
             select(self.rig.strobe, pattern)

@@ -166,6 +166,14 @@ def write_survey(layout, measures, health: HeadHealth, trims, out_dir: str | Pat
         parts.append("<h2>Bad nozzles</h2><ul>" + "".join(
             f"<li><b>{html.escape(v.nozzle)}</b> {v.state.value}: "
             f"{html.escape('; '.join(v.reasons))}</li>" for v in bad) + "</ul>")
+    noted = [f for f in meta.get("fields_surveyed", ()) if f.get("strays")
+             or f.get("ambiguous_frames")]
+    if noted:  # what the matcher could not attribute: a nozzle jetting unasked, or overlaps
+        parts.append("<h2>Droplets not attributed</h2><ul>" + "".join(
+            f"<li>field {html.escape(f['name'])}: {f.get('strays', 0)} droplets traced to no "
+            f"fired nozzle, {f.get('ambiguous_frames', 0)} frames with ambiguities"
+            + "".join(f"<br>{html.escape(a)}" for a in f.get("ambiguities", ())) + "</li>"
+            for f in noted) + "</ul>")
     parts.append(embedded_png(png(plot_nozzles(rows, health)),
                               "speed, angle and volume per nozzle, with the limits"))
     if strip_png:

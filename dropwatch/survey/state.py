@@ -6,7 +6,8 @@ finished field.
 
 The format: ``{"format": "dropwatch-survey-state", "version": 1, "key": {...},
 "speed_per_volt_m_s": number or null, "fields": {"<field number>": {"<nozzle id>": [sample,
-...]}}}``, each sample a :meth:`.nozzle_measures.CycleSample.to_json` mapping.
+...]}}, "notes": {"<field number>": {"strays": n, "ambiguous_frames": n, "ambiguities":
+[line, ...]}}}``, each sample a :meth:`.nozzle_measures.CycleSample.to_json` mapping.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ class SurveyState:
     key: dict
     fields: dict[int, dict[str, list[CycleSample]]] = field(default_factory=dict)
     speed_per_volt_m_s: float | None = None
+    notes: dict[int, dict] = field(default_factory=dict)  # per field: strays, ambiguities
 
     def to_json(self) -> dict:
         slope = self.speed_per_volt_m_s
@@ -59,7 +61,8 @@ class SurveyState:
                 else None,
                 "fields": {str(n): {noz: [s.to_json() for s in samples]
                                     for noz, samples in by_nozzle.items()}
-                           for n, by_nozzle in sorted(self.fields.items())}}
+                           for n, by_nozzle in sorted(self.fields.items())},
+                "notes": {str(n): note for n, note in sorted(self.notes.items())}}
 
     def save(self, out_dir: str | Path) -> Path:
         path = Path(out_dir) / STATE_FILE
@@ -81,6 +84,8 @@ def load_state(out_dir: str | Path) -> SurveyState | None:
                            for noz, samples in by_nozzle.items()}
                   for n, by_nozzle in doc["fields"].items()}
         slope = doc.get("speed_per_volt_m_s")
-        return SurveyState(dict(doc["key"]), fields, None if slope is None else float(slope))
+        notes = {int(n): dict(note) for n, note in doc.get("notes", {}).items()}
+        return SurveyState(dict(doc["key"]), fields, None if slope is None else float(slope),
+                           notes)
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         raise StateError(f"{path}: cannot resume from it: {exc}") from None

@@ -78,6 +78,9 @@ def test_the_survey_finds_exactly_the_planted_nozzles(surveyed):
     assert set(planted.values()) == {"dead", "weak", "misdirected"}
     assert found == planted
     assert [r["nozzle"] for r in surveyed["rows"]] == list(surveyed["truth"])
+    fields = json.loads((surveyed["out"] / "survey.json").read_text())["fields_surveyed"]
+    assert len(fields) == 12  # and every droplet of every frame went to its own nozzle:
+    assert all(f["strays"] == 0 and f["ambiguous_frames"] == 0 for f in fields)
 
 
 def test_speeds_angles_and_volumes_agree_with_the_truth(surveyed):

@@ -121,14 +121,30 @@ def test_the_page_holds_the_map_in_row_order_and_the_plots_embedded(written):
 
 
 def test_the_state_round_trips_and_a_foreign_file_is_one_line(tmp_path):
+    notes = {2: {"strays": 1, "ambiguous_frames": 2, "ambiguities": ["A1, A3: merged"]}}
     state = SurveyState({"config": "x", "calibration": "y", "droplets": 3},
-                        {2: {"A1": [CycleSample(0, "ok", "missing", (1.0, 2.0, 3.0))]}}, 0.05)
+                        {2: {"A1": [CycleSample(0, "ok", "missing", (1.0, 2.0, 3.0))]}}, 0.05,
+                        notes)
     state.save(tmp_path)
     back = load_state(tmp_path)
-    assert back.key == state.key and back.speed_per_volt_m_s == 0.05
+    assert back.key == state.key and back.speed_per_volt_m_s == 0.05 and back.notes == notes
     assert back.fields[2]["A1"][0].first_um == (1.0, 2.0, 3.0)
     assert math.isnan(back.fields[2]["A1"][0].volume_pl)
     assert load_state(tmp_path / "none") is None
     (tmp_path / STATE_FILE).write_text("{}")
     with pytest.raises(StateError, match="cannot resume from it"):
         load_state(tmp_path)
+
+
+def test_the_page_names_the_droplets_it_could_not_attribute(tmp_path):
+    ms = measures()
+    health = judge_head(ms, SurveySection())
+    fields = [{"field": 1, "name": "A1-6", "strays": 2, "ambiguous_frames": 1,
+               "ambiguities": ["A3, A5: one blob in the mirror view"]},
+              {"field": 2, "name": "B1-4", "strays": 0, "ambiguous_frames": 0,
+               "ambiguities": []}]
+    write_survey(LAYOUT, ms, health, (), tmp_path, {"fields_surveyed": fields})
+    page = (tmp_path / "survey.html").read_text()
+    assert "field A1-6: 2 droplets traced to no fired nozzle, 1 frames" in page
+    assert "A3, A5: one blob in the mirror view" in page and "field B1-4" not in page
+    assert json.loads((tmp_path / "survey.json").read_text())["fields_surveyed"] == fields
