@@ -139,6 +139,16 @@ def small_head(folder: Path, count: int = 6) -> Path:
     return path
 
 
+def recording(ticks):
+    """A stand-in for the console's progress bar that keeps every (done, total) it is given."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def bar(console, label):
+        yield lambda done, total: ticks.append((done, total))
+    return bar
+
+
 def test_an_interrupted_survey_resumes_from_its_finished_fields(tmp_path, capsys,
                                                                  monkeypatch, head_calibration):
     from dropwatch.survey.procedure import Surveyor
@@ -159,13 +169,15 @@ def test_an_interrupted_survey_resumes_from_its_finished_fields(tmp_path, capsys
     assert code == 130
     assert "survey-state.json holds 2 of 4 finished fields" in err and len(err.splitlines()) == 1
     first = (out / "survey-state.json").read_text()
-    monkeypatch.setattr(Surveyor, "survey_field", real)
-    surveyed_now = []
+    surveyed_now, ticks = [], []
     monkeypatch.setattr(Surveyor, "survey_field",
                         lambda self, f, **kw: surveyed_now.append(f.number) or real(self, f, **kw))
+    monkeypatch.setattr("dropwatch.cli.survey_command.progress_bar", recording(ticks))
     code, _, err = run(capsys, *args)
     assert code == 0, err
     assert surveyed_now == [3, 4]
+    # the bar counts cycles: 4 fields × 2 patterns × 2 droplets; a finished field at once
+    assert ticks[:3] == [(4, 16), (8, 16), (9, 16)] and ticks[-1] == (16, 16)
     assert "resuming" in err and "2 of 4 fields done" in err
     before, after = json.loads(first)["fields"], json.loads(
         (out / "survey-state.json").read_text())["fields"]
