@@ -75,6 +75,11 @@ class CalibratedPair:
     def __init__(self, P, Q, lens: dict[str, Lens] | None = None,
                  view_sigma_px: tuple[float, float] | None = None) -> None:
         self.lens = dict(lens or {})
+        # the projections themselves, for what needs more than triangulation (the epipolar
+        # geometry of many droplets' correspondence)
+        self.P, self.Q = np.array(P, dtype=float), np.array(Q, dtype=float)
+        self.P.setflags(write=False)
+        self.Q.setflags(write=False)
         self.stereo = stereo.StereoPair(P, Q, view_sigma_px or (1.0, 1.0))
         # per view (k1, k2, centre u, centre v, scale) for the compiled solver
         floats = {view: (float(lens.k[0]), float(lens.k[1]), float(lens.centre_px[0]),
@@ -83,10 +88,22 @@ class CalibratedPair:
         self._packed = compiled_triangulation.pack(self.stereo.thirds, self.stereo.rows, P, Q,
                                      floats.get("real"), floats.get("mirror"))
 
+    @property
+    def packed(self) -> np.ndarray:
+        """The pair as :mod:`dropwatch.geometry.compiled_triangulation`'s kernels read it."""
+        return self._packed
+
     def ideal_px(self, view: str, uv_px) -> np.ndarray:
         lens = self.lens.get(view)
         uv_px = np.asarray(uv_px, dtype=float)
         return uv_px if lens is None else lens.undistort(uv_px)
+
+    def project(self, view: str, world_um) -> np.ndarray:
+        """Where ``world_um`` (…×3) images in ``view``, observed px (lens applied), as
+        :meth:`Calibration.project`."""
+        uv = stereo.project(self.P if view == "real" else self.Q, world_um)
+        lens = self.lens.get(view)
+        return uv if lens is None else lens.distort(uv)
 
     def triangulate_one(self, u_real_px: float, v_real_px: float, u_mirror_px: float,
                         v_mirror_px: float) -> tuple[float, float, float, float]:

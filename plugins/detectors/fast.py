@@ -74,7 +74,7 @@ from pydantic import Field
 from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, ViewRect,
                            ViewResult, hookimpl)
 
-from . import fast_window, paper, sizes
+from . import fast_many, fast_window, paper, sizes
 
 _OK, _NONE, _EDGE = DetectStatus.OK, DetectStatus.NONE, DetectStatus.EDGE
 _SEVERAL, _ERROR = DetectStatus.SEVERAL, DetectStatus.ERROR
@@ -212,6 +212,8 @@ class FastDetector:
         self._runs = np.empty((0, fast_window.R_SIZE))
         self._parent = np.empty(0, np.int64)
         self._blobs = np.empty((fast_window.MAX_BLOBS, fast_window.B_SIZE))
+        self._many = (np.empty((fast_window.MAX_BLOBS, fast_many.K_SIZE_COLS)),
+                      np.empty(0, np.int64))
         self._paper = None if s.hard_views == "report" else paper.PaperDetector(
             paper.PaperDetectorSettings(min_diameter_px=self.min_diameter_px,
                                         max_diameter_px=self.max_diameter_px), context)
@@ -261,6 +263,31 @@ class FastDetector:
                 out.append(ViewResult(view.name, _ERROR,
                                       message=f"fast detector failed: {type(exc).__name__}: "
                                               f"{exc}"))
+        return out
+
+    def detect_all(self, image: np.ndarray, views: Sequence[ViewRect],
+                   polarity: Polarity) -> list[list[ViewResult]]:
+        """Every droplet in each full view (several nozzles jetting at once): one list per
+        view, each droplet measured as the cold search measures one (see
+        :mod:`.fast_many`), merged droplets as one ``several`` result with the blob's rough
+        centre and size, nozzle tips never."""
+        dark = polarity is Polarity.DARK or polarity == "dark"
+        scale = _SCALE.get(getattr(image, "dtype", None))
+        if scale is None or image.ndim != 2:
+            message = (f"the fast detector takes 2-D uint8 or uint16 frames, not "
+                       f"{getattr(image, 'dtype', type(image).__name__)} of shape "
+                       f"{getattr(image, 'shape', '?')}")
+            return [[ViewResult(v.name, _ERROR, message=message)] for v in views]
+        if not image.flags.c_contiguous:
+            image = np.ascontiguousarray(image)
+        out = []
+        for view in views:
+            try:
+                out.append(fast_many.measure_view(self, image, view, dark, scale))
+            except Exception as exc:  # noqa: BLE001 — a detector reports, never raises
+                out.append([ViewResult(view.name, _ERROR,
+                                       message=f"fast detector failed: {type(exc).__name__}: "
+                                               f"{exc}")])
         return out
 
     # -- window mode ----------------------------------------------------------------------------
@@ -390,34 +417,12 @@ class FastDetector:
         """A full view: the droplet's blob on a decimated copy, then window mode around it; and
         whether that droplet was a clean disk found ``ok`` (else a harder look may be due)."""
         s = self.settings
-        ih, iw = image.shape
-        vx0, vy0 = min(max(view.x_px, 0), iw), min(max(view.y_px, 0), ih)
-        vx1 = min(max(view.x_px + view.w_px, vx0), iw)
-        vy1 = min(max(view.y_px + view.h_px, vy0), ih)
+        found = self._decimated(image, view, dark, scale)
+        if isinstance(found, ViewResult):
+            return _unclean(found)
+        contrast, binary, (vx0, vy0, vx1, vy1), top = found
         d = s.decimation
-        sw, sh = (vx1 - vx0) // d, (vy1 - vy0) // d
-        if sw < 4 or sh < 4:
-            return _unclean(ViewResult(view.name, _NONE, message=f"view too small: "
-                                       f"{vx1 - vx0}×{vy1 - vy0} px in the frame"))
-        bufs = self._cold_buffers(sh, sw, image.dtype)
-        small = image[vy0:vy0 + sh * d, vx0:vx0 + sw * d]
-        for half in bufs[:-3]:  # halve down to 1/d
-            cv2.resize(small, (half.shape[1], half.shape[0]), dst=half,
-                       interpolation=cv2.INTER_AREA)
-            small = half
-        ground, contrast, binary = bufs[-3:]
-        if dark:
-            cv2.dilate(small, self._kernel, dst=ground)
-            cv2.subtract(ground, small, dst=contrast)
-        else:
-            cv2.erode(small, self._kernel, dst=ground)
-            cv2.subtract(small, ground, dst=contrast)
-        top = _minmax(contrast)[1]
         floor = s.min_contrast_grey8 * scale
-        if top < floor:
-            return _unclean(ViewResult(view.name, _NONE, contrast=float(top),
-                              message=f"nothing reaches the minimum contrast {floor:.1f} "
-                                      f"(highest {top:.1f})"))
         level = max(floor, s.cold_threshold_fraction * top)
         free, nozzle, large = self._cold_blobs(contrast, binary, level)
         if level > floor and (not free or d * max(free[0][3], free[0][4]) < self.min_diameter_px):
@@ -457,6 +462,43 @@ class FastDetector:
             half *= 2.0
         return res, res.status is _OK and _disk_like(w, h, area)
 
+    def _decimated(self, image, view: ViewRect, dark: bool, scale: float):
+        """The cold search's first steps on a full view: the view's bounds in the frame, halved
+        down to 1/decimation, its local contrast against a running max (``dark``) or min
+        filter wider than a droplet. Returns (contrast, binary scratch of its shape, the view's
+        bounds (x0, y0, x1, y1) in the frame, the highest contrast), or the ``none`` result of
+        a view too small or holding nothing above the minimum contrast."""
+        s = self.settings
+        ih, iw = image.shape
+        vx0, vy0 = min(max(view.x_px, 0), iw), min(max(view.y_px, 0), ih)
+        vx1 = min(max(view.x_px + view.w_px, vx0), iw)
+        vy1 = min(max(view.y_px + view.h_px, vy0), ih)
+        d = s.decimation
+        sw, sh = (vx1 - vx0) // d, (vy1 - vy0) // d
+        if sw < 4 or sh < 4:
+            return ViewResult(view.name, _NONE, message=f"view too small: "
+                              f"{vx1 - vx0}×{vy1 - vy0} px in the frame")
+        bufs = self._cold_buffers(sh, sw, image.dtype)
+        small = image[vy0:vy0 + sh * d, vx0:vx0 + sw * d]
+        for half in bufs[:-3]:  # halve down to 1/d
+            cv2.resize(small, (half.shape[1], half.shape[0]), dst=half,
+                       interpolation=cv2.INTER_AREA)
+            small = half
+        ground, contrast, binary = bufs[-3:]
+        if dark:
+            cv2.dilate(small, self._kernel, dst=ground)
+            cv2.subtract(ground, small, dst=contrast)
+        else:
+            cv2.erode(small, self._kernel, dst=ground)
+            cv2.subtract(small, ground, dst=contrast)
+        top = _minmax(contrast)[1]
+        floor = s.min_contrast_grey8 * scale
+        if top < floor:
+            return ViewResult(view.name, _NONE, contrast=float(top),
+                              message=f"nothing reaches the minimum contrast {floor:.1f} "
+                                      f"(highest {top:.1f})")
+        return contrast, binary, (vx0, vy0, vx1, vy1), top
+
     def _cold_blobs(self, contrast: np.ndarray, binary: np.ndarray, level: float):
         """The blobs of the decimated contrast above ``level``: the free ones (not touching the
         top edge, not larger than a droplet) as (mass, x, y, w, h, contour area: 0 for a blob
@@ -483,6 +525,14 @@ class FastDetector:
                 free.append((mass, x, y, w, h, 0.0 if holed else cv2.contourArea(c)))
         free.sort(reverse=True)
         return free, nozzle, large
+
+    def _many_scratch(self, rows: int) -> tuple[np.ndarray, np.ndarray]:
+        """detect_all's scratch: the plan of a view's blobs and per-row extremes."""
+        plan, row_ext = self._many
+        if len(row_ext) < rows:
+            row_ext = np.empty(rows, np.int64)
+            self._many = plan, row_ext
+        return plan, row_ext
 
     def _cold_buffers(self, sh: int, sw: int, dtype) -> tuple[np.ndarray, ...]:
         key = ("cold", sh, sw, dtype, self.settings.decimation)

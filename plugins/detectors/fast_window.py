@@ -49,8 +49,8 @@ R_SIZE = 8
 _INV_PI = 1.0 / math.pi
 
 
-def _strip(x0: int, x1: int, bx0: int, bx1: int, k: int, gap: int, left: bool
-           ) -> tuple[int, int]:
+@njit(cache=True, nogil=True)
+def _strip(x0, x1, bx0, bx1, k, gap, left):
     """Columns [a, b) of the ground strip ``k`` wide, ``gap`` left (or right) of the window's
     columns [x0, x1), inside the allowed columns [bx0, bx1): as far out as there is room for, or
     the window's own two outer columns when there is less than two columns of room."""
@@ -79,8 +79,21 @@ def window_geometry(x0: int, y0: int, x1: int, y1: int, bounds: tuple[int, int, 
     is the top (bottom) ``rows_px`` rows of that span, or its upper (lower) half when ``rows_px``
     is 0 or the span is shorter than twice it. The ends of the span give the vertical gradient
     its longest lever from the fewest rows (each row is a separate read of the frame)."""
-    bx0, by0, bx1, by1 = bounds
-    inside = bounds == (x0, y0, x1, y1)
+    g = np.zeros(G_SIZE)
+    vx0, vy0, vx1, vy1 = view if view is not None else (x0, y0, x1, y1)
+    geometry_into(g, int(x0), int(y0), int(x1), int(y1), *(int(b) for b in bounds),
+                  int(strip_px), int(gap_px), int(extend_px), int(rows_px or 0), int(vx0),
+                  int(vy0), int(vx1), int(vy1))
+    return g
+
+
+@njit(cache=True, nogil=True)
+def geometry_into(g, x0, y0, x1, y1, bx0, by0, bx1, by1, strip_px, gap_px, extend_px, rows_px,
+                  vx0, vy0, vx1, vy1):
+    """:func:`window_geometry` into ``g`` (G_SIZE float64), compiled: the many-droplet search
+    places a window per droplet in one call. Plain IEEE arithmetic (no fast-math), so the
+    geometry is the same number for number whichever way it is made."""
+    inside = bx0 == x0 and by0 == y0 and bx1 == x1 and by1 == y1
     k = 2 if inside else strip_px
     gap = 0 if inside else gap_px
     ext = 0 if inside else extend_px
@@ -91,24 +104,27 @@ def window_geometry(x0: int, y0: int, x1: int, y1: int, bounds: tuple[int, int, 
     if ym <= ya:  # a window too flat for halves: both "halves" are the whole strip
         ym = yb
     xl, xr = 0.5 * (la + lb - 1), 0.5 * (ra + rb - 1)
-    upper, lower = (ya, ym), ((ym, yb) if yb > ym else (ya, ym))
-    if rows_px and not inside and yb - ya >= 2 * rows_px:
-        upper, lower = (ya, ya + rows_px), (yb - rows_px, yb)
-    yt, ybt = 0.5 * (upper[0] + upper[1] - 1), 0.5 * (lower[0] + lower[1] - 1)
-    g = np.zeros(G_SIZE)
-    g[G_X0:G_Y1 + 1] = x0, y0, x1, y1
+    u0, u1 = ya, ym
+    l0, l1 = (ym, yb) if yb > ym else (ya, ym)
+    if rows_px > 0 and not inside and yb - ya >= 2 * rows_px:
+        u0, u1, l0, l1 = ya, ya + rows_px, yb - rows_px, yb
+    yt, ybt = 0.5 * (u0 + u1 - 1), 0.5 * (l0 + l1 - 1)
+    g[:] = 0.0
+    g[G_X0], g[G_Y0], g[G_X1], g[G_Y1] = x0, y0, x1, y1
     i = G_STRIPS
-    for a, b in ((la, lb), (ra, rb)):
-        for r0, r1 in (upper, lower):
-            g[i:i + 5] = r0, r1, a, b, 1.0 / ((r1 - r0) * (b - a))
+    for side in range(2):
+        a, b = (la, lb) if side == 0 else (ra, rb)
+        for half in range(2):
+            r0, r1 = (u0, u1) if half == 0 else (l0, l1)
+            g[i], g[i + 1], g[i + 2], g[i + 3] = r0, r1, a, b
+            g[i + 4] = 1.0 / ((r1 - r0) * (b - a))
             i += 5
     g[G_KX] = 0.5 / (xr - xl) if xr > xl else 0.0
     g[G_KY] = 0.5 / (ybt - yt) if ybt > yt else 0.0
     xc, yc = 0.5 * (x1 - x0 - 1), 0.5 * (y1 - y0 - 1)  # the window's centre, window pixels
     # the strips' mean is the ground at their middle; its offset to the window's centre
     g[G_DXC], g[G_DYC] = x0 + xc - 0.5 * (xl + xr), y0 + yc - 0.5 * (yt + ybt)
-    g[G_VX0:G_VY1 + 1] = view if view is not None else (x0, y0, x1, y1)
-    return g
+    g[G_VX0], g[G_VY0], g[G_VX1], g[G_VY1] = vx0, vy0, vx1, vy1
 
 
 # Compiled with the fast-math flags that let LLVM vectorise the sums, not those assuming no NaN

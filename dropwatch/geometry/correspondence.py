@@ -1,0 +1,238 @@
+"""Which droplet of the real view is which of the mirror view's, when several nozzles jet at once.
+
+Two droplets seen in both views give four centroids and two ways to pair them. The epipolar
+gate (a pair's triangulation residual, px) rejects pairs whose rays miss each other, but on a
+catadioptric rig whose views both image height as v, every droplet at one height lies on one
+epipolar row: the gate alone cannot pair a row of droplets fired together. The nozzle row can:
+a pair is **plausible** only if its triangulated point traces back to the nozzle plate (along
+the vertical, or along a given flight direction) within ``prior_radius_um`` of a nozzle that
+fired. A wrong pair of a row at angle d to X traces to a point a part of the pitch off the row
+(half of it at 45°), so a radius below that separates them; near d = 0° or 90° the row is seen
+end-on in one view and no radius can.
+
+:func:`correspond` returns the pairs it can make without a guess — a droplet with exactly one
+plausible partner that has no other claimant — and every **ambiguity** (a droplet with more
+than one plausible partner, or a partner claimed by several) as such, never resolved by a
+guess. Leftover droplets that trace to no nozzle are paired by the gate alone when that is
+unique (a stray droplet); otherwise they are an ambiguity too.
+
+Vectorised: the epipolar distances of all N × M candidates in one product with the fundamental
+matrix (on this rig a gate on v), then the survivors triangulated, traced and matched to the
+nozzles in one compiled loop. Pure: arrays in, arrays out.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from dropwatch.geometry import compiled_triangulation
+
+# The epipolar pre-gate passes a candidate whose mirror centroid is within this many gates (plus
+# one pixel) of the real centroid's epipolar line: looser than the residual gate it stands for
+# (the residual is about half the line distance), so it only saves triangulations.
+PREGATE_FACTOR = 4.0
+DEFAULT_GATE_PX = 1.5
+
+
+@dataclass(frozen=True)
+class Ambiguity:
+    """Droplets that cannot be paired without a guess: their indices in each view's list, the
+    nozzles (indices into the prior's nozzles) their plausible pairs trace back to, and why."""
+
+    real: tuple[int, ...]
+    mirror: tuple[int, ...]
+    nozzles: tuple[int, ...]
+    why: str
+
+
+@dataclass(frozen=True)
+class Correspondence:
+    """The pairs made (``pairs[p]`` = (real index, mirror index)), each one's triangulated
+    position (µm), residual (px) and the nozzle its prior traced it to (-1: none; a stray
+    paired by the gate alone), and the ambiguities."""
+
+    pairs: np.ndarray  # (P, 2) int
+    position_um: np.ndarray  # (P, 3)
+    residual_px: np.ndarray  # (P,)
+    nozzle: np.ndarray  # (P,) int
+    ambiguities: tuple[Ambiguity, ...]
+
+
+def trace_to_plate(points_um, plate_z_um: float = 0.0, direction=None) -> np.ndarray:
+    """(…, 2) XY where each point's flight line meets the nozzle plate z = ``plate_z_um``:
+    its own XY for a vertical flight (``direction`` None), else back along ``direction`` (a
+    3-vector, e.g. the droplets' velocity; it must not be horizontal)."""
+    p = np.asarray(points_um, dtype=float)
+    if direction is None:
+        return p[..., :2].copy()
+    d = np.asarray(direction, dtype=float)
+    if not abs(d[2]) > 1e-9 * (np.linalg.norm(d) + 1e-300):
+        raise ValueError(f"a flight direction must not be horizontal, got {tuple(d)}")
+    t = (plate_z_um - p[..., 2]) / d[2]
+    return p[..., :2] + t[..., None] * d[:2]
+
+
+_FUNDAMENTAL: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def fundamental(pair) -> np.ndarray:
+    """The fundamental matrix F of a calibrated pair (ideal pixels): the mirror view's epipolar
+    line of a real-view point x is F·x. Made once per pair."""
+    F = _FUNDAMENTAL.get(pair)
+    if F is None:
+        P, Q = np.asarray(pair.P, float), np.asarray(pair.Q, float)
+        centre = np.linalg.svd(P)[2][-1]  # the real camera's centre: P·C = 0
+        e = Q @ centre
+        cross = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
+        F = cross @ Q @ np.linalg.pinv(P)
+        F = F / np.linalg.norm(F)
+        F.setflags(write=False)
+        _FUNDAMENTAL[pair] = F
+    return F
+
+
+def epipolar_distance_px(pair, uv_real_px, uv_mirror_px) -> np.ndarray:
+    """(N, M) distance of every mirror centroid from every real centroid's epipolar line, ideal
+    px (lens removed)."""
+    a = pair.ideal_px("real", np.asarray(uv_real_px, float).reshape(-1, 2))
+    b = pair.ideal_px("mirror", np.asarray(uv_mirror_px, float).reshape(-1, 2))
+    lines = np.c_[a, np.ones(len(a))] @ fundamental(pair).T  # (N, 3)
+    norm = np.hypot(lines[:, 0], lines[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.abs(lines[:, :2] @ b.T + lines[:, 2:3]) / norm[:, None]
+
+
+@njit(cache=True, nogil=True)
+def _candidates(k, uv_r, uv_m, ii, jj, plate_z, d, vertical, nozzle_xy, order, xs, radius,
+                gate, out):
+    """For each candidate (ii[c], jj[c]): triangulate, gate by the residual, trace to the plate
+    and find the nearest nozzle (``xs`` the nozzles' x sorted, ``order`` their indices) within
+    ``radius``. ``out[c]`` = (x, y, z, residual, passes the gate, nozzle or -1, its distance)."""
+    for c in range(ii.shape[0]):
+        i, j = ii[c], jj[c]
+        x, y, z, r = compiled_triangulation.triangulate_one(k, uv_r[i, 0], uv_r[i, 1],
+                                                            uv_m[j, 0], uv_m[j, 1])
+        o = out[c]
+        o[0], o[1], o[2], o[3] = x, y, z, r
+        o[4] = 1.0 if r <= gate else 0.0
+        o[5], o[6] = -1.0, math.inf
+        if not r <= gate:
+            continue
+        tx, ty = x, y
+        if not vertical:
+            t = (plate_z - z) / d[2]
+            tx, ty = x + t * d[0], y + t * d[1]
+        lo = np.searchsorted(xs, tx - radius)
+        best, which = math.inf, -1
+        for q in range(lo, xs.shape[0]):
+            if xs[q] > tx + radius:
+                break
+            n = order[q]
+            dd = math.hypot(nozzle_xy[n, 0] - tx, nozzle_xy[n, 1] - ty)
+            if dd < best:
+                best, which = dd, n
+        if best <= radius:
+            o[5], o[6] = which, best
+
+
+def correspond(pair, uv_real_px, uv_mirror_px, nozzles_um, *, prior_radius_um: float,
+               gate_px: float = DEFAULT_GATE_PX, direction=None) -> Correspondence:
+    """Pair the real view's droplets (N×2 centroids) with the mirror view's (M×2) through the
+    calibrated ``pair``, with the fired nozzles' positions (K×3 µm; the plate is at their mean
+    z) as the prior. See the module's doc."""
+    uv_r = np.ascontiguousarray(np.asarray(uv_real_px, float).reshape(-1, 2))
+    uv_m = np.ascontiguousarray(np.asarray(uv_mirror_px, float).reshape(-1, 2))
+    nozzles = np.asarray(nozzles_um, float).reshape(-1, 3)
+    n, m = len(uv_r), len(uv_m)
+    if n == 0 or m == 0:
+        return _empty()
+    dist = epipolar_distance_px(pair, uv_r, uv_m)
+    ii, jj = np.nonzero(dist <= PREGATE_FACTOR * gate_px + 1.0)
+    out = np.empty((len(ii), 7))
+    vertical = direction is None
+    d = np.array([0.0, 0.0, -1.0]) if vertical else np.asarray(direction, float)
+    if not vertical and not abs(d[2]) > 1e-9 * np.linalg.norm(d):
+        raise ValueError(f"a flight direction must not be horizontal, got {tuple(d)}")
+    order = np.argsort(nozzles[:, 0], kind="stable").astype(np.int64)
+    xs = np.ascontiguousarray(nozzles[order, 0])
+    plate_z = float(nozzles[:, 2].mean()) if len(nozzles) else 0.0
+    _candidates(pair.packed, uv_r, uv_m, ii.astype(np.int64), jj.astype(np.int64), plate_z,
+                d, vertical, np.ascontiguousarray(nozzles[:, :2]), order, xs,
+                float(prior_radius_um), float(gate_px), out)
+    plausible = out[:, 5] >= 0
+    pairs, ambiguities = _unique(ii[plausible], jj[plausible], out[plausible, 5].astype(int),
+                                 n, m, prior=True)
+    chosen = [np.flatnonzero(plausible)[p] for p in pairs]
+    # leftovers: droplets in no plausible pair, paired by the gate alone when that is unique
+    used_r = np.zeros(n, bool)
+    used_m = np.zeros(m, bool)
+    used_r[ii[plausible]] = True
+    used_m[jj[plausible]] = True
+    rest = (out[:, 4] > 0) & ~used_r[ii] & ~used_m[jj]
+    more, stray_amb = _unique(ii[rest], jj[rest], np.full(int(rest.sum()), -1), n, m,
+                              prior=False)
+    chosen += [np.flatnonzero(rest)[p] for p in more]
+    c = np.array(chosen, dtype=np.int64)
+    return Correspondence(np.stack([ii[c], jj[c]], axis=1).reshape(-1, 2),
+                          out[c, :3].reshape(-1, 3), out[c, 3].copy(),
+                          out[c, 5].astype(np.int64), tuple(ambiguities + stray_amb))
+
+
+def _unique(ii, jj, nozzle, n: int, m: int, *, prior: bool):
+    """The candidate edges (ii[e], jj[e]) that are each droplet's only one (indices into the
+    edge list), and an :class:`Ambiguity` per connected group of more than one edge."""
+    if len(ii) == 0:
+        return [], []
+    deg_r = np.bincount(ii, minlength=n)
+    deg_m = np.bincount(jj, minlength=m)
+    single = (deg_r[ii] == 1) & (deg_m[jj] == 1)
+    made = list(np.flatnonzero(single))
+    ambiguities = []
+    rest = np.flatnonzero(~single)
+    if len(rest):
+        # connected groups of the remaining edges (few: a loop over them is cheap)
+        parent = list(range(n + m))
+
+        def root(a):
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = parent[a]
+            return a
+
+        for e in rest:
+            a, b = root(int(ii[e])), root(n + int(jj[e]))
+            if a != b:
+                parent[max(a, b)] = min(a, b)
+        groups: dict[int, list[int]] = {}
+        for e in rest:
+            groups.setdefault(root(int(ii[e])), []).append(int(e))
+        for edges in groups.values():
+            reals = tuple(sorted({int(ii[e]) for e in edges}))
+            mirrors = tuple(sorted({int(jj[e]) for e in edges}))
+            nozzles = tuple(sorted({int(nozzle[e]) for e in edges if nozzle[e] >= 0}))
+            ambiguities.append(Ambiguity(reals, mirrors, nozzles, _why(reals, mirrors, prior)))
+    return made, ambiguities
+
+
+def _why(reals, mirrors, prior: bool) -> str:
+    fit = "trace back to a fired nozzle" if prior else "pass the epipolar gate (no nozzle fits)"
+    if len(mirrors) < len(reals):
+        return (f"{len(reals)} real-view droplets and {len(mirrors)} mirror-view droplet(s) "
+                f"{fit} in more than one pairing: they overlap in the mirror view (a row seen "
+                "end-on there)")
+    if len(reals) < len(mirrors):
+        return (f"{len(mirrors)} mirror-view droplets and {len(reals)} real-view droplet(s) "
+                f"{fit} in more than one pairing: they overlap in the real view (a row seen "
+                "end-on there)")
+    return (f"{len(reals)} droplets in each view {fit} in more than one pairing (the row is "
+            "too near end-on for the nozzle prior)")
+
+
+def _empty() -> Correspondence:
+    return Correspondence(np.empty((0, 2), np.int64), np.empty((0, 3)), np.empty(0),
+                          np.empty(0, np.int64), ())

@@ -1,0 +1,194 @@
+"""From a frame of many droplets to one located droplet per fired nozzle.
+
+Several nozzles jet at once: the detector finds every droplet in each view
+(:func:`detect_all_views`, guarded as :func:`dropwatch.monitor.locate.detect_views` is), the
+two views' droplets are paired through the calibration with the fired nozzles as the prior
+(:mod:`dropwatch.geometry.correspondence`), and each located droplet is attributed to its
+nozzle by tracing it back to the nozzle plate (:mod:`dropwatch.head.attribution`).
+:func:`locate_all` returns exactly one :class:`~dropwatch.types.Droplet` per fired nozzle, in
+the order fired: ``ok`` (located and attributed), ``missing`` (nothing traced back to it),
+``ambiguous`` (its droplet cannot be told from another's without a guess) or ``undetected``
+(its view results say why: a detector fault, a droplet cut by the view's border); the located
+droplets that trace to no fired nozzle are the strays. Pure apart from calling the detector.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from dropwatch.geometry.correspondence import DEFAULT_GATE_PX, correspond
+from dropwatch.head.attribution import RADIUS_PITCH_FRACTION, attribute
+from dropwatch.monitor.locate import detect_views
+from dropwatch.nozzles import HeadLayout
+from dropwatch.types import (DetectStatus, Droplet, DropletStatus, Frame, Polarity, ViewRect,
+                             ViewResult)
+
+VIEW_NAMES = ("real", "mirror")
+FLIGHT_PROBE_UM = 1000.0  # a point this far along the flight gives its image direction
+
+
+@dataclass(frozen=True)
+class FrameDroplets:
+    """One frame of a head: a droplet per fired nozzle (in the order fired, each with its
+    ``nozzle`` id), the located droplets that came from no fired nozzle (``nozzle`` ""), and
+    one line per ambiguity, naming the nozzles and why."""
+
+    droplets: tuple[Droplet, ...]
+    strays: tuple[Droplet, ...] = ()
+    ambiguities: tuple[str, ...] = ()
+
+
+def detect_all_views(detector, image: np.ndarray, views: Sequence[ViewRect],
+                     polarity: Polarity) -> list[list[ViewResult]]:
+    """Every droplet in each view: the detector's ``detect_all`` when it has one, else its
+    ``detect`` (an ``ok`` result as a one-element list, ``none`` as an empty one, any other as
+    a one-element list that says why). An exception or a malformed answer becomes one
+    ``error`` result per view, never a raise."""
+    detect_all = getattr(detector, "detect_all", None)
+    if detect_all is None:
+        return [[] if r.status is DetectStatus.NONE else [r]
+                for r in detect_views(detector, image, views, polarity)]
+    try:
+        out = [list(results) for results in detect_all(image, views, polarity)]
+    except Exception as exc:  # a detector fault is one frame's problem, not the run's
+        message = f"{type(exc).__name__}: {exc}"
+        return [[ViewResult(v.name, DetectStatus.ERROR, message=message)] for v in views]
+    if len(out) != len(views) or not all(isinstance(r, ViewResult) and r.view == v.name
+                                         for v, rs in zip(views, out) for r in rs):
+        return [[ViewResult(v.name, DetectStatus.ERROR,
+                            message=f"detect_all returned {len(out)} lists for {len(views)} "
+                                    "views, or results of another view")] for v in views]
+    return out
+
+
+def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayout,
+               reference_um, fired: Sequence[str], *, cycle: int, frame: Frame,
+               search: str = "full", gate_px: float = DEFAULT_GATE_PX,
+               radius_um: float | None = None, direction=None) -> FrameDroplets:
+    """Locate the droplets of ``fired`` (nozzle ids) in one frame from every view's results
+    (``per_view``: the real view's list, then the mirror view's, as :func:`detect_all_views`
+    gives them for the rig's views) through the calibrated ``pair``, the head's ``layout`` with
+    its reference at ``reference_um``. ``gate_px``: the epipolar gate (a pair's triangulation
+    residual); ``radius_um``: how far from its nozzle a droplet may trace back (default
+    :data:`~dropwatch.head.attribution.RADIUS_PITCH_FRACTION` of the head's pitch);
+    ``direction``: the flight direction to trace back along (None: vertical)."""
+    fired = tuple(fired)
+    base = dict(cycle=cycle, frame_index=frame.index, t_s=frame.t_s, delay_us=frame.delay_us,
+                search=search)
+    lists = {name: [] for name in VIEW_NAMES}
+    for position, results in enumerate(per_view):
+        for r in results:
+            name = r.view if r.view in lists else VIEW_NAMES[min(position, 1)]
+            lists[name].append(r)
+    errors = tuple(r for name in VIEW_NAMES for r in lists[name]
+                   if r.status is DetectStatus.ERROR)
+    if errors:  # no view can be trusted: every fired nozzle's droplet says why
+        return FrameDroplets(tuple(Droplet(status=DropletStatus.UNDETECTED, views=errors,
+                                           nozzle=n, **base) for n in fired))
+    real = [r for r in lists["real"] if r.ok]
+    mirror = [r for r in lists["mirror"] if r.ok]
+    nozzles_um = layout.positions_um(reference_um, fired)
+    radius = float(radius_um) if radius_um is not None else (
+        RADIUS_PITCH_FRACTION * layout.pitch_um())
+    corr = correspond(pair, _uv(real), _uv(mirror), nozzles_um, prior_radius_um=radius,
+                      gate_px=gate_px, direction=direction)
+    att = attribute(corr.position_um, nozzles_um, radius_um=radius, direction=direction)
+    lines: list[str] = []
+    ambiguous: dict[int, tuple[ViewResult, ...]] = {}
+    for amb in corr.ambiguities:
+        views = tuple(real[i] for i in amb.real) + tuple(mirror[j] for j in amb.mirror)
+        if amb.nozzles:
+            lines.append(f"{', '.join(fired[k] for k in amb.nozzles)}: {amb.why}")
+            for k in amb.nozzles:
+                ambiguous[k] = views
+        else:
+            where = "; ".join(f"{r.view} ({r.u_px:.1f}, {r.v_px:.1f}) px" for r in views)
+            lines.append(f"droplets of no fired nozzle at {where}: {amb.why}")
+    for k, claims in att.conflicts:
+        where = " and ".join("({:.1f}, {:.1f}, {:.1f}) µm".format(*corr.position_um[p])
+                             for p in claims)
+        lines.append(f"{fired[k]}: {len(claims)} droplets trace back to it, at {where}")
+        ambiguous[k] = tuple(v for p in claims for v in _views(corr, real, mirror, p))
+    blockers = [r for name in VIEW_NAMES for r in lists[name]
+                if r.status in (DetectStatus.SEVERAL, DetectStatus.EDGE)]
+    droplets = []
+    merged: dict[tuple[int, ...], list[str]] = {}  # merged blobs -> the nozzles they may hold
+    for k, nozzle_id in enumerate(fired):
+        if k in ambiguous:
+            droplets.append(Droplet(status=DropletStatus.AMBIGUOUS, views=ambiguous[k],
+                                    nozzle=nozzle_id, **base))
+            continue
+        p = att.claimed_once(k)
+        if p is not None:
+            droplets.append(_located(corr, real, mirror, p, nozzle_id, base))
+            continue
+        hit = _blocking(pair, blockers, nozzles_um[k], radius, direction)
+        if hit and any(r.status is DetectStatus.SEVERAL for r in hit):
+            merged.setdefault(tuple(id(r) for r in hit), [hit]).append(nozzle_id)
+            droplets.append(Droplet(status=DropletStatus.AMBIGUOUS, views=hit, nozzle=nozzle_id,
+                                    **base))
+        elif hit:
+            droplets.append(Droplet(status=DropletStatus.UNDETECTED, views=hit,
+                                    nozzle=nozzle_id, **base))
+        else:
+            droplets.append(Droplet(status=DropletStatus.MISSING, nozzle=nozzle_id, **base))
+    for hit, *ids in merged.values():
+        lines.append(f"{', '.join(ids)}: their droplets may be among several merged into one "
+                     f"blob at {'; '.join(_where(r) for r in hit)} (too close in that view); "
+                     "not located")
+    strays = tuple(_located(corr, real, mirror, p, "", base)
+                   for p in range(len(corr.pairs)) if att.nozzle[p] < 0)
+    return FrameDroplets(tuple(droplets), strays, tuple(lines))
+
+
+def _uv(results: Sequence[ViewResult]) -> np.ndarray:
+    return np.array([(r.u_px, r.v_px) for r in results], dtype=float).reshape(-1, 2)
+
+
+def _views(corr, real, mirror, p: int) -> tuple[ViewResult, ViewResult]:
+    i, j = corr.pairs[p]
+    return real[int(i)], mirror[int(j)]
+
+
+def _located(corr, real, mirror, p: int, nozzle_id: str, base: dict) -> Droplet:
+    x, y, z = (float(c) for c in corr.position_um[p])
+    return Droplet(status=DropletStatus.OK, x_um=x, y_um=y, z_um=z,
+                   residual_px=float(corr.residual_px[p]), views=_views(corr, real, mirror, p),
+                   nozzle=nozzle_id, **base)
+
+
+def _where(r: ViewResult) -> str:
+    return f"{r.view} ({r.u_px:.1f}, {r.v_px:.1f}) px"
+
+
+def _blocking(pair, blockers: Sequence[ViewResult], nozzle_um, radius_um: float,
+              direction) -> tuple[ViewResult, ...]:
+    """The merged (``several``) or border-cut (``edge``) results lying on the image of this
+    nozzle's flight line, within their half-size plus the nozzle's reach: where its droplet
+    may be. One whose position is unknown (NaN) may hold any nozzle's droplet."""
+    if not blockers:
+        return ()
+    d = np.array([0.0, 0.0, -1.0]) if direction is None else np.asarray(direction, float)
+    d = d / np.linalg.norm(d)
+    tip = np.asarray(nozzle_um, float)
+    hits = []
+    for r in blockers:
+        if not (math.isfinite(r.u_px) and math.isfinite(r.v_px)):
+            hits.append(r)
+            continue
+        a, b, side = pair.project(r.view, np.stack([tip, tip + FLIGHT_PROBE_UM * d,
+                                                    tip + (radius_um, radius_um, 0.0)]))
+        axis = b - a
+        length = math.hypot(*axis)
+        if not length > 0:
+            continue
+        off = abs(axis[0] * (r.v_px - a[1]) - axis[1] * (r.u_px - a[0])) / length
+        reach_px = float(np.max(np.abs(side - a)))
+        half = 0.5 * r.diameter_px if math.isfinite(r.diameter_px) else 0.0
+        if off <= half + reach_px:
+            hits.append(r)
+    return tuple(hits)

@@ -1,0 +1,216 @@
+"""Every droplet of a view at once: the ``fast`` detector's ``detect_all``.
+
+Several nozzles jet together, so a view holds a row of droplets (with their satellites) below
+a row of nozzle tips. The search is the cold mode's (:mod:`.fast`): the view halved down to
+1/decimation, its local contrast, the blobs above a fraction of the highest contrast (found, classified and measured in two
+compiled calls per view, no Python per blob). Each blob is then, by its box:
+
+- a **nozzle** when it touches the view's top edge: never a droplet;
+- a **droplet** when droplet-sized (``min_diameter_px`` across) and a disk's shape: measured
+  by the window mode's kernel at full resolution around it, exactly as the single droplet's
+  cold search does (the same subpixel centroid, diameter, ``edge`` for one the view's border
+  cuts), all of a view's droplets in one compiled call (:func:`measure_droplets`);
+- **several** droplets merged into one blob when larger than a droplet or not a disk's shape
+  (as wide as high, filling the ellipse in its box): reported once, with the blob's rough
+  centre and size, never as one centroid;
+- a **satellite** otherwise, counted for the droplet right below it (within its half-width
+  across, at most :data:`SATELLITE_REACH_DIAMETERS` of its diameters above).
+
+Neighbours are near, so each droplet's ground strips (see :mod:`.fast_window`) are kept clear
+of every other blob's box (grown by its blurred skirt): they stop short of a neighbour beside
+the window and of one above or below the strips' span.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dropwatch.api import DetectStatus, ViewResult
+
+from . import fast_window
+from .fast_window import _jit
+
+SATELLITE_REACH_DIAMETERS = 3.0  # how far above its droplet a satellite may trail
+DISK_ASPECT = 1.15  # a disk's box: its longer side at most this times the shorter + 1 px
+DISK_FILL = 0.8  # and its pixels at least this fraction of the ellipse in its box
+
+
+@_jit
+def _clear_bounds(x0, y0, x1, y1, vx0, vy0, vx1, vy1, plan, nb, own, k, gap, ext):
+    """Bounds (x0, y0, x1, y1) for the ground strips of the window [x0, x1) × [y0, y1) that
+    keep them clear of the grown box of every blob of the ``plan`` (``nb`` rows) but ``own``:
+    a box beside the window stops them short of it, one above or below shortens their span."""
+    bx0, bx1 = vx0, vx1
+    by0, by1 = max(vy0, y0 - ext), min(vy1, y1 + ext)
+    for b in range(nb):
+        if b == own:
+            continue
+        a0, c0 = int(plan[b, K_X0]), int(plan[b, K_Y0])
+        a1, c1 = int(plan[b, K_X1]), int(plan[b, K_Y1])
+        if c1 <= by0 or c0 >= by1 or a1 <= x0 - gap - k or a0 >= x1 + gap + k:
+            continue  # beyond the strips' reach
+        if a0 >= x0 and a1 <= x1:
+            continue  # above or below the window itself: no strip there
+        if c1 > y0 and c0 < y1:  # beside the window
+            if a0 + a1 < x0 + x1:
+                bx0 = max(bx0, a1)
+            else:
+                bx1 = min(bx1, a0)
+        elif c1 <= y0:
+            by0 = max(by0, c1)
+        else:
+            by1 = min(by1, c0)
+    return bx0, by0, bx1, by1
+
+
+# the plan of a view's blobs (float64 rows): kind, rough centre (full-frame px), size (the
+# decimated box's longer side, px), the box grown by the skirt (full-frame [x0, x1) × [y0, y1)),
+# satellites counted for it, the decimated box's sides
+K_KIND, K_U, K_V, K_SIZE, K_X0, K_Y0, K_X1, K_Y1, K_SATS, K_W, K_H = range(11)
+K_SIZE_COLS = 11
+NOZZLE, DROPLET, MERGED, SATELLITE = 0.0, 1.0, 2.0, 3.0
+
+
+@_jit
+def plan_view(contrast, level, d, vx0, vy0, dmin, biggest, pad, runs, parent, blobs, row_ext,
+              plan):
+    """The blobs of the decimated ``contrast`` above ``level`` (the window mode's runs and
+    union–find, :mod:`.fast_window`), each classified into ``plan`` (see K_*); returns their
+    number. A blob touching the top edge is a nozzle; one larger than ``biggest`` (small px) or
+    droplet-sized (``dmin`` px across) but no disk's shape is several droplets merged; a
+    droplet-sized disk is a droplet; anything else a satellite, counted for the droplet right
+    below it. A disk's shape: as wide as high (the longer side at most DISK_ASPECT times the
+    shorter + 1) and its pixels filling DISK_FILL of the ellipse in its box; below 6 px a side
+    the outline is too coarse to tell, and a blob passes (as the single droplet's search's
+    contour test, :func:`.fast._disk_like`)."""
+    h, w = contrast.shape
+    fast_window._extreme(contrast, 0, 0, w, h, False, row_ext)
+    nr = fast_window._runs(contrast, 0, 0, w, h, False, level, level, row_ext, runs)
+    nb = fast_window._blobs(runs, nr, parent, blobs)
+    for b in range(nb):
+        x0, y0 = blobs[b, fast_window.B_X0], blobs[b, fast_window.B_Y0]
+        x1, y1 = blobs[b, fast_window.B_X1] + 1.0, blobs[b, fast_window.B_Y1] + 1.0
+        bw, bh = x1 - x0, y1 - y0
+        lo, hi = min(bw, bh), max(bw, bh)
+        size = d * hi
+        disk = lo < 6.0 or (hi <= DISK_ASPECT * lo + 1.0
+                            and blobs[b, fast_window.B_N] >= DISK_FILL * math.pi / 4 * bw * bh)
+        if y0 == 0.0:
+            kind = NOZZLE
+        elif hi > biggest or (size >= dmin and not disk):
+            kind = MERGED
+        elif size >= dmin:
+            kind = DROPLET
+        else:
+            kind = SATELLITE
+        k = plan[b]
+        k[K_KIND], k[K_SIZE], k[K_SATS], k[K_W], k[K_H] = kind, size, 0.0, bw, bh
+        k[K_U], k[K_V] = vx0 + d * (x0 + 0.5 * bw) - 0.5, vy0 + d * (y0 + 0.5 * bh) - 0.5
+        k[K_X0], k[K_Y0] = vx0 + d * x0 - pad, vy0 + d * y0 - pad
+        k[K_X1], k[K_Y1] = vx0 + d * x1 + pad, vy0 + d * y1 + pad
+    for s in range(nb):  # each satellite counts for the nearest droplet right below it
+        if plan[s, K_KIND] != SATELLITE:
+            continue
+        best, which = math.inf, -1
+        for t in range(nb):
+            if plan[t, K_KIND] != DROPLET:
+                continue
+            dv = plan[t, K_V] - plan[s, K_V]
+            if (abs(plan[s, K_U] - plan[t, K_U]) <= 0.5 * plan[t, K_SIZE] and dv > 0.0
+                    and dv <= SATELLITE_REACH_DIAMETERS * plan[t, K_SIZE] and dv < best):
+                best, which = dv, t
+        if which >= 0:
+            plan[which, K_SATS] += 1.0
+    return nb
+
+
+@_jit
+def measure_droplets(image, plan, nb, drops, margin, view, sp, p, runs, parent, blobs, g, out):
+    """Window mode around each droplet ``drops[t]`` of the ``plan`` (``nb`` rows) in one
+    compiled call: its window is the square of half-side size/2 + ``margin`` about its rough
+    centre inside ``view`` (x0, y0, x1, y1), once more twice as wide if its blob reaches
+    beyond it (as the cold search does), its ground strips clear of every other blob's box;
+    ``sp`` is (strip, gap, extend, rows) px, ``p`` the kernel's parameters (its seed and
+    satellites set per droplet), ``g`` geometry scratch. ``out[t]`` =
+    :func:`.fast_window.window_kernel`'s result, status -1 for a window the view's edge cuts
+    below 8 px."""
+    vx0, vy0, vx1, vy1 = view[0], view[1], view[2], view[3]
+    for t in range(drops.shape[0]):
+        b = drops[t]
+        cx, cy = plan[b, K_U], plan[b, K_V]
+        half = 0.5 * plan[b, K_SIZE] + margin
+        p[fast_window.P_SEED_U], p[fast_window.P_SEED_V] = cx, cy
+        p[fast_window.P_SATELLITES] = plan[b, K_SATS]
+        for _ in range(2):
+            wx0, wy0 = max(int(cx - half), vx0), max(int(cy - half), vy0)
+            wx1 = min(int(math.ceil(cx + half)) + 1, vx1)
+            wy1 = min(int(math.ceil(cy + half)) + 1, vy1)
+            if wx1 - wx0 < 8 or wy1 - wy0 < 8:
+                out[t, 0] = -1.0
+                break
+            bx0, by0, bx1, by1 = _clear_bounds(wx0, wy0, wx1, wy1, vx0, vy0, vx1, vy1, plan, nb,
+                                               b, sp[0], sp[1], sp[2])
+            fast_window.geometry_into(g, wx0, wy0, wx1, wy1, bx0, by0, bx1, by1, sp[0], sp[1],
+                                      sp[2], sp[3], vx0, vy0, vx1, vy1)
+            status, code, u, v, diameter, peak, sats, count = fast_window.window_kernel(
+                image, g, p, runs, parent, blobs)
+            o = out[t]
+            o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7] = (status, code, u, v, diameter,
+                                                              peak, sats, count)
+            if not (status == fast_window.EDGE and code == fast_window.M_BEYOND):
+                break
+            half *= 2.0
+
+
+def measure_view(det, image, view, dark: bool, scale: float) -> list[ViewResult]:
+    """Every droplet (and merged blob) of one full ``view`` for the detector ``det`` (its
+    settings, scratch and decimated search), ``image`` C-contiguous (see the module)."""
+    s = det.settings
+    found = det._decimated(image, view, dark, scale)
+    if isinstance(found, ViewResult):
+        return []  # nothing above the minimum contrast (or a view too small): no droplet
+    contrast, _, bounds, top = found
+    d = s.decimation
+    floor = s.min_contrast_grey8 * scale
+    level = max(floor, s.cold_threshold_fraction * top)
+    sh, sw = contrast.shape
+    det._reserve(sh * (sw // 2 + 1))
+    scratch = det._many_scratch(sh)
+    plan, row_ext = scratch
+    biggest = (det.max_diameter_px + 2 * d) / d  # a droplet's blob's side, small px
+    pad = s.cold_margin_px // 2  # a blob's blurred skirt beyond its decimated box
+    args = (d, bounds[0], bounds[1], det.min_diameter_px, biggest, pad, det._runs, det._parent,
+            det._blobs, row_ext, plan)
+    nb = plan_view(contrast, level, *args)
+    kinds = plan[:nb, K_KIND]
+    if level > floor and not (kinds == DROPLET).any():
+        # as the single droplet's search: faint droplets beside a dark nozzle show at the
+        # minimum contrast only
+        nb = plan_view(contrast, floor, *args)
+        kinds = plan[:nb, K_KIND]
+    results = []
+    for b in np.flatnonzero(kinds == MERGED):
+        k = plan[b]
+        results.append(ViewResult(
+            view.name, DetectStatus.SEVERAL, float(k[K_U]), float(k[K_V]), float(k[K_SIZE]),
+            message=f"a blob of {int(d * k[K_W])}×{int(d * k[K_H])} px that is no single "
+                    "droplet's disk: droplets merged (too close in this view)"))
+    drops = np.flatnonzero(kinds == DROPLET)
+    if len(drops) == 0:
+        return results
+    side = int(2 * plan[drops, K_SIZE].max() + 4 * s.cold_margin_px) + 3  # widest, doubled
+    det._reserve(side * (side // 2 + 1))
+    p = det._params_for(dark, scale)
+    sp = np.array([s.ground_strip_px, s.ground_gap_px, s.ground_extend_px, s.ground_rows_px],
+                  np.int64)
+    res = np.empty((len(drops), 8))
+    measure_droplets(image, plan, nb, drops, float(s.cold_margin_px), np.array(bounds, np.int64),
+                     sp, p.copy(), det._runs, det._parent, det._blobs,
+                     np.zeros(fast_window.G_SIZE), res)
+    make = det._result
+    for r in res.tolist():
+        if r[0] >= 0:
+            results.append(make(view.name, (int(r[0]), int(r[1]), *r[2:]), p))
+    return [r for r in results if r.status is not DetectStatus.NONE]
