@@ -11,8 +11,9 @@ compiled calls per view, no Python per blob). Each blob is then, by its box:
   cold search does (the same subpixel centroid, diameter, ``edge`` for one the view's border
   cuts), all of a view's droplets in one compiled call (:func:`measure_droplets`);
 - **several** droplets merged into one blob when larger than a droplet or not a disk's shape
-  (as wide as high, filling the ellipse in its box): reported once, with the blob's rough
-  centre and size, never as one centroid;
+  (as wide as high, filling the ellipse in its box), or when its measured weights are
+  elongated (:data:`MAX_ELONGATION`): reported once, with the blob's rough centre and size,
+  never as one centroid;
 - a **satellite** otherwise, counted for the droplet right below it (within its half-width
   across, at most :data:`SATELLITE_REACH_DIAMETERS` of its diameters above).
 
@@ -35,6 +36,10 @@ from .fast_window import _jit
 SATELLITE_REACH_DIAMETERS = 3.0  # how far above its droplet a satellite may trail
 DISK_ASPECT = 1.15  # a disk's box: its longer side at most this times the shorter + 1 px
 DISK_FILL = 0.8  # and its pixels at least this fraction of the ellipse in its box
+# A measured droplet whose weights' principal variances differ by more than this ratio is two
+# merged (a round droplet gives 1.0-1.05 with noise; a spheroid of aspect 1.1 about 1.2; two
+# droplets 0.3 diameters apart 1.35)
+MAX_ELONGATION = 1.35
 
 
 @_jit
@@ -159,9 +164,29 @@ def measure_droplets(image, plan, nb, drops, margin, view, sp, p, runs, parent, 
             o = out[t]
             o[0], o[1], o[2], o[3], o[4], o[5], o[6], o[7] = (status, code, u, v, diameter,
                                                               peak, sats, count)
+            if status == fast_window.OK:
+                o[7] = elongation(blobs, parent[0])
+                if o[7] > MAX_ELONGATION:
+                    o[0] = -2.0  # droplets merged into one round-enough blob
             if not (status == fast_window.EDGE and code == fast_window.M_BEYOND):
                 break
             half *= 2.0
+
+
+@_jit
+def elongation(blobs, i):
+    """The ratio of the larger to the smaller principal variance of blob ``i``'s weights (1
+    for a disk; two droplets merged side by side 0.4 diameters apart give about 1.5)."""
+    m00 = blobs[i, fast_window.B_M00]
+    if not m00 > 0.0:
+        return 1.0
+    u, v = blobs[i, fast_window.B_M10] / m00, blobs[i, fast_window.B_M01] / m00
+    a = blobs[i, fast_window.B_M20] / m00 - u * u
+    c = blobs[i, fast_window.B_M02] / m00 - v * v
+    b = blobs[i, fast_window.B_M11] / m00 - u * v
+    half_gap = math.sqrt(0.25 * (a - c) ** 2 + b * b)
+    lo = 0.5 * (a + c) - half_gap
+    return (0.5 * (a + c) + half_gap) / lo if lo > 0.0 else math.inf
 
 
 def measure_view(det, image, view, dark: bool, scale: float) -> list[ViewResult]:
@@ -212,5 +237,10 @@ def measure_view(det, image, view, dark: bool, scale: float) -> list[ViewResult]
     make = det._result
     for r in res.tolist():
         if r[0] >= 0:
-            results.append(make(view.name, (int(r[0]), int(r[1]), *r[2:]), p))
+            results.append(make(view.name, (int(r[0]), int(r[1]), *r[2:6], r[6], 0.0), p))
+        elif r[0] == -2.0:
+            results.append(ViewResult(
+                view.name, DetectStatus.SEVERAL, r[2], r[3], r[4], contrast=r[5],
+                message=f"a blob {r[7]:.2f} times as long as wide in its variances: droplets "
+                        "merged (too close in this view)"))
     return [r for r in results if r.status is not DetectStatus.NONE]

@@ -340,7 +340,7 @@ def window_kernel(image, g, p, runs, parent, blobs):
     at least h·(w + 1)/2 × R_SIZE), ``parent`` (int64, as many) and ``blobs`` (float64,
     MAX_BLOBS × B_SIZE) are scratch. Returns (status, message, u, v, diameter, peak contrast,
     satellites, count): full-frame centroid; ``count`` is the number of droplet-sized blobs for
-    SEVERAL."""
+    SEVERAL. On an ok or edge return ``parent[0]`` is the droplet's row of ``blobs``."""
     nan = np.nan
     x0, y0, x1, y1 = int(g[G_X0]), int(g[G_Y0]), int(g[G_X1]), int(g[G_Y1])
     w, h = x1 - x0, y1 - y0
@@ -428,6 +428,7 @@ def window_kernel(image, g, p, runs, parent, blobs):
             on_view = ((bx0 == 0 and x0 == g[G_VX0]) or (by0 == 0 and y0 == g[G_VY0])
                        or (bx1 == w - 1 and x1 == g[G_VX1]) or (by1 == h - 1 and y1 == g[G_VY1]))
             message = M_VIEW_EDGE if on_view else M_BEYOND
+    parent[0] = i  # the droplet's blob, for a caller reading its moments (parent is scratch)
     # 5. the centroid of the weights, corrected for the ground's plane and the shading
     m00 = blobs[i, B_M00]
     if not m00 > 0.0:
