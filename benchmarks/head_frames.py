@@ -35,12 +35,12 @@ class Shot:
 
 
 class HeadCamera:
-    """A sim camera of ``width_px`` × ``height_px`` (real view left, mirror view right) and its
-    exact calibration over ``span_um`` about the aim."""
+    """A sim camera of ``width_px`` × ``height_px`` (real view left, mirror view right) aimed
+    at ``aim_um`` and its exact calibration over a cube of ``span_um`` about the aim."""
 
     def __init__(self, registry, *, width_px: int = 640, height_px: int = 480,
                  polarity: Polarity = Polarity.DARK, seed: int = 1, span_um: float = 800.0,
-                 **camera) -> None:
+                 aim_um=AIM_UM, **camera) -> None:
         half = width_px // 2
         self.views = (ViewRect("real", 0, 0, half, height_px),
                       ViewRect("mirror", half, 0, width_px - half, height_px))
@@ -48,11 +48,12 @@ class HeadCamera:
                                   seed=seed)
         reg = registry.get("camera", "sim")
         self.camera = reg.factory(reg.settings(width_px=width_px, height_px=height_px,
-                                               **camera), self.context)
+                                               aim_um=tuple(aim_um), **camera), self.context)
         self.rig = self.camera.rig
         self.polarity = polarity
         g = np.linspace(-span_um / 2, span_um / 2, 5)
-        world = np.array([(x, y, AIM_UM[2] + z) for x in g for y in g for z in g])
+        world = np.array([(aim_um[0] + x, aim_um[1] + y, aim_um[2] + z)
+                          for x in g for y in g for z in g])
         self.calibration: Calibration = fit_calibration(
             world, self.rig.image_px("real", world), self.rig.image_px("mirror", world),
             **({"model": "refined", "radial_terms": 1} if self.rig.distortion else {}))
@@ -75,8 +76,8 @@ class HeadCamera:
                                       nozzle_od_um * rig.scale_px_per_um(view, tip),
                                       2.0 * math.tan(math.radians(5.0)),
                                       rig.blur_sigma_px(view, tip)))
-            disks = [self._disk(view, p, diameter_um)
-                     for p in np.asarray(droplets_um, float).reshape(-1, 3) if np.isfinite(p).all()]
+            drops = np.asarray(droplets_um, float).reshape(-1, 3)
+            disks = [self._disk(view, p, diameter_um) for p in drops if np.isfinite(p).all()]
             disks += [self._disk(view, p, satellite_diameter_um)
                       for p in np.asarray(satellites_um if satellites_um is not None else
                                           np.empty((0, 3)), float).reshape(-1, 3)]

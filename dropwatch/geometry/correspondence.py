@@ -16,9 +16,10 @@ than one plausible partner, or a partner claimed by several) as such, never reso
 guess. Leftover droplets that trace to no nozzle are paired by the gate alone when that is
 unique (a stray droplet); otherwise they are an ambiguity too.
 
-Vectorised: the epipolar distances of all N × M candidates in one product with the fundamental
-matrix (on this rig a gate on v), then the survivors triangulated, traced and matched to the
-nozzles in one compiled loop. Pure: arrays in, arrays out.
+Compiled: one loop over the N × M candidates gates each by its distance from the epipolar line
+(the fundamental matrix, lens undone; on this rig a gate on v) before the compiled
+triangulation, traces the survivors and matches them to the nozzles (sorted by x); only the
+choice among the plausible pairs is numpy. Pure: arrays in, arrays out.
 """
 
 from __future__ import annotations
@@ -96,48 +97,76 @@ def fundamental(pair) -> np.ndarray:
     return F
 
 
-def epipolar_distance_px(pair, uv_real_px, uv_mirror_px) -> np.ndarray:
-    """(N, M) distance of every mirror centroid from every real centroid's epipolar line, ideal
-    px (lens removed)."""
-    a = pair.ideal_px("real", np.asarray(uv_real_px, float).reshape(-1, 2))
-    b = pair.ideal_px("mirror", np.asarray(uv_mirror_px, float).reshape(-1, 2))
-    lines = np.c_[a, np.ones(len(a))] @ fundamental(pair).T  # (N, 3)
-    norm = np.hypot(lines[:, 0], lines[:, 1])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.abs(lines[:, :2] @ b.T + lines[:, 2:3]) / norm[:, None]
+@njit(cache=True, nogil=True)
+def _candidates(k, F, uv_r, uv_m, pregate, plate_z, d, vertical, nozzle_xy, order, xs, radius,
+                gate, out):
+    """Every pair (i, j) whose mirror centroid lies within ``pregate`` px of the real one's
+    epipolar line (F, ideal px: each centroid's lens undone through the packed pair ``k``):
+    triangulated, gated by the residual, traced to the plate and matched to the nearest nozzle
+    (``xs`` the nozzles' x sorted, ``order`` their indices) within ``radius``. Row c of ``out``
+    = (i, j, x, y, z, residual, passes the gate, nozzle or -1); returns the number of rows."""
+    n, m = uv_r.shape[0], uv_m.shape[0]
+    ideal_m = np.empty((m, 2))
+    for j in range(m):
+        ideal_m[j, 0], ideal_m[j, 1] = compiled_triangulation._ideal(
+            k, compiled_triangulation._LENS_MIRROR, uv_m[j, 0], uv_m[j, 1])
+    c = 0
+    for i in range(n):
+        a0, a1 = compiled_triangulation._ideal(k, compiled_triangulation._LENS_REAL, uv_r[i, 0],
+                                               uv_r[i, 1])
+        l0 = F[0, 0] * a0 + F[0, 1] * a1 + F[0, 2]
+        l1 = F[1, 0] * a0 + F[1, 1] * a1 + F[1, 2]
+        l2 = F[2, 0] * a0 + F[2, 1] * a1 + F[2, 2]
+        norm = math.hypot(l0, l1)
+        for j in range(m):
+            if not abs(l0 * ideal_m[j, 0] + l1 * ideal_m[j, 1] + l2) <= pregate * norm:
+                continue
+            x, y, z, r = compiled_triangulation.triangulate_one(k, uv_r[i, 0], uv_r[i, 1],
+                                                                uv_m[j, 0], uv_m[j, 1])
+            o = out[c]
+            c += 1
+            o[0], o[1], o[2], o[3], o[4], o[5] = i, j, x, y, z, r
+            o[6] = 1.0 if r <= gate else 0.0
+            o[7] = -1.0
+            if not r <= gate:
+                continue
+            tx, ty = x, y
+            if not vertical:
+                t = (plate_z - z) / d[2]
+                tx, ty = x + t * d[0], y + t * d[1]
+            o[7] = _nearest(tx, ty, nozzle_xy, order, xs, radius)[0]
+    return c
 
 
 @njit(cache=True, nogil=True)
-def _candidates(k, uv_r, uv_m, ii, jj, plate_z, d, vertical, nozzle_xy, order, xs, radius,
-                gate, out):
-    """For each candidate (ii[c], jj[c]): triangulate, gate by the residual, trace to the plate
-    and find the nearest nozzle (``xs`` the nozzles' x sorted, ``order`` their indices) within
-    ``radius``. ``out[c]`` = (x, y, z, residual, passes the gate, nozzle or -1, its distance)."""
-    for c in range(ii.shape[0]):
-        i, j = ii[c], jj[c]
-        x, y, z, r = compiled_triangulation.triangulate_one(k, uv_r[i, 0], uv_r[i, 1],
-                                                            uv_m[j, 0], uv_m[j, 1])
-        o = out[c]
-        o[0], o[1], o[2], o[3] = x, y, z, r
-        o[4] = 1.0 if r <= gate else 0.0
-        o[5], o[6] = -1.0, math.inf
-        if not r <= gate:
-            continue
-        tx, ty = x, y
-        if not vertical:
-            t = (plate_z - z) / d[2]
-            tx, ty = x + t * d[0], y + t * d[1]
-        lo = np.searchsorted(xs, tx - radius)
-        best, which = math.inf, -1
-        for q in range(lo, xs.shape[0]):
-            if xs[q] > tx + radius:
-                break
-            n = order[q]
-            dd = math.hypot(nozzle_xy[n, 0] - tx, nozzle_xy[n, 1] - ty)
-            if dd < best:
-                best, which = dd, n
-        if best <= radius:
-            o[5], o[6] = which, best
+def _nearest(tx, ty, nozzle_xy, order, xs, radius):
+    """The nozzle nearest to (tx, ty) within ``radius`` (its index, -1: none) and its distance;
+    ``xs`` the nozzles' x sorted, ``order`` their indices: only those within the radius in x
+    are looked at."""
+    lo = np.searchsorted(xs, tx - radius)
+    best, which = math.inf, -1
+    for q in range(lo, xs.shape[0]):
+        if xs[q] > tx + radius:
+            break
+        n = order[q]
+        dd = math.hypot(nozzle_xy[n, 0] - tx, nozzle_xy[n, 1] - ty)
+        if dd < best:
+            best, which = dd, n
+    return (which, best) if best <= radius else (-1, best)
+
+
+@njit(cache=True, nogil=True)
+def nearest_nozzles(points_xy, nozzle_xy, radius, out_nozzle, out_distance):
+    """For each point (P×2, at the plate) the nearest nozzle (K×2) within ``radius`` into
+    ``out_nozzle`` (-1: none) and its distance into ``out_distance`` (inf when none is within
+    the radius in x), in one compiled loop over the nozzles sorted by x."""
+    order = np.argsort(nozzle_xy[:, 0], kind="mergesort")
+    xs = np.empty(order.shape[0])
+    for q in range(order.shape[0]):
+        xs[q] = nozzle_xy[order[q], 0]
+    for i in range(points_xy.shape[0]):
+        out_nozzle[i], out_distance[i] = _nearest(points_xy[i, 0], points_xy[i, 1], nozzle_xy,
+                                                  order, xs, radius)
 
 
 def correspond(pair, uv_real_px, uv_mirror_px, nozzles_um, *, prior_radius_um: float,
@@ -151,9 +180,6 @@ def correspond(pair, uv_real_px, uv_mirror_px, nozzles_um, *, prior_radius_um: f
     n, m = len(uv_r), len(uv_m)
     if n == 0 or m == 0:
         return _empty()
-    dist = epipolar_distance_px(pair, uv_r, uv_m)
-    ii, jj = np.nonzero(dist <= PREGATE_FACTOR * gate_px + 1.0)
-    out = np.empty((len(ii), 7))
     vertical = direction is None
     d = np.array([0.0, 0.0, -1.0]) if vertical else np.asarray(direction, float)
     if not vertical and not abs(d[2]) > 1e-9 * np.linalg.norm(d):
@@ -161,26 +187,30 @@ def correspond(pair, uv_real_px, uv_mirror_px, nozzles_um, *, prior_radius_um: f
     order = np.argsort(nozzles[:, 0], kind="stable").astype(np.int64)
     xs = np.ascontiguousarray(nozzles[order, 0])
     plate_z = float(nozzles[:, 2].mean()) if len(nozzles) else 0.0
-    _candidates(pair.packed, uv_r, uv_m, ii.astype(np.int64), jj.astype(np.int64), plate_z,
-                d, vertical, np.ascontiguousarray(nozzles[:, :2]), order, xs,
-                float(prior_radius_um), float(gate_px), out)
-    plausible = out[:, 5] >= 0
-    pairs, ambiguities = _unique(ii[plausible], jj[plausible], out[plausible, 5].astype(int),
+    out = np.empty((n * m, 8))
+    count = _candidates(pair.packed, fundamental(pair), uv_r, uv_m,
+                        PREGATE_FACTOR * gate_px + 1.0, plate_z, d, vertical,
+                        np.ascontiguousarray(nozzles[:, :2]), order, xs, float(prior_radius_um),
+                        float(gate_px), out)
+    out = out[:count]
+    ii, jj = out[:, 0].astype(np.int64), out[:, 1].astype(np.int64)
+    plausible = np.flatnonzero(out[:, 7] >= 0)
+    pairs, ambiguities = _unique(ii[plausible], jj[plausible], out[plausible, 7].astype(int),
                                  n, m, prior=True)
-    chosen = [np.flatnonzero(plausible)[p] for p in pairs]
+    chosen = list(plausible[pairs]) if pairs else []
     # leftovers: droplets in no plausible pair, paired by the gate alone when that is unique
     used_r = np.zeros(n, bool)
     used_m = np.zeros(m, bool)
     used_r[ii[plausible]] = True
     used_m[jj[plausible]] = True
-    rest = (out[:, 4] > 0) & ~used_r[ii] & ~used_m[jj]
-    more, stray_amb = _unique(ii[rest], jj[rest], np.full(int(rest.sum()), -1), n, m,
-                              prior=False)
-    chosen += [np.flatnonzero(rest)[p] for p in more]
+    rest = np.flatnonzero((out[:, 6] > 0) & ~used_r[ii] & ~used_m[jj])
+    more, stray_amb = _unique(ii[rest], jj[rest], np.full(len(rest), -1), n, m, prior=False)
+    if more:
+        chosen += list(rest[more])
     c = np.array(chosen, dtype=np.int64)
     return Correspondence(np.stack([ii[c], jj[c]], axis=1).reshape(-1, 2),
-                          out[c, :3].reshape(-1, 3), out[c, 3].copy(),
-                          out[c, 5].astype(np.int64), tuple(ambiguities + stray_amb))
+                          out[c, 2:5].reshape(-1, 3), out[c, 5].copy(),
+                          out[c, 7].astype(np.int64), tuple(ambiguities + stray_amb))
 
 
 def _unique(ii, jj, nozzle, n: int, m: int, *, prior: bool):

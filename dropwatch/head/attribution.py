@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dropwatch.geometry.correspondence import trace_to_plate
+from dropwatch.geometry.correspondence import nearest_nozzles, trace_to_plate
 
 # The default reach of a nozzle, as a fraction of the head's pitch: a wrong pairing of a 45°
 # row traces half a pitch off the row, and a misdirection of 1.5° over 550 µm of flight is
@@ -24,7 +24,8 @@ RADIUS_PITCH_FRACTION = 0.4
 @dataclass(frozen=True)
 class Attribution:
     """Per droplet the nozzle (index into the nozzles given; -1: none within the radius) and
-    the distance to the nearest nozzle at the plate (µm); the nozzles claimed by more than one
+    its distance at the plate (µm; beyond the radius: at least the radius, inf when no nozzle
+    is within it in x); the nozzles claimed by more than one
     droplet (nozzle index, droplet indices) and the droplets that reach no nozzle."""
 
     nozzle: np.ndarray  # (P,) int
@@ -48,11 +49,10 @@ def attribute(positions_um, nozzles_um, *, radius_um: float, direction=None) -> 
     if len(pos) == 0 or len(noz) == 0:
         return Attribution(np.full(len(pos), -1, np.int64), np.full(len(pos), np.inf), (),
                            tuple(range(len(pos))))
-    at = trace_to_plate(pos, float(noz[:, 2].mean()), direction)
-    d = np.hypot(at[:, None, 0] - noz[None, :, 0], at[:, None, 1] - noz[None, :, 1])
-    nearest = np.argmin(d, axis=1)
-    dist = d[np.arange(len(pos)), nearest]
-    nozzle = np.where(dist <= radius_um, nearest, -1).astype(np.int64)
+    at = np.ascontiguousarray(trace_to_plate(pos, float(noz[:, 2].mean()), direction))
+    nozzle = np.empty(len(pos), np.int64)
+    dist = np.empty(len(pos))
+    nearest_nozzles(at, np.ascontiguousarray(noz[:, :2]), float(radius_um), nozzle, dist)
     counts = np.bincount(nozzle[nozzle >= 0], minlength=len(noz))
     conflicts = tuple((int(k), tuple(int(i) for i in np.flatnonzero(nozzle == k)))
                       for k in np.flatnonzero(counts > 1))

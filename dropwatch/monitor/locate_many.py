@@ -115,6 +115,16 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
         ambiguous[k] = tuple(v for p in claims for v in _views(corr, real, mirror, p))
     blockers = [r for name in VIEW_NAMES for r in lists[name]
                 if r.status in (DetectStatus.SEVERAL, DetectStatus.EDGE)]
+    owner = _owners(att.nozzle, len(fired))
+    positions, residuals = corr.position_um.tolist(), corr.residual_px.tolist()
+    pairs = corr.pairs.tolist()
+
+    def located(p: int, nozzle_id: str) -> Droplet:
+        (x, y, z), (i, j) = positions[p], pairs[p]
+        return Droplet(status=DropletStatus.OK, x_um=x, y_um=y, z_um=z,
+                       residual_px=residuals[p], views=(real[i], mirror[j]), nozzle=nozzle_id,
+                       **base)
+
     droplets = []
     merged: dict[tuple[int, ...], list[str]] = {}  # merged blobs -> the nozzles they may hold
     for k, nozzle_id in enumerate(fired):
@@ -122,9 +132,9 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
             droplets.append(Droplet(status=DropletStatus.AMBIGUOUS, views=ambiguous[k],
                                     nozzle=nozzle_id, **base))
             continue
-        p = att.claimed_once(k)
-        if p is not None:
-            droplets.append(_located(corr, real, mirror, p, nozzle_id, base))
+        p = owner[k]
+        if p >= 0:
+            droplets.append(located(p, nozzle_id))
             continue
         hit = _blocking(pair, blockers, nozzles_um[k], radius, direction)
         if hit and any(r.status is DetectStatus.SEVERAL for r in hit):
@@ -140,8 +150,7 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
         lines.append(f"{', '.join(ids)}: their droplets may be among several merged into one "
                      f"blob at {'; '.join(_where(r) for r in hit)} (too close in that view); "
                      "not located")
-    strays = tuple(_located(corr, real, mirror, p, "", base)
-                   for p in range(len(corr.pairs)) if att.nozzle[p] < 0)
+    strays = tuple(located(p, "") for p in np.flatnonzero(att.nozzle < 0).tolist())
     return FrameDroplets(tuple(droplets), strays, tuple(lines))
 
 
@@ -154,11 +163,13 @@ def _views(corr, real, mirror, p: int) -> tuple[ViewResult, ViewResult]:
     return real[int(i)], mirror[int(j)]
 
 
-def _located(corr, real, mirror, p: int, nozzle_id: str, base: dict) -> Droplet:
-    x, y, z = (float(c) for c in corr.position_um[p])
-    return Droplet(status=DropletStatus.OK, x_um=x, y_um=y, z_um=z,
-                   residual_px=float(corr.residual_px[p]), views=_views(corr, real, mirror, p),
-                   nozzle=nozzle_id, **base)
+def _owners(nozzle: np.ndarray, k: int) -> list[int]:
+    """Per nozzle the one droplet attributed to it, or -1 (none, or more than one)."""
+    owner = np.full(k, -1, np.int64)
+    valid = np.flatnonzero(nozzle >= 0)
+    owner[nozzle[valid]] = valid
+    owner[np.bincount(nozzle[valid], minlength=k) != 1] = -1
+    return owner.tolist()
 
 
 def _where(r: ViewResult) -> str:

@@ -2,8 +2,9 @@
 
 Several nozzles jet together, so a view holds a row of droplets (with their satellites) below
 a row of nozzle tips. The search is the cold mode's (:mod:`.fast`): the view halved down to
-1/decimation, its local contrast, the blobs above a fraction of the highest contrast (found, classified and measured in two
-compiled calls per view, no Python per blob). Each blob is then, by its box:
+1/decimation, its local contrast, the blobs above a fraction of the highest contrast (found,
+classified and measured in two compiled calls per view, no Python per blob). Each blob is
+then, by its box:
 
 - a **nozzle** when it touches the view's top edge: never a droplet;
 - a **droplet** when droplet-sized (``min_diameter_px`` across) and a disk's shape: measured
