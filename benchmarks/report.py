@@ -158,11 +158,29 @@ def memory_lines(c: Console, r: dict) -> None:
                     "by one by the loop's own: it cancels the loop's line that adds them)")
 
 
+def many_droplets_table(c: Console, r: dict) -> None:
+    m = r.get("many_droplets")
+    if not m:
+        return
+    t = Table(title=f"Many droplets per frame ({m['frame_px'][0]}×{m['frame_px'][1]}, "
+                    "detect_all + correspondence + attribution, one core)")
+    for col in ("droplets/frame", "memory floor µs", "detect µs", "locate µs", "droplets/s",
+                "locate vs floor", "located", "max error µm"):
+        t.add_column(col, justify="right")
+    for n, e in m["by_count"].items():
+        x = e["entries"]
+        t.add_row(n, _n(x["memory_floor"]["median_us"]), _n(x["detect"]["median_us"]),
+                  _n(x["locate"]["median_us"]), _n(e["droplets_per_s"]),
+                  _n(e["vs_memory_floor"], 3), _n(e["located"], 2), _n(e["max_error_um"], 2))
+    c.print(t)
+
+
 def print_all(c: Console, r: dict) -> None:
     header(c, r)
     detection_table(c, r)
     loop_table(c, r)
     alarm_latency_table(c, r)
     triangulation_table(c, r)
+    many_droplets_table(c, r)
     memory_lines(c, r)
     targets_table(c, r)

@@ -31,7 +31,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import (alarm_latency, detection, frames, large_frames, loop,  # noqa: E402
-                        memory, report, silhouette, triangulation)
+                        many_droplets, memory, report, silhouette, triangulation)
 from benchmarks.timing import ratio  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -43,6 +43,7 @@ TARGETS = {
     "tracking_vs_memory_floor": (0.2, "tracking within 5× of one plain read of the frame"),
     "loop_droplets_per_s": (5000.0, "full loop ≥ 5,000 droplets/s, one core, all recorded"),
     **large_frames.TARGETS,
+    **many_droplets.TARGETS,
 }
 
 
@@ -111,7 +112,7 @@ def machine() -> dict:
     return info
 
 
-def figures(det: dict, lp: dict, mem: dict, large: dict) -> dict:
+def figures(det: dict, lp: dict, mem: dict, large: dict, many: dict) -> dict:
     """The headline figures: every ``a_vs_b`` ratio and the loop's rate."""
     e = det["entries"]
     out = {
@@ -132,6 +133,7 @@ def figures(det: dict, lp: dict, mem: dict, large: dict) -> dict:
         "loop_cycles_per_s": lp["cycles_per_s"],
         "memory_second_half_slope_mb_per_1e5_cycles": mem["second_half_slope_mb_per_1e5_cycles"],
         **large["ratios"],
+        **many["figures"],
     }
     return out
 
@@ -186,6 +188,8 @@ def main(argv=None) -> int:
         det = detection.run(bench, args.rounds, window_px=args.window_px)
         step("large frames: 2048×1536, cold and tracking")
         large = large_frames.run(rounds=3 if args.quick else 5, n_frames=2 if args.quick else 4)
+        step("many droplets: 1, 8, 32 and 128 per frame")
+        many = many_droplets.run(rounds=3 if args.quick else 7, n_frames=2 if args.quick else 4)
         step(f"loop: {args.seconds:g} s")
         lp = loop.run(bench, args.seconds, alarms=not args.no_alarms,
                       window_px=args.loop_window_px)
@@ -203,7 +207,7 @@ def main(argv=None) -> int:
                          real_rate_hz=args.real_rate_hz, window_px=args.loop_window_px)
     finally:
         bench.close()
-    fig = figures(det, lp, mem, large)
+    fig = figures(det, lp, mem, large, many)
     fig["alarm_latency_p99_ms"] = alarms["rig_rate"]["p99_ms"]
     fig["alarm_latency_flat_out_p99_ms"] = alarms["flat_out"]["p99_ms"]
     fig["size_cost_fraction"] = size["size_cost_fraction"]
@@ -232,7 +236,8 @@ def main(argv=None) -> int:
                   "render_ms_per_frame": bench.render_ms_per_frame,
                   "frames": len(bench.frames), "delays_us": list(bench.delays_us),
                   "fast_installed": frames.fast_installed(bench.registry)},
-        "detection": det, "large_frames": large, "loop": lp, "triangulation": tri,
+        "detection": det, "large_frames": large, "many_droplets": many, "loop": lp,
+        "triangulation": tri,
         "size": size,
         "alarm_latency": alarms,
         "memory": mem,
