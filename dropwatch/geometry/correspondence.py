@@ -192,61 +192,97 @@ def correspond(pair, uv_real_px, uv_mirror_px, nozzles_um, *, prior_radius_um: f
                         PREGATE_FACTOR * gate_px + 1.0, plate_z, d, vertical,
                         np.ascontiguousarray(nozzles[:, :2]), order, xs, float(prior_radius_um),
                         float(gate_px), out)
-    out = out[:count]
+    chosen = np.empty(count, np.int64)
+    made, doubtful = _select(out, count, n, m, chosen)
+    c = chosen[:made]
+    ambiguities: tuple[Ambiguity, ...] = ()
+    if doubtful:  # the rare case: group the pairings that cannot be told apart, for the report
+        ambiguities = _ambiguities(out[:count], n, m)
+    return Correspondence(out[c, :2].astype(np.int64), out[c, 2:5], out[c, 5],
+                          out[c, 7].astype(np.int64), ambiguities)
+
+
+@njit(cache=True, nogil=True)
+def _select(out, count, n, m, chosen):
+    """The candidate rows (of :func:`_candidates`) that are each droplet's only plausible pair
+    into ``chosen``, then among the droplets in no plausible pair those that are each other's
+    only one by the gate alone (strays); returns how many were chosen and how many plausible
+    or gate-passing pairs were left because a droplet had more than one."""
+    deg_r, deg_m = np.zeros(n, np.int64), np.zeros(m, np.int64)
+    for c in range(count):
+        if out[c, 7] >= 0.0:
+            deg_r[int(out[c, 0])] += 1
+            deg_m[int(out[c, 1])] += 1
+    made = doubtful = 0
+    for c in range(count):
+        if out[c, 7] >= 0.0:
+            if deg_r[int(out[c, 0])] == 1 and deg_m[int(out[c, 1])] == 1:
+                chosen[made] = c
+                made += 1
+            else:
+                doubtful += 1
+    left_r, left_m = np.zeros(n, np.int64), np.zeros(m, np.int64)
+    for c in range(count):
+        i, j = int(out[c, 0]), int(out[c, 1])
+        if out[c, 6] > 0.0 and deg_r[i] == 0 and deg_m[j] == 0:
+            left_r[i] += 1
+            left_m[j] += 1
+    for c in range(count):
+        i, j = int(out[c, 0]), int(out[c, 1])
+        if out[c, 6] > 0.0 and deg_r[i] == 0 and deg_m[j] == 0:
+            if left_r[i] == 1 and left_m[j] == 1:
+                chosen[made] = c
+                made += 1
+            else:
+                doubtful += 1
+    return made, doubtful
+
+
+def _ambiguities(out: np.ndarray, n: int, m: int) -> tuple[Ambiguity, ...]:
+    """The groups of candidate pairings (rows of :func:`_candidates`) that share a droplet: the
+    plausible ones, then among the droplets in none of those, the gate-passing ones."""
     ii, jj = out[:, 0].astype(np.int64), out[:, 1].astype(np.int64)
-    plausible = np.flatnonzero(out[:, 7] >= 0)
-    pairs, ambiguities = _unique(ii[plausible], jj[plausible], out[plausible, 7].astype(int),
-                                 n, m, prior=True)
-    chosen = list(plausible[pairs]) if pairs else []
-    # leftovers: droplets in no plausible pair, paired by the gate alone when that is unique
-    used_r = np.zeros(n, bool)
-    used_m = np.zeros(m, bool)
+    plausible = out[:, 7] >= 0
+    first = _unique(ii[plausible], jj[plausible], out[plausible, 7].astype(np.int64), n, m,
+                    prior=True)
+    used_r, used_m = np.zeros(n, bool), np.zeros(m, bool)
     used_r[ii[plausible]] = True
     used_m[jj[plausible]] = True
-    rest = np.flatnonzero((out[:, 6] > 0) & ~used_r[ii] & ~used_m[jj])
-    more, stray_amb = _unique(ii[rest], jj[rest], np.full(len(rest), -1), n, m, prior=False)
-    if more:
-        chosen += list(rest[more])
-    c = np.array(chosen, dtype=np.int64)
-    return Correspondence(np.stack([ii[c], jj[c]], axis=1).reshape(-1, 2),
-                          out[c, 2:5].reshape(-1, 3), out[c, 5].copy(),
-                          out[c, 7].astype(np.int64), tuple(ambiguities + stray_amb))
+    rest = (out[:, 6] > 0) & ~used_r[ii] & ~used_m[jj]
+    second = _unique(ii[rest], jj[rest], np.full(int(rest.sum()), -1), n, m, prior=False)
+    return tuple(first + second)
 
 
-def _unique(ii, jj, nozzle, n: int, m: int, *, prior: bool):
-    """The candidate edges (ii[e], jj[e]) that are each droplet's only one (indices into the
-    edge list), and an :class:`Ambiguity` per connected group of more than one edge."""
+def _unique(ii, jj, nozzle, n: int, m: int, *, prior: bool) -> list[Ambiguity]:
+    """An :class:`Ambiguity` per connected group of the candidate edges (ii[e], jj[e]) that
+    holds more than one edge (a droplet with several partners, or claimed by several)."""
     if len(ii) == 0:
-        return [], []
+        return []
     deg_r = np.bincount(ii, minlength=n)
     deg_m = np.bincount(jj, minlength=m)
-    single = (deg_r[ii] == 1) & (deg_m[jj] == 1)
-    made = list(np.flatnonzero(single))
+    rest = np.flatnonzero(~((deg_r[ii] == 1) & (deg_m[jj] == 1)))
+    parent = list(range(n + m))
+
+    def root(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for e in rest:
+        a, b = root(int(ii[e])), root(n + int(jj[e]))
+        if a != b:
+            parent[max(a, b)] = min(a, b)
+    groups: dict[int, list[int]] = {}
+    for e in rest:
+        groups.setdefault(root(int(ii[e])), []).append(int(e))
     ambiguities = []
-    rest = np.flatnonzero(~single)
-    if len(rest):
-        # connected groups of the remaining edges (few: a loop over them is cheap)
-        parent = list(range(n + m))
-
-        def root(a):
-            while parent[a] != a:
-                parent[a] = parent[parent[a]]
-                a = parent[a]
-            return a
-
-        for e in rest:
-            a, b = root(int(ii[e])), root(n + int(jj[e]))
-            if a != b:
-                parent[max(a, b)] = min(a, b)
-        groups: dict[int, list[int]] = {}
-        for e in rest:
-            groups.setdefault(root(int(ii[e])), []).append(int(e))
-        for edges in groups.values():
-            reals = tuple(sorted({int(ii[e]) for e in edges}))
-            mirrors = tuple(sorted({int(jj[e]) for e in edges}))
-            nozzles = tuple(sorted({int(nozzle[e]) for e in edges if nozzle[e] >= 0}))
-            ambiguities.append(Ambiguity(reals, mirrors, nozzles, _why(reals, mirrors, prior)))
-    return made, ambiguities
+    for edges in groups.values():
+        reals = tuple(sorted({int(ii[e]) for e in edges}))
+        mirrors = tuple(sorted({int(jj[e]) for e in edges}))
+        nozzles = tuple(sorted({int(nozzle[e]) for e in edges if nozzle[e] >= 0}))
+        ambiguities.append(Ambiguity(reals, mirrors, nozzles, _why(reals, mirrors, prior)))
+    return ambiguities
 
 
 def _why(reals, mirrors, prior: bool) -> str:

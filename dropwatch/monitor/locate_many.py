@@ -14,6 +14,7 @@ droplets that trace to no fired nozzle are the strays. Pure apart from calling t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -79,18 +80,21 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
     fired = tuple(fired)
     base = dict(cycle=cycle, frame_index=frame.index, t_s=frame.t_s, delay_us=frame.delay_us,
                 search=search)
-    lists = {name: [] for name in VIEW_NAMES}
+    ok = {name: [] for name in VIEW_NAMES}
+    errors, blockers = [], []  # detector faults; merged or border-cut droplets
     for position, results in enumerate(per_view):
         for r in results:
-            name = r.view if r.view in lists else VIEW_NAMES[min(position, 1)]
-            lists[name].append(r)
-    errors = tuple(r for name in VIEW_NAMES for r in lists[name]
-                   if r.status is DetectStatus.ERROR)
+            status = r.status
+            if status is _OK:
+                ok[r.view if r.view in ok else VIEW_NAMES[min(position, 1)]].append(r)
+            elif status is DetectStatus.ERROR:
+                errors.append(r)
+            elif status is DetectStatus.SEVERAL or status is DetectStatus.EDGE:
+                blockers.append(r)
     if errors:  # no view can be trusted: every fired nozzle's droplet says why
-        return FrameDroplets(tuple(Droplet(status=DropletStatus.UNDETECTED, views=errors,
+        return FrameDroplets(tuple(Droplet(status=DropletStatus.UNDETECTED, views=tuple(errors),
                                            nozzle=n, **base) for n in fired))
-    real = [r for r in lists["real"] if r.ok]
-    mirror = [r for r in lists["mirror"] if r.ok]
+    real, mirror = ok["real"], ok["mirror"]
     nozzles_um = layout.positions_um(reference_um, fired)
     radius = float(radius_um) if radius_um is not None else (
         RADIUS_PITCH_FRACTION * layout.pitch_um())
@@ -113,17 +117,14 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
                              for p in claims)
         lines.append(f"{fired[k]}: {len(claims)} droplets trace back to it, at {where}")
         ambiguous[k] = tuple(v for p in claims for v in _views(corr, real, mirror, p))
-    blockers = [r for name in VIEW_NAMES for r in lists[name]
-                if r.status in (DetectStatus.SEVERAL, DetectStatus.EDGE)]
     owner = _owners(att.nozzle, len(fired))
     positions, residuals = corr.position_um.tolist(), corr.residual_px.tolist()
     pairs = corr.pairs.tolist()
 
     def located(p: int, nozzle_id: str) -> Droplet:
         (x, y, z), (i, j) = positions[p], pairs[p]
-        return Droplet(status=DropletStatus.OK, x_um=x, y_um=y, z_um=z,
-                       residual_px=residuals[p], views=(real[i], mirror[j]), nozzle=nozzle_id,
-                       **base)
+        return _ok_droplet(base, x_um=x, y_um=y, z_um=z, residual_px=residuals[p],
+                           views=(real[i], mirror[j]), nozzle=nozzle_id)
 
     droplets = []
     merged: dict[tuple[int, ...], list[str]] = {}  # merged blobs -> the nozzles they may hold
@@ -158,9 +159,25 @@ def _uv(results: Sequence[ViewResult]) -> np.ndarray:
     return np.array([(r.u_px, r.v_px) for r in results], dtype=float).reshape(-1, 2)
 
 
+_OK = DetectStatus.OK
+
+
 def _views(corr, real, mirror, p: int) -> tuple[ViewResult, ViewResult]:
     i, j = corr.pairs[p]
     return real[int(i)], mirror[int(j)]
+
+
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Droplet)
+             if f.default is not dataclasses.MISSING}
+
+
+def _ok_droplet(base: dict, **fields) -> Droplet:
+    """A located :class:`Droplet`, its fields set in one write (as ``ViewResult`` does): a
+    frame of a head makes one per nozzle, and the frozen dataclass's own ``__init__`` (one
+    ``object.__setattr__`` per field) is a third of ``locate_all``'s time at 32 droplets."""
+    d = object.__new__(Droplet)
+    d.__dict__.update(_DEFAULTS, status=DropletStatus.OK, **base, **fields)
+    return d
 
 
 def _owners(nozzle: np.ndarray, k: int) -> list[int]:
