@@ -17,7 +17,9 @@ per frame, interleaved:
   through the calibration, attribution to the nozzles): what the loop runs per frame.
 
 ``droplets_per_s`` is N over ``locate``'s median time, one core (the process holds OpenCV to
-one thread); ``vs_memory_floor`` the floor's median over ``locate``'s. Every frame's result is
+one thread), ``droplets_per_s_best`` over its fastest call (on a shared machine the median
+holds the other processes' share of the core); ``vs_memory_floor`` the floor's median over
+``locate``'s. Every frame's result is
 checked: ``located`` (the fraction of droplets ok and attributed to their own nozzle) and
 ``max_error_um`` (their positions against the truth).
 """
@@ -98,9 +100,13 @@ def run(rounds: int = 5, n_frames: int = 4, counts=COUNTS) -> dict:
                 if good:
                     errors.append(float(np.linalg.norm(d.position_um - drops[k])))
         loc = entries["locate"]["median_us"]
+        best = entries["locate"]["min_us"]
         out["by_count"][str(n)] = {
             "entries": entries,
             "droplets_per_s": n / (loc * 1e-6) if loc > 0 else math.nan,
+            # the fastest call: what the code does when it has the core (a shared machine's
+            # median holds the other processes' share of it)
+            "droplets_per_s_best": n / (best * 1e-6) if best > 0 else math.nan,
             "vs_memory_floor": timing.ratio(entries["locate"], entries["memory_floor"]),
             "located": float(np.mean(located)),
             "max_error_um": max(errors) if errors else math.nan}
@@ -121,13 +127,14 @@ def main(argv=None) -> int:
     out = run(args.rounds, args.frames)
     print(f"{WIDTH_PX}×{HEIGHT_PX} frames, {args.frames} per count × {args.rounds} rounds, "
           "one core")
-    print("| droplets/frame | floor µs | detect µs | locate µs | droplets/s | vs floor | "
-          "located | max error µm |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| droplets/frame | floor µs | detect µs | locate µs | droplets/s | best droplets/s | "
+          "vs floor | located | max error µm |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for n, e in out["by_count"].items():
         m = e["entries"]
         print(f"| {n} | {m['memory_floor']['median_us']:.0f} | {m['detect']['median_us']:.0f} "
               f"| {m['locate']['median_us']:.0f} | {e['droplets_per_s']:,.0f} | "
+              f"{e['droplets_per_s_best']:,.0f} | "
               f"{e['vs_memory_floor']:.3f} | {e['located']:.2f} | {e['max_error_um']:.2f} |")
     for key, (target, what) in TARGETS.items():
         value = out["figures"].get(key, math.nan)
