@@ -35,6 +35,7 @@ from . import fast_window
 from .fast_window import _jit
 
 SATELLITE_REACH_DIAMETERS = 3.0  # how far above its droplet a satellite may trail
+GROWTH = 1.5  # a droplet's window grows by this when its blob reaches beyond it (twice at most)
 DISK_ASPECT = 1.15  # a disk's box: its longer side at most this times the shorter + 1 px
 DISK_FILL = 0.8  # and its pixels at least this fraction of the ellipse in its box
 # A measured droplet whose weights' principal variances differ by more than this ratio is two
@@ -136,8 +137,10 @@ def plan_view(contrast, level, d, vx0, vy0, dmin, biggest, pad, runs, parent, bl
 def measure_droplets(image, plan, nb, drops, margin, view, sp, p, runs, parent, blobs, g, out):
     """Window mode around each droplet ``drops[t]`` of the ``plan`` (``nb`` rows) in one
     compiled call: its window is the square of half-side size/2 + ``margin`` about its rough
-    centre inside ``view`` (x0, y0, x1, y1), once more twice as wide if its blob reaches
-    beyond it (as the cold search does), its ground strips clear of every other blob's box;
+    centre inside ``view`` (x0, y0, x1, y1), GROWTH times as wide while its blob reaches
+    beyond it, twice at most (the cold search doubles it once: a blurred mirror view's droplet
+    usually needs less, and the window's area is the kernel's cost), its ground strips clear
+    of every other blob's box;
     ``sp`` is (strip, gap, extend, rows) px, ``p`` the kernel's parameters (its seed and
     satellites set per droplet), ``g`` geometry scratch. ``out[t]`` =
     :func:`.fast_window.window_kernel`'s result, status -1 for a window the view's edge cuts
@@ -149,7 +152,7 @@ def measure_droplets(image, plan, nb, drops, margin, view, sp, p, runs, parent, 
         half = 0.5 * plan[b, K_SIZE] + margin
         p[fast_window.P_SEED_U], p[fast_window.P_SEED_V] = cx, cy
         p[fast_window.P_SATELLITES] = plan[b, K_SATS]
-        for _ in range(2):
+        for _ in range(3):
             wx0, wy0 = max(int(cx - half), vx0), max(int(cy - half), vy0)
             wx1 = min(int(math.ceil(cx + half)) + 1, vx1)
             wy1 = min(int(math.ceil(cy + half)) + 1, vy1)
@@ -171,7 +174,7 @@ def measure_droplets(image, plan, nb, drops, margin, view, sp, p, runs, parent, 
                     o[0] = -2.0  # droplets merged into one round-enough blob
             if not (status == fast_window.EDGE and code == fast_window.M_BEYOND):
                 break
-            half *= 2.0
+            half *= GROWTH
 
 
 @_jit
@@ -226,7 +229,8 @@ def measure_view(det, image, view, dark: bool, scale: float) -> list[ViewResult]
     drops = np.flatnonzero(kinds == DROPLET)
     if len(drops) == 0:
         return results
-    side = int(2 * plan[drops, K_SIZE].max() + 4 * s.cold_margin_px) + 3  # widest, doubled
+    # the widest window, grown twice
+    side = int(GROWTH * GROWTH * (plan[drops, K_SIZE].max() + 2 * s.cold_margin_px)) + 3
     det._reserve(side * (side // 2 + 1))
     p = det._params_for(dark, scale)
     sp = np.array([s.ground_strip_px, s.ground_gap_px, s.ground_extend_px, s.ground_rows_px],
@@ -235,13 +239,16 @@ def measure_view(det, image, view, dark: bool, scale: float) -> list[ViewResult]
     measure_droplets(image, plan, nb, drops, float(s.cold_margin_px), np.array(bounds, np.int64),
                      sp, p.copy(), det._runs, det._parent, det._blobs,
                      np.zeros(fast_window.G_SIZE), res)
-    make = det._result
+    make, name, ok, nan = det._result, view.name, DetectStatus.OK, math.nan
     for r in res.tolist():
-        if r[0] >= 0:
-            results.append(make(view.name, (int(r[0]), int(r[1]), *r[2:6], r[6], 0.0), p))
+        if r[0] == 0.0:  # ok, the usual case, made here in one call
+            results.append(ViewResult(name, ok, r[2], r[3], r[4], nan, r[5], int(r[6])))
+        elif r[0] > 0.0:
+            results.append(make(name, (int(r[0]), int(r[1]), *r[2:6], r[6], 0.0), p))
         elif r[0] == -2.0:
             results.append(ViewResult(
                 view.name, DetectStatus.SEVERAL, r[2], r[3], r[4], contrast=r[5],
                 message=f"a blob {r[7]:.2f} times as long as wide in its variances: droplets "
                         "merged (too close in this view)"))
-    return [r for r in results if r.status is not DetectStatus.NONE]
+    none = DetectStatus.NONE
+    return [r for r in results if r.status is not none]
