@@ -160,3 +160,18 @@ def test_two_droplets_tracing_to_one_nozzle_are_reported_not_resolved():
     tilt = np.array([math.tan(math.radians(1.5)), 0.0, -1.0])
     b = attribute([150.0, 0.0, 0.0] + 500.0 * tilt, nozzles, radius_um=5.0, direction=tilt)
     assert list(b.nozzle) == [1] and b.distance_um[0] < 1e-9
+
+
+def test_droplets_merged_in_one_view_are_ambiguous_with_one_line_naming_them(cam, detector):
+    """Two nozzles 400 µm apart in X but 30 µm in Y: their droplets merge into one blob in the
+    mirror view (``several``), so neither is located; one line names both nozzles and the
+    blob."""
+    from dropwatch.nozzles import HeadLayout, NozzleRow
+
+    pitch, angle = math.hypot(400.0, 30.0), math.degrees(math.atan2(30.0, 400.0))
+    layout = HeadLayout([NozzleRow("A", 2, pitch, angle, (-200.0, -15.0, 0.0))])
+    out = run(cam, detector, layout, layout.positions_um(REFERENCE_UM) + FLIGHT_UM)
+    assert [d.status for d in out.droplets] == [DropletStatus.AMBIGUOUS] * 2
+    assert all(any(v.status is DetectStatus.SEVERAL for v in d.views) for d in out.droplets)
+    assert len(out.ambiguities) == 1 and out.ambiguities[0].startswith("A1, A2: ")
+    assert "merged" in out.ambiguities[0] and "mirror" in out.ambiguities[0]
