@@ -92,6 +92,8 @@ class Detector(Protocol):
     # list[list[ViewResult]]``, one list per view in the order given, holding every droplet
     # found in that view (status ``ok``, or ``edge`` for one cut by the view's border; an
     # empty list when it sees none), each with its own ``satellites``. Pure, like ``detect``.
+    # Droplets merged into one blob are one ``several`` result holding the blob's rough centre
+    # and size (``u_px``, ``v_px``, ``diameter_px``; NaN if unknown), never one centroid.
 
 
 @runtime_checkable
