@@ -121,10 +121,20 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
     positions, residuals = corr.position_um.tolist(), corr.residual_px.tolist()
     pairs = corr.pairs.tolist()
 
+    template = {**_DEFAULTS, "status": DropletStatus.OK, **base}
+    new = object.__new__
+
     def located(p: int, nozzle_id: str) -> Droplet:
+        # its fields set in one write (as ViewResult does): a frame of a head makes one per
+        # nozzle, and the frozen dataclass's own __init__ (one object.__setattr__ per field)
+        # is a third of locate_all's time at 32 droplets
         (x, y, z), (i, j) = positions[p], pairs[p]
-        return _ok_droplet(base, x_um=x, y_um=y, z_um=z, residual_px=residuals[p],
-                           views=(real[i], mirror[j]), nozzle=nozzle_id)
+        d = new(Droplet)
+        fields = d.__dict__
+        fields.update(template)
+        fields.update(x_um=x, y_um=y, z_um=z, residual_px=residuals[p],
+                      views=(real[i], mirror[j]), nozzle=nozzle_id)
+        return d
 
     droplets = []
     merged: dict[tuple[int, ...], list[str]] = {}  # merged blobs -> the nozzles they may hold
@@ -169,15 +179,6 @@ def _views(corr, real, mirror, p: int) -> tuple[ViewResult, ViewResult]:
 
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(Droplet)
              if f.default is not dataclasses.MISSING}
-
-
-def _ok_droplet(base: dict, **fields) -> Droplet:
-    """A located :class:`Droplet`, its fields set in one write (as ``ViewResult`` does): a
-    frame of a head makes one per nozzle, and the frozen dataclass's own ``__init__`` (one
-    ``object.__setattr__`` per field) is a third of ``locate_all``'s time at 32 droplets."""
-    d = object.__new__(Droplet)
-    d.__dict__.update(_DEFAULTS, status=DropletStatus.OK, **base, **fields)
-    return d
 
 
 def _owners(nozzle: np.ndarray, k: int) -> list[int]:

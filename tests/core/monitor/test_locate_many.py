@@ -5,6 +5,7 @@ reports for each fired nozzle: ok, missing, ambiguous, undetected, and the stray
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -55,6 +56,7 @@ def test_a_45_degree_row_is_paired_and_attributed_for_every_droplet(cam, detecto
         assert np.linalg.norm(d.position_um - truth) < POSITION_UM, (d.nozzle, d.position_um)
         assert [v.view for v in d.views] == ["real", "mirror"] and all(v.ok for v in d.views)
         assert (d.cycle, d.frame_index, d.delay_us) == (3, 7, 550.0)
+        assert d == dataclasses.replace(d)  # a whole Droplet, every field set
     assert out.strays == () and out.ambiguities == ()
 
 
