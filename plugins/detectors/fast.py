@@ -555,12 +555,9 @@ def _unclean(res: ViewResult) -> tuple[ViewResult, bool]:
 
 
 def _disk_like(w: int, h: int, area: float) -> bool:
-    """Whether a decimated blob's box (w × h) and contour area are a disk's: as wide as high
-    and filling the ellipse in its box. A ligament or a touching satellite stretches the box;
-    below 6 px a side the outline is too coarse to tell, and the blob passes."""
-    if min(w, h) < 6:
-        return True
-    return max(w, h) <= 1.15 * min(w, h) + 1 and area >= 0.8 * math.pi / 4 * (w - 1) * (h - 1)
+    """Whether a decimated blob's box (w × h) and contour area are a disk's
+    (:func:`.fast_window.disk_shaped`)."""
+    return bool(fast_window.disk_shaped(w, h, area, (w - 1) * (h - 1)))
 
 
 @hookimpl

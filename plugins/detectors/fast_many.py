@@ -36,8 +36,6 @@ from .fast_window import _jit
 
 SATELLITE_REACH_DIAMETERS = 3.0  # how far above its droplet a satellite may trail
 GROWTH = 1.5  # a droplet's window grows by this when its blob reaches beyond it (twice at most)
-DISK_ASPECT = 1.15  # a disk's box: its longer side at most this times the shorter + 1 px
-DISK_FILL = 0.8  # and its pixels at least this fraction of the ellipse in its box
 # A measured droplet whose weights' principal variances differ by more than this ratio is two
 # merged (a round droplet gives 1.0-1.05 with noise; a spheroid of aspect 1.1 about 1.2; two
 # droplets 0.3 diameters apart 1.35)
@@ -88,10 +86,8 @@ def plan_view(contrast, level, d, vx0, vy0, dmin, biggest, pad, runs, parent, bl
     number. A blob touching the top edge is a nozzle; one larger than ``biggest`` (small px) or
     droplet-sized (``dmin`` px across) but no disk's shape is several droplets merged; a
     droplet-sized disk is a droplet; anything else a satellite, counted for the droplet right
-    below it. A disk's shape: as wide as high (the longer side at most DISK_ASPECT times the
-    shorter + 1) and its pixels filling DISK_FILL of the ellipse in its box; below 6 px a side
-    the outline is too coarse to tell, and a blob passes (as the single droplet's search's
-    contour test, :func:`.fast._disk_like`)."""
+    below it. A disk's shape is :func:`.fast_window.disk_shaped` of its pixel count (the single
+    droplet's search tests its contour's area the same way)."""
     h, w = contrast.shape
     fast_window._extreme(contrast, 0, 0, w, h, False, row_ext)
     nr = fast_window._runs(contrast, 0, 0, w, h, False, level, level, row_ext, runs)
@@ -100,10 +96,9 @@ def plan_view(contrast, level, d, vx0, vy0, dmin, biggest, pad, runs, parent, bl
         x0, y0 = blobs[b, fast_window.B_X0], blobs[b, fast_window.B_Y0]
         x1, y1 = blobs[b, fast_window.B_X1] + 1.0, blobs[b, fast_window.B_Y1] + 1.0
         bw, bh = x1 - x0, y1 - y0
-        lo, hi = min(bw, bh), max(bw, bh)
+        hi = max(bw, bh)
         size = d * hi
-        disk = lo < 6.0 or (hi <= DISK_ASPECT * lo + 1.0
-                            and blobs[b, fast_window.B_N] >= DISK_FILL * math.pi / 4 * bw * bh)
+        disk = fast_window.disk_shaped(bw, bh, blobs[b, fast_window.B_N], bw * bh)
         if y0 == 0.0:
             kind = NOZZLE
         elif hi > biggest or (size >= dmin and not disk):

@@ -87,6 +87,23 @@ def window_geometry(x0: int, y0: int, x1: int, y1: int, bounds: tuple[int, int, 
     return g
 
 
+DISK_ASPECT = 1.15  # a disk's box: its longer side at most this times the shorter + 1 px
+DISK_FILL = 0.8  # and its area at least this fraction of the ellipse in its box
+
+
+@njit(cache=True, nogil=True)
+def disk_shaped(w, h, area, box_area):
+    """Whether a decimated blob of box sides ``w`` × ``h`` has a disk's shape: as wide as high
+    and its ``area`` filling the ellipse of ``box_area`` (the box's, as the area is measured:
+    (w − 1)(h − 1) for a contour through the boundary pixels' centres, w·h for a pixel count).
+    A ligament or a touching satellite stretches the box, two merged droplets leave its
+    corners empty; below 6 px a side the outline is too coarse to tell, and a blob passes."""
+    lo, hi = min(w, h), max(w, h)
+    if lo < 6:
+        return True
+    return hi <= DISK_ASPECT * lo + 1 and area >= DISK_FILL * math.pi / 4 * box_area
+
+
 @njit(cache=True, nogil=True)
 def geometry_into(g, x0, y0, x1, y1, bx0, by0, bx1, by1, strip_px, gap_px, extend_px, rows_px,
                   vx0, vy0, vx1, vy1):
