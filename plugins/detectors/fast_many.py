@@ -235,9 +235,15 @@ def measure_view(det, image, view, dark: bool, scale: float) -> list[ViewResult]
                      sp, p.copy(), det._runs, det._parent, det._blobs,
                      np.zeros(fast_window.G_SIZE), res)
     make, name, ok, nan = det._result, view.name, DetectStatus.OK, math.nan
-    for r in res.tolist():
+    for t, r in enumerate(res.tolist()):
         if r[0] == 0.0:  # ok, the usual case, made here in one call
             results.append(ViewResult(name, ok, r[2], r[3], r[4], nan, r[5], int(r[6])))
+        elif r[0] == fast_window.SEVERAL:  # another droplet inside its window: where it was
+            k = plan[drops[t]]
+            results.append(ViewResult(name, DetectStatus.SEVERAL, float(k[K_U]), float(k[K_V]),
+                                      float(k[K_SIZE]), contrast=r[5],
+                                      message=f"{int(r[7])} droplet-sized blobs in the window: "
+                                              "droplets too close in this view"))
         elif r[0] > 0.0:
             results.append(make(name, (int(r[0]), int(r[1]), *r[2:6], r[6], 0.0), p))
         elif r[0] == -2.0:
