@@ -8,8 +8,9 @@ nozzle by tracing it back to the nozzle plate (:mod:`dropwatch.head.attribution`
 :func:`locate_all` returns exactly one :class:`~dropwatch.types.Droplet` per fired nozzle, in
 the order fired: ``ok`` (located and attributed), ``missing`` (nothing traced back to it),
 ``ambiguous`` (its droplet cannot be told from another's without a guess) or ``undetected``
-(its view results say why: a detector fault, a droplet cut by the view's border); the located
-droplets that trace to no fired nozzle are the strays. Pure apart from calling the detector.
+(its view results say why: a detector fault, a droplet cut by the view's border or seen in one
+view only); the located droplets that trace to no fired nozzle are the strays. Pure apart
+from calling the detector.
 """
 
 from __future__ import annotations
@@ -117,6 +118,14 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
                              for p in claims)
         lines.append(f"{fired[k]}: {len(claims)} droplets trace back to it, at {where}")
         ambiguous[k] = tuple(v for p in claims for v in _views(corr, real, mirror, p))
+    # droplets of one view that nothing paired (the other view saw no partner): they hold a
+    # nozzle's droplet in doubt as a merged or border-cut one does
+    paired = ({int(i) for i in corr.pairs[:, 0]}, {int(j) for j in corr.pairs[:, 1]})
+    for amb in corr.ambiguities:
+        paired[0].update(amb.real)
+        paired[1].update(amb.mirror)
+    blockers += [r for side, results in enumerate((real, mirror))
+                 for i, r in enumerate(results) if i not in paired[side]]
     owner = _owners(att.nozzle, len(fired))
     positions, residuals = corr.position_um.tolist(), corr.residual_px.tolist()
     pairs = corr.pairs.tolist()
@@ -149,7 +158,8 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
             continue
         hit = _blocking(pair, blockers, nozzles_um[k], radius, direction)
         if hit and any(r.status is DetectStatus.SEVERAL for r in hit):
-            merged.setdefault(tuple(id(r) for r in hit), [hit]).append(nozzle_id)
+            blobs = tuple(r for r in hit if r.status is DetectStatus.SEVERAL)
+            merged.setdefault(tuple(id(r) for r in blobs), [blobs]).append(nozzle_id)
             droplets.append(Droplet(status=DropletStatus.AMBIGUOUS, views=hit, nozzle=nozzle_id,
                                     **base))
         elif hit:
@@ -157,9 +167,9 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
                                     nozzle=nozzle_id, **base))
         else:
             droplets.append(Droplet(status=DropletStatus.MISSING, nozzle=nozzle_id, **base))
-    for hit, *ids in merged.values():
+    for blobs, *ids in merged.values():
         lines.append(f"{', '.join(ids)}: their droplets may be among several merged into one "
-                     f"blob at {'; '.join(_where(r) for r in hit)} (too close in that view); "
+                     f"blob at {'; '.join(_where(r) for r in blobs)} (too close in that view); "
                      "not located")
     strays = tuple(located(p, "") for p in np.flatnonzero(att.nozzle < 0).tolist())
     return FrameDroplets(tuple(droplets), strays, tuple(lines))
@@ -196,9 +206,9 @@ def _where(r: ViewResult) -> str:
 
 def _blocking(pair, blockers: Sequence[ViewResult], nozzle_um, radius_um: float,
               direction) -> tuple[ViewResult, ...]:
-    """The merged (``several``) or border-cut (``edge``) results lying on the image of this
-    nozzle's flight line, within their half-size plus the nozzle's reach: where its droplet
-    may be. One whose position is unknown (NaN) may hold any nozzle's droplet."""
+    """The merged (``several``), border-cut (``edge``) or unpaired results lying on the image
+    of this nozzle's flight line, within their half-size plus the nozzle's reach: where its
+    droplet may be. One whose position is unknown (NaN) may hold any nozzle's droplet."""
     if not blockers:
         return ()
     d = np.array([0.0, 0.0, -1.0]) if direction is None else np.asarray(direction, float)

@@ -36,12 +36,12 @@ def detector(cam):
     return FastDetector(None, cam.context)
 
 
-def run(cam, detector, layout, droplets_um, fired=None, seed=0, **shot) -> FrameDroplets:
+def run(cam, detector, layout, droplets_um, fired=None, seed=0, **locate) -> FrameDroplets:
     nozzles = layout.positions_um(REFERENCE_UM)
-    image = cam.shoot(nozzles, droplets_um, np.random.default_rng(seed), **shot).image
+    image = cam.shoot(nozzles, droplets_um, np.random.default_rng(seed)).image
     per_view = detect_all_views(detector, image, cam.views, Polarity.DARK)
     return locate_all(per_view, cam.pair, layout, REFERENCE_UM, fired or layout.ids, cycle=3,
-                      frame=FRAME)
+                      frame=FRAME, **locate)
 
 
 def test_a_45_degree_row_is_paired_and_attributed_for_every_droplet(cam, detector):
@@ -177,3 +177,21 @@ def test_droplets_merged_in_one_view_are_ambiguous_with_one_line_naming_them(cam
     assert all(any(v.status is DetectStatus.SEVERAL for v in d.views) for d in out.droplets)
     assert len(out.ambiguities) == 1 and out.ambiguities[0].startswith("A1, A2: ")
     assert "merged" in out.ambiguities[0] and "mirror" in out.ambiguities[0]
+
+
+def test_a_droplet_seen_in_one_view_only_is_undetected_not_missing(cam, detector):
+    """A2's droplet flies out of the mirror view (Y beyond its edge) but is in the real view:
+    its nozzle's droplet is ``undetected`` with the real view's result, not ``missing``; A1 is
+    located as usual (the nozzles' reach set to a misdirection's, 60 µm: these two nozzles
+    are 540 µm apart, a pitch no head has)."""
+    from dropwatch.nozzles import HeadLayout, NozzleRow
+
+    layout = HeadLayout([NozzleRow("A", 2, math.hypot(200.0, 500.0),
+                                   math.degrees(math.atan2(500.0, 200.0)),
+                                   (-100.0, 0.0, 0.0))])
+    out = run(cam, detector, layout, layout.positions_um(REFERENCE_UM) + FLIGHT_UM,
+              radius_um=60.0)
+    a1, a2 = out.droplets
+    assert a1.status is DropletStatus.OK
+    assert a2.status is DropletStatus.UNDETECTED
+    assert [v.view for v in a2.views] == ["real"] and a2.views[0].ok
