@@ -212,8 +212,13 @@ class FastDetector:
         self._runs = np.empty((0, fast_window.R_SIZE))
         self._parent = np.empty(0, np.int64)
         self._blobs = np.empty((fast_window.MAX_BLOBS, fast_window.B_SIZE))
+        # detect_all's scratch: the plan of a view's blobs, per-row extremes, the droplets'
+        # rows, the ground strips' settings, geometry, results
         self._many = (np.empty((fast_window.MAX_BLOBS, fast_many.K_SIZE_COLS)),
-                      np.empty(0, np.int64))
+                      np.empty(0, np.int64), np.empty(fast_window.MAX_BLOBS, np.int64),
+                      np.array([s.ground_strip_px, s.ground_gap_px, s.ground_extend_px,
+                                s.ground_rows_px], np.int64),
+                      np.zeros(fast_window.G_SIZE), np.empty((fast_window.MAX_BLOBS, 8)))
         self._paper = None if s.hard_views == "report" else paper.PaperDetector(
             paper.PaperDetectorSettings(min_diameter_px=self.min_diameter_px,
                                         max_diameter_px=self.max_diameter_px), context)
@@ -526,13 +531,11 @@ class FastDetector:
         free.sort(reverse=True)
         return free, nozzle, large
 
-    def _many_scratch(self, rows: int) -> tuple[np.ndarray, np.ndarray]:
-        """detect_all's scratch: the plan of a view's blobs and per-row extremes."""
-        plan, row_ext = self._many
-        if len(row_ext) < rows:
-            row_ext = np.empty(rows, np.int64)
-            self._many = plan, row_ext
-        return plan, row_ext
+    def _many_scratch(self, rows: int) -> tuple[np.ndarray, ...]:
+        """detect_all's scratch (see ``__init__``), per-row extremes for at least ``rows``."""
+        if len(self._many[1]) < rows:
+            self._many = (self._many[0], np.empty(rows, np.int64), *self._many[2:])
+        return self._many
 
     def _cold_buffers(self, sh: int, sw: int, dtype) -> tuple[np.ndarray, ...]:
         key = ("cold", sh, sw, dtype, self.settings.decimation)

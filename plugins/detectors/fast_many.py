@@ -80,14 +80,16 @@ NOZZLE, DROPLET, MERGED, SATELLITE = 0.0, 1.0, 2.0, 3.0
 
 @_jit
 def plan_view(contrast, level, d, vx0, vy0, dmin, biggest, pad, runs, parent, blobs, row_ext,
-              plan):
+              plan, drops):
     """The blobs of the decimated ``contrast`` above ``level`` (the window mode's runs and
-    union–find, :mod:`.fast_window`), each classified into ``plan`` (see K_*); returns their
-    number. A blob touching the top edge is a nozzle; one larger than ``biggest`` (small px) or
-    droplet-sized (``dmin`` px across) but no disk's shape is several droplets merged; a
-    droplet-sized disk is a droplet; anything else a satellite, counted for the droplet right
-    below it. A disk's shape is :func:`.fast_window.disk_shaped` of its pixel count (the single
-    droplet's search tests its contour's area the same way)."""
+    union–find, :mod:`.fast_window`), each classified into ``plan`` (see K_*), the droplets'
+    rows into ``drops``; returns the number of blobs, of droplets and of merged blobs, and the
+    largest droplet's size. A blob touching the top edge is a nozzle; one larger than
+    ``biggest`` (small px) or droplet-sized (``dmin`` px across) but no disk's shape is
+    several droplets merged; a droplet-sized disk is a droplet; anything else a satellite,
+    counted for the droplet right below it. A disk's shape is
+    :func:`.fast_window.disk_shaped` of its pixel count (the single droplet's search tests its
+    contour's area the same way)."""
     h, w = contrast.shape
     fast_window._extreme(contrast, 0, 0, w, h, False, row_ext)
     nr = fast_window._runs(contrast, 0, 0, w, h, False, level, level, row_ext, runs)
@@ -125,7 +127,16 @@ def plan_view(contrast, level, d, vx0, vy0, dmin, biggest, pad, runs, parent, bl
                 best, which = dv, t
         if which >= 0:
             plan[which, K_SATS] += 1.0
-    return nb
+    nd = nm = 0
+    largest = 0.0
+    for b in range(nb):
+        if plan[b, K_KIND] == DROPLET:
+            drops[nd] = b
+            nd += 1
+            largest = max(largest, plan[b, K_SIZE])
+        elif plan[b, K_KIND] == MERGED:
+            nm += 1
+    return nb, nd, nm, largest
 
 
 @_jit
@@ -201,39 +212,35 @@ def measure_view(det, image, view, dark: bool, scale: float) -> list[ViewResult]
     level = max(floor, s.cold_threshold_fraction * top)
     sh, sw = contrast.shape
     det._reserve(sh * (sw // 2 + 1))
-    scratch = det._many_scratch(sh)
-    plan, row_ext = scratch
+    plan, row_ext, drops, sp, g, res = det._many_scratch(sh)
     biggest = (det.max_diameter_px + 2 * d) / d  # a droplet's blob's side, small px
     pad = s.cold_margin_px // 2  # a blob's blurred skirt beyond its decimated box
     args = (d, bounds[0], bounds[1], det.min_diameter_px, biggest, pad, det._runs, det._parent,
-            det._blobs, row_ext, plan)
-    nb = plan_view(contrast, level, *args)
-    kinds = plan[:nb, K_KIND]
-    if level > floor and not (kinds == DROPLET).any():
+            det._blobs, row_ext, plan, drops)
+    nb, nd, nm, largest = plan_view(contrast, level, *args)
+    if level > floor and nd == 0:
         # as the single droplet's search: faint droplets beside a dark nozzle show at the
         # minimum contrast only
-        nb = plan_view(contrast, floor, *args)
-        kinds = plan[:nb, K_KIND]
+        nb, nd, nm, largest = plan_view(contrast, floor, *args)
     results = []
-    for b in np.flatnonzero(kinds == MERGED):
-        k = plan[b]
-        results.append(ViewResult(
-            view.name, DetectStatus.SEVERAL, float(k[K_U]), float(k[K_V]), float(k[K_SIZE]),
-            message=f"a blob of {int(d * k[K_W])}×{int(d * k[K_H])} px that is no single "
-                    "droplet's disk: droplets merged (too close in this view)"))
-    drops = np.flatnonzero(kinds == DROPLET)
-    if len(drops) == 0:
+    if nm:
+        for b in np.flatnonzero(plan[:nb, K_KIND] == MERGED):
+            k = plan[b]
+            results.append(ViewResult(
+                view.name, DetectStatus.SEVERAL, float(k[K_U]), float(k[K_V]),
+                float(k[K_SIZE]),
+                message=f"a blob of {int(d * k[K_W])}×{int(d * k[K_H])} px that is no single "
+                        "droplet's disk: droplets merged (too close in this view)"))
+    if nd == 0:
         return results
     # the widest window, grown twice
-    side = int(GROWTH * GROWTH * (plan[drops, K_SIZE].max() + 2 * s.cold_margin_px)) + 3
+    side = int(GROWTH * GROWTH * (largest + 2 * s.cold_margin_px)) + 3
     det._reserve(side * (side // 2 + 1))
     p = det._params_for(dark, scale)
-    sp = np.array([s.ground_strip_px, s.ground_gap_px, s.ground_extend_px, s.ground_rows_px],
-                  np.int64)
-    res = np.empty((len(drops), 8))
-    measure_droplets(image, plan, nb, drops, float(s.cold_margin_px), np.array(bounds, np.int64),
-                     sp, p.copy(), det._runs, det._parent, det._blobs,
-                     np.zeros(fast_window.G_SIZE), res)
+    measure_droplets(image, plan, nb, drops[:nd], float(s.cold_margin_px),
+                     np.array(bounds, np.int64), sp, p.copy(), det._runs, det._parent,
+                     det._blobs, g, res)
+    drops, res = drops[:nd], res[:nd]
     make, name, ok, nan = det._result, view.name, DetectStatus.OK, math.nan
     for t, r in enumerate(res.tolist()):
         if r[0] == 0.0:  # ok, the usual case, made here in one call
