@@ -120,15 +120,16 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
         ambiguous[k] = tuple(v for p in claims for v in _views(corr, real, mirror, p))
     # droplets of one view that nothing paired (the other view saw no partner): they hold a
     # nozzle's droplet in doubt as a merged or border-cut one does
-    paired = ({int(i) for i in corr.pairs[:, 0]}, {int(j) for j in corr.pairs[:, 1]})
+    pairs = corr.pairs.tolist()
+    paired = ({i for i, _ in pairs}, {j for _, j in pairs})
     for amb in corr.ambiguities:
         paired[0].update(amb.real)
         paired[1].update(amb.mirror)
     blockers += [r for side, results in enumerate((real, mirror))
                  for i, r in enumerate(results) if i not in paired[side]]
-    owner = _owners(att.nozzle, len(fired))
+    attributed = att.nozzle.tolist()
+    owner = _owners(attributed, len(fired))
     positions, residuals = corr.position_um.tolist(), corr.residual_px.tolist()
-    pairs = corr.pairs.tolist()
 
     template = {**_DEFAULTS, "status": DropletStatus.OK, **base}
     new = object.__new__
@@ -171,7 +172,7 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
         lines.append(f"{', '.join(ids)}: their droplets may be among several merged into one "
                      f"blob at {'; '.join(_where(r) for r in blobs)} (too close in that view); "
                      "not located")
-    strays = tuple(located(p, "") for p in np.flatnonzero(att.nozzle < 0).tolist())
+    strays = tuple(located(p, "") for p, n in enumerate(attributed) if n < 0)
     return FrameDroplets(tuple(droplets), strays, tuple(lines))
 
 
@@ -191,13 +192,15 @@ _DEFAULTS = {f.name: f.default for f in dataclasses.fields(Droplet)
              if f.default is not dataclasses.MISSING}
 
 
-def _owners(nozzle: np.ndarray, k: int) -> list[int]:
+def _owners(nozzle: list[int], k: int) -> list[int]:
     """Per nozzle the one droplet attributed to it, or -1 (none, or more than one)."""
-    owner = np.full(k, -1, np.int64)
-    valid = np.flatnonzero(nozzle >= 0)
-    owner[nozzle[valid]] = valid
-    owner[np.bincount(nozzle[valid], minlength=k) != 1] = -1
-    return owner.tolist()
+    owner = [-1] * k
+    claims = [0] * k
+    for p, n in enumerate(nozzle):
+        if n >= 0:
+            owner[n] = p
+            claims[n] += 1
+    return [o if c == 1 else -1 for o, c in zip(owner, claims)]
 
 
 def _where(r: ViewResult) -> str:
