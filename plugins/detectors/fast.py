@@ -49,6 +49,11 @@ free ones are satellites, or ``several`` if one weighs more than ``several_weigh
 Then window mode at full resolution around the droplet's blob, ``cold_margin_px`` wider on
 each side, inside the view (once more twice as wide if the blob reaches beyond it).
 
+``detect_all`` (several nozzles jetting at once) takes every droplet of each full view: the
+cold mode's decimated search classifies every blob (nozzle, droplet, merged droplets,
+satellite) and window mode measures each droplet as above, all of a view's in one compiled
+call (:mod:`.fast_many`).
+
 Frames are 2-D ``uint8`` or ``uint16`` (anything else is ``error``); grey-level settings are on
 the 8-bit scale and scaled by 257 for 16-bit frames. A droplet whose diameter is outside
 ``min_diameter_px``–``max_diameter_px`` is ``none``. ``circularity`` and ``sigma_px`` stay NaN.
