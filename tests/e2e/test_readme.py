@@ -35,6 +35,7 @@ def test_every_core_option_is_documented_in_the_readme(repo_root):
                 "calibration": cfg.CalibrationSection, "monitor": cfg.MonitorSection,
                 "record": cfg.RecordSection, "tolerance": cfg.ToleranceSection,
                 "delivery": cfg.DeliverySection, "size": cfg.SizeSection,
+                "head": cfg.HeadSection, "rows": cfg.NozzleRowSection,
                 "survey": cfg.SurveySection}
     missing = [f"{s}.{f}" for s, model in sections.items()
                for f, field in model.model_fields.items()
