@@ -258,3 +258,33 @@ def test_the_page_shows_each_pattern_s_first_frame(surveyed):
     edges = np.flatnonzero(np.diff(white))
     runs = edges[1::2] - edges[::2]
     assert int((runs >= 8).sum()) == 6 and "first frame at the first delay" in page
+
+
+def test_sigterm_leaves_a_state_the_next_run_resumes(tmp_path, capsys, head_calibration):
+    """The real command and the real signal: stopped between fields, it exits 143 saying what
+    it kept, and the same command goes on from there."""
+    import signal
+    import subprocess
+    import sys
+
+    config, out = small_head(tmp_path, 12), tmp_path / "out"
+    # 12 cycles a pattern: a field takes ~0.3 s, time enough to see one finished and stop it
+    args = ["survey", config, "--calibration", head_calibration, "--out", out, "--droplets",
+            12, "--speed-per-volt-m-s", 0.05]
+    proc = subprocess.Popen([sys.executable, "-m", "dropwatch", *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    state, deadline = out / "survey-state.json", time.monotonic() + 90
+    while time.monotonic() < deadline and proc.poll() is None:
+        if state.exists() and json.loads(state.read_text())["fields"]:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 143, err
+    kept = len(json.loads(state.read_text())["fields"])
+    assert 1 <= kept < 4
+    assert err.splitlines()[-1] == (f"dropwatch: terminated (SIGTERM); {state} holds {kept} of "
+                                    "4 finished fields; the same command resumes from them")
+    code, _, err = run(capsys, *args)
+    assert code == 0 and f"{kept} of 4 fields done" in err
+    assert len(read_csv(out / "survey.csv")) == 24
