@@ -303,9 +303,37 @@ class CorrectionProposal:
 
 
 @dataclass(frozen=True)
+class NozzleCycle:
+    """One monitored nozzle of a head in one cycle: its droplet per strobe delay (each with
+    ``nozzle`` set), their velocity, its process sample, and its health fault ("" none,
+    "clogged" or "missing", as ``nozzle_fault`` raised it; "" without a process section)."""
+
+    nozzle: str
+    droplets: tuple[Droplet, ...]
+    velocity: Velocity | None
+    process: ProcessSample | None = None
+    fault: str = ""
+
+    @property
+    def jetting(self) -> bool:
+        """A droplet of this cycle was located and the nozzle has no fault."""
+        return not self.fault and any(d.status is DropletStatus.OK for d in self.droplets)
+
+    @property
+    def volume_pl(self) -> float:
+        return sized_mean(self.droplets, "volume_pl")
+
+
+@dataclass(frozen=True)
 class CycleRecord:
     """Everything one monitoring cycle measured: a droplet per strobe delay, the velocity between
-    the first two located ones, the events raised and how long each step took."""
+    the first two located ones, the events raised and how long each step took.
+
+    On a head of many nozzles (``nozzles`` not empty): ``droplets`` holds every monitored
+    nozzle's droplets, nozzle by nozzle in ``nozzles`` order (each tagged ``Droplet.nozzle``),
+    ``nozzles`` each one's velocity and process sample, ``velocity`` and ``process`` the head's
+    (its nozzles' mean, each shifted by its offset from the head's reference: what the head
+    correction acts on), and ``strays`` the droplets located that trace to no fired nozzle."""
 
     cycle: int
     t_s: float
@@ -314,6 +342,8 @@ class CycleRecord:
     events: tuple[Event, ...]
     timing_s: Mapping[str, float]
     process: ProcessSample | None = None  # None: no process section, or nothing to land
+    nozzles: tuple[NozzleCycle, ...] = ()  # empty on a rig of one nozzle
+    strays: tuple[Droplet, ...] = ()
 
     @property
     def volume_pl(self) -> float:

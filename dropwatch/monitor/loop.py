@@ -21,19 +21,18 @@ import sys
 import time
 from typing import Callable
 
-import numpy as np
-
 from dropwatch.config import MonitorSection
-from dropwatch.geometry import stereo
 from dropwatch.geometry.calibration import Calibration
 from dropwatch.monitor.alarm_delivery import Dispatcher
 from dropwatch.monitor.locate import detect_views, locate
+from dropwatch.monitor.loop_head import HeadMonitoring, HeadWatch, pair_velocity, select
 from dropwatch.monitor.loop_size import LoopSizer
 from dropwatch.monitor.rig import Rig
 from dropwatch.monitor.run_stats import RunStats
 from dropwatch.monitor.tolerance import cycle_events
 from dropwatch.monitor.tracking import Search, Tracker
 from dropwatch.monitor.trigger_check import Counts, Verdict, compare
+from dropwatch.process.head_process import HeadProcess
 from dropwatch.process.nozzle_process import NozzleProcess
 from dropwatch.types import (CycleRecord, DetectStatus, Droplet, DropletStatus, Event, EventKind,
                              Frame, Velocity, ViewResult)
@@ -45,12 +44,25 @@ SWITCH_INTERVAL_S = 0.0001  # the interpreter's thread switch interval while the
 
 
 class Monitor:
-    """Runs cycles on a built rig with a calibration; records them and delivers their events."""
+    """Runs cycles on a built rig with a calibration; records them and delivers their events.
+
+    ``head``: the nozzles of a head to monitor (:func:`.loop_head.head_watch`; None: the rig's
+    one nozzle); the strobe is told to fire them (``select_nozzles``) and ``process`` is then
+    a :class:`HeadProcess` (one that watches their health only when None is given);
+    ``locator``: the head's detection and matching (default :mod:`.locate_many`)."""
 
     def __init__(self, rig: Rig, calibration: Calibration, monitor: MonitorSection, recorder,
                  dispatcher: Dispatcher, clock: Callable[[], float] = time.monotonic,
-                 process: NozzleProcess | None = None, sizer: LoopSizer | None = None) -> None:
+                 process: NozzleProcess | HeadProcess | None = None,
+                 sizer: LoopSizer | None = None, head: HeadWatch | None = None,
+                 locator=None) -> None:
         self.rig = rig
+        self.head = None
+        if head is not None:
+            self.head = HeadMonitoring(head, locator)
+            if process is None:
+                process = HeadProcess(None, head.ids, head.offsets_um)
+            select(rig.strobe, head)
         # each located droplet's size (monitor.size; None: off); ``sizer`` replaces it
         self.sizer = sizer or LoopSizer.for_rig(monitor.size, rig.polarity, calibration)
         self.process = process  # landing, statistics and the closed loop (None: none)
@@ -148,7 +160,10 @@ class Monitor:
                        status=DropletStatus.NO_FRAME, views=views)
 
     def cycle(self, cycle: int) -> CycleRecord:
-        """One cycle: a droplet at each strobe delay, their velocity, the events they raise."""
+        """One cycle: a droplet at each strobe delay, their velocity, the events they raise
+        (on a head: a droplet per monitored nozzle and delay, each nozzle's velocity)."""
+        if self.head is not None:
+            return self.head.cycle(self, cycle)
         t0 = self.clock()
         timing = {"capture_s": 0.0, "detect_s": 0.0, "locate_s": 0.0, "size_s": 0.0}
         sizer = self.sizer if self.sizer is not None and self.sizer.due(cycle) else None
@@ -201,14 +216,7 @@ class Monitor:
                                 details={"error": str(exc), "role": "policy"})]
 
     def _velocity(self, droplets: list[Droplet]) -> Velocity | None:
-        first, second = droplets[0], droplets[1]
-        if first.status is not DropletStatus.OK or second.status is not DropletStatus.OK:
-            return None
-        v = stereo.velocity_m_s(first.position_um, second.position_um, first.delay_us,
-                                  second.delay_us)
-        if not np.isfinite(v).all():  # not measured, rather than out of tolerance
-            return None
-        return Velocity(*map(float, v))
+        return pair_velocity(droplets[0], droplets[1])
 
     def _record_and_dispatch(self, record: CycleRecord) -> CycleRecord:
         extra = self._carry + self.dispatcher.notices() + self._storage_news(record)

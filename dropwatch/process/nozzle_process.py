@@ -67,6 +67,7 @@ class NozzleProcess:
     def __init__(self, section: ProcessSection, policy=None) -> None:
         self.section = section
         self.nozzle = section.nozzle
+        self.label = f"nozzle {self.nozzle}"  # how its events' messages begin
         self.policy = policy
         self.substrate_z_um: float | None = None  # fixed once TIP_CYCLES droplets traced it
         self._tip_sum_um, self._tips = 0.0, 0
@@ -93,6 +94,16 @@ class NozzleProcess:
     @property
     def baselined(self) -> bool:
         return bool(self.charts)
+
+    @property
+    def settle_until(self) -> int:
+        """The first cycle after the settling of the last correction it proposed."""
+        return self._settle_until
+
+    def hold_until(self, cycle: int) -> None:
+        """Settle until ``cycle``: a correction another process proposed (a head's) moves
+        this nozzle too."""
+        self._settle_until = max(self._settle_until, cycle)
 
     def summary(self) -> dict[str, dict[str, float]]:
         """Per statistic since the baseline: mean, standard deviation and the trend per 1000
@@ -198,7 +209,7 @@ class NozzleProcess:
         return float(landing.sigma_um[0]), float(landing.sigma_um[1])
 
     def _event(self, kind: EventKind, cycle: int, t_s: float, message: str, **details) -> Event:
-        return Event(kind, cycle=cycle, t_s=t_s, message=f"nozzle {self.nozzle}: {message}",
+        return Event(kind, cycle=cycle, t_s=t_s, message=f"{self.label}: {message}",
                      details={"nozzle": self.nozzle, **details})
 
     def _tolerance(self, sample: ProcessSample, cycle: int, t_s: float) -> list[Event]:

@@ -67,7 +67,7 @@ CREATE TABLE IF NOT EXISTS droplets (
     status_real TEXT, u_real_px REAL, v_real_px REAL, diameter_real_px REAL,
     status_mirror TEXT, u_mirror_px REAL, v_mirror_px REAL, diameter_mirror_px REAL,
     satellites INTEGER, search TEXT, diameter_um REAL, volume_pl REAL, volume_se_pl REAL,
-    size_why TEXT
+    size_why TEXT, nozzle TEXT
 );
 CREATE TABLE IF NOT EXISTS cycles (
     run_id INTEGER, cycle INTEGER, t_s REAL, vx_m_s REAL, vy_m_s REAL, vz_m_s REAL,
@@ -76,6 +76,12 @@ CREATE TABLE IF NOT EXISTS cycles (
     landing_sigma_y_um REAL, landing_error_x_um REAL, landing_error_y_um REAL, flight_us REAL,
     angle_x_deg REAL, angle_y_deg REAL, angle_deg REAL, offset_x_um REAL, offset_y_um REAL,
     drive_offset_V REAL, settling INTEGER, volume_pl REAL, size_s REAL
+);
+CREATE TABLE IF NOT EXISTS nozzle_cycles (
+    run_id INTEGER, cycle INTEGER, nozzle TEXT, vx_m_s REAL, vy_m_s REAL, vz_m_s REAL,
+    speed_m_s REAL, fault TEXT, landing_x_um REAL, landing_y_um REAL, landing_sigma_x_um REAL,
+    landing_sigma_y_um REAL, landing_error_x_um REAL, landing_error_y_um REAL, flight_us REAL,
+    angle_x_deg REAL, angle_y_deg REAL, angle_deg REAL, settling INTEGER, volume_pl REAL
 );
 CREATE TABLE IF NOT EXISTS events (
     run_id INTEGER, cycle INTEGER, t_s REAL, kind TEXT, message TEXT, details TEXT
@@ -91,11 +97,14 @@ PROCESS_COLUMNS = ("nozzle", "landing_x_um", "landing_y_um", "landing_sigma_x_um
 SIZE_COLUMNS = {"droplets": {"diameter_um": "REAL", "volume_pl": "REAL", "volume_se_pl": "REAL",
                              "size_why": "TEXT"},
                 "cycles": {"volume_pl": "REAL", "size_s": "REAL"}}
+# The nozzle each droplet came from, on a head of many (issue 17; NULL: a rig of one nozzle,
+# or a droplet that traces to no fired nozzle). A head's per-nozzle cycle rows are a table of
+# their own (nozzle_cycles), which an older record gains as it is opened.
 ADDED_COLUMNS = {"runs": {"ended_s": "REAL", "end_reason": "TEXT"},
-                 "droplets": {"search": "TEXT", **SIZE_COLUMNS["droplets"]},
+                 "droplets": {"search": "TEXT", **SIZE_COLUMNS["droplets"], "nozzle": "TEXT"},
                  "cycles": {**{c: {"nozzle": "TEXT", "settling": "INTEGER"}.get(c, "REAL")
                                for c in PROCESS_COLUMNS}, **SIZE_COLUMNS["cycles"]}}
-WIDTH = {"droplets": 24, "cycles": 14 + len(PROCESS_COLUMNS), "events": 6}
+WIDTH = {"droplets": 25, "cycles": 14 + len(PROCESS_COLUMNS), "events": 6, "nozzle_cycles": 20}
 # Rows per INSERT statement: 256, and the rest in halving chunks (128, 64, … 1), so a batch of
 # any size takes few statements, each of them one of nine SQLite has prepared already. 256 rows
 # stay far within SQLite's bound-variable limit (32,766; 999 before 3.32) at any table width.
@@ -127,6 +136,7 @@ INSERT = {table: _Inserter(table) for table in WIDTH}
 _NO_VIEW = (None, None, None, None)
 _NO_VELOCITY = (None, None, None, None)
 _NO_PROCESS = (None,) * len(PROCESS_COLUMNS)
+_NO_NOZZLE_PROCESS = (None,) * 11
 
 
 # Row building runs on the loop's thread for every droplet, so it is kept to plain attribute
@@ -144,7 +154,23 @@ def _droplet_row(run_id: int, d: Droplet) -> tuple:
             satellites = v.satellites
     return (run_id, d.cycle, d.frame_index, d.t_s, d.delay_us, d.status.value, d.x_um, d.y_um,
             d.z_um, d.residual_px, *real, *mirror, satellites, d.search, d.diameter_um,
-            d.volume_pl, d.volume_se_pl, d.size_why or None)
+            d.volume_pl, d.volume_se_pl, d.size_why or None, d.nozzle or None)
+
+
+def _nozzle_rows(run_id: int, record: CycleRecord) -> list[tuple]:
+    """A head's monitored nozzles in one cycle: each one's velocity, fault and process sample."""
+    rows = []
+    for n in record.nozzles:
+        v, p = n.velocity, n.process
+        velocity = _NO_VELOCITY if v is None else (
+            v.vx_m_s, v.vy_m_s, v.vz_m_s, math.sqrt(v.vx_m_s**2 + v.vy_m_s**2 + v.vz_m_s**2))
+        process = _NO_NOZZLE_PROCESS if p is None else (
+            p.landing_x_um, p.landing_y_um, p.landing_sigma_x_um, p.landing_sigma_y_um,
+            p.error_x_um, p.error_y_um, p.flight_us, p.angle_x_deg, p.angle_y_deg, p.angle_deg,
+            int(p.settling))
+        rows.append((run_id, record.cycle, n.nozzle, *velocity, n.fault or None, *process,
+                     n.volume_pl))
+    return rows
 
 
 def _cycle_row(run_id: int, record: CycleRecord) -> tuple:
@@ -192,7 +218,7 @@ def _expected_columns() -> dict[str, list[str]]:
     try:
         db.executescript(SCHEMA)
         return {t: [r[1] for r in db.execute(f"PRAGMA table_info({t})")]
-                for t in ("runs", "droplets", "cycles", "events")}
+                for t in ("runs", "droplets", "cycles", "events", "nozzle_cycles")}
     finally:
         db.close()
 
@@ -236,7 +262,8 @@ class Recorder:
             raise
 
         self._cond = threading.Condition(threading.Lock())
-        # Queued, not taken by the writer yet: (droplet rows, cycle row or None, event rows).
+        # Queued, not taken by the writer yet: (droplet rows, cycle row or None, event rows,
+        # a head's nozzle rows or None).
         self._pending: list[tuple[list, tuple | None, list]] = []
         self._batch: list = []  # taken by the writer, not committed yet (kept across retries)
         self._pending_rows = 0  # rows queued or being written, not committed yet
@@ -338,9 +365,13 @@ class Recorder:
         touched, so a retry that succeeds commits exactly what it tried."""
         run_id = self.run_id
         droplets = [_droplet_row(run_id, d) for d in record.droplets]
+        nozzles = None
+        if record.nozzles:  # a head: its nozzles' rows, and the strays among the droplets
+            droplets += [_droplet_row(run_id, d) for d in record.strays]
+            nozzles = _nozzle_rows(run_id, record)
         events = _event_rows(run_id, record.events) if record.events else []
-        return self._put((droplets, _cycle_row(run_id, record), events),
-                         len(droplets) + 1 + len(events))
+        return self._put((droplets, _cycle_row(run_id, record), events, nozzles),
+                         len(droplets) + 1 + len(events) + len(nozzles or ()))
 
     def write(self, record: CycleRecord, timeout_s: float | None = None) -> bool:
         """Append one cycle and wait for it to be committed (see ``flush``)."""
@@ -352,7 +383,7 @@ class Recorder:
         wait for them to be committed (see ``flush``)."""
         rows = _event_rows(self.run_id, events)
         if rows:
-            self._put(([], None, rows), len(rows))
+            self._put(([], None, rows, None), len(rows))
         return self.flush(timeout_s)
 
     def _put(self, item, n_rows: int) -> bool:
@@ -490,7 +521,7 @@ class Recorder:
             self._pending_rows = self._pending_cycles = 0
             self.lost_rows += rows
             self.lost_cycles += cycles
-            self.lost_events += sum(len(e) for _, _, e in items)
+            self.lost_events += sum(len(item[2]) for item in items)
         log.error("%s: closed with %d rows (%d cycles) not written (%s); %d cycles lost in "
                   "all", self.path, rows, cycles, error, self.lost_cycles)
 
@@ -555,11 +586,14 @@ class Recorder:
         droplets: list = []
         cycles: list = []
         events: list = []
-        for d, c, e in batch:
+        nozzles: list = []
+        for d, c, e, n in batch:
             droplets += d
             if c is not None:
                 cycles.append(c)
             events += e
+            if n:
+                nozzles += n
         db = self._db
         try:
             db.execute("BEGIN")
@@ -567,6 +601,8 @@ class Recorder:
             INSERT["cycles"](db, cycles)
             if events:
                 INSERT["events"](db, events)
+            if nozzles:
+                INSERT["nozzle_cycles"](db, nozzles)
             db.execute("COMMIT")
         except BaseException:
             if db.in_transaction:
@@ -575,7 +611,7 @@ class Recorder:
                 except sqlite3.Error:
                     pass
             raise
-        return len(droplets) + len(cycles) + len(events), len(cycles)
+        return len(droplets) + len(cycles) + len(events) + len(nozzles), len(cycles)
 
     def _failed(self, exc: Exception) -> None:
         error = f"{type(exc).__name__}: {exc}"

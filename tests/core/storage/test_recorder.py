@@ -151,11 +151,12 @@ def test_rows_hold_what_the_cycle_measured_and_null_for_what_it_did_not(tmp_path
     rows = read(path, "SELECT * FROM droplets ORDER BY rowid")
     assert rows[1] == (recorder.run_id, 3, 7, 13.0, 700.0, "ok", 3.0, -2.0, -300.0, 0.05,
                        "ok", 103.0, 201.0, 12.0, "ok", 303.0, 51.0, 11.0, 1, "full",
-                       None, None, None, None)  # not sized: no size, and no reason either
+                       None, None, None, None,  # not sized: no size, and no reason either
+                       None)  # a rig of one nozzle: no nozzle id
     # Not located: the NaN position and the NaN centroid of the empty view are NULL.
     assert rows[2] == (recorder.run_id, 4, 8, 14.0, 400.0, "undetected", None, None, None, None,
                        "none", None, None, None, "ok", 1.0, 2.0, 3.0, 0, "full",
-                       None, None, None, None)
+                       None, None, None, None, None)
     cycles = read(path, "SELECT * FROM cycles ORDER BY rowid")
     no_process = (None,) * len(PROCESS_COLUMNS)  # no process section: nothing landed
     assert cycles == [(recorder.run_id, 3, 13.0, 0.0, 0.0, -1.0, 1.0, 1e-4, 2e-4, 1e-5, 4e-4, 1,
@@ -472,7 +473,8 @@ def test_where_each_droplet_was_searched_is_recorded_and_old_records_gain_the_co
     path = tmp_path / "old.sqlite"
     old = sqlite3.connect(path)  # a record from before tracking mode: no search column
     old.executescript(recorder_module.SCHEMA.replace(
-        ", search TEXT, diameter_um REAL, volume_pl REAL, volume_se_pl REAL,\n    size_why TEXT",
+        ", search TEXT, diameter_um REAL, volume_pl REAL, volume_se_pl REAL,\n    size_why TEXT, "
+        "nozzle TEXT",
         ""))
     old.commit()
     old.close()

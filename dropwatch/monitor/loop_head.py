@@ -1,0 +1,269 @@
+"""The monitoring loop on a head of many nozzles: which nozzles it watches and where the stage
+parks for them (:func:`head_watch`), and one cycle of them (:class:`HeadMonitoring`).
+
+Each cycle, per strobe delay: one frame, every droplet of each view
+(:func:`dropwatch.monitor.locate_many.detect_all_views`), matched and traced back to the fired
+nozzles (``locate_all``): one droplet per monitored nozzle, ``Droplet.nozzle`` set. Each located
+droplet is sized unless another droplet's centroid lies in its sizing window in either view
+(the moments would sum both). Per nozzle: the velocity from its two delays, the tolerance checks
+(the box taken at the nozzle's offset from the head's reference, as if it stood there), and its
+process (:class:`dropwatch.process.head_process.HeadProcess`). The head is watched in full
+views: no tracking windows.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+
+from dropwatch.config import ConfigError
+from dropwatch.geometry import stereo
+from dropwatch.head.fields import FieldOfView, field_of, plan_fields
+from dropwatch.monitor.rig import RigError
+from dropwatch.monitor.tolerance import cycle_events
+from dropwatch.nozzles import HeadLayout
+from dropwatch.sizing.fitted_size import WINDOW_PX
+from dropwatch.types import (CycleRecord, DetectStatus, Droplet, DropletStatus, Event, EventKind,
+                             NozzleCycle, Velocity, ViewResult)
+
+log = logging.getLogger(__name__)
+
+CROWDED_WHY = "size: another droplet's centroid in its sizing window"
+
+
+@dataclass(frozen=True)
+class HeadWatch:
+    """The nozzles ``dropwatch run`` monitors, their field, and each nozzle's offset from the
+    head's reference (``offsets_um`` (N, 3), stage frame)."""
+
+    layout: HeadLayout
+    field: FieldOfView
+    ids: tuple[str, ...]
+    offsets_um: np.ndarray
+
+    @property
+    def reference_um(self) -> tuple[float, float, float]:
+        """Where the stage parks the head's reference: the field's."""
+        return self.field.reference_um
+
+
+def head_watch(core, source: str = "config") -> HeadWatch | None:
+    """The head's monitoring from a config's core sections (None: no ``head`` section):
+    ``head.monitor_nozzles``, or the head's first field's nozzles."""
+    head = core.head
+    if head is None:
+        return None
+    layout = head.layout()
+    centre = head.field_centre_um or core.calibration.centre_um
+    fields = plan_fields(layout, span_um=head.field_span_um, centre_um=centre,
+                         fire_every=head.fire_every)
+    ids = tuple(head.monitor_nozzles or fields[0].nozzles)
+    try:
+        field = field_of(fields, ids)
+    except ValueError as exc:
+        raise ConfigError(f"{source}: head.monitor_nozzles: {exc}") from None
+    return HeadWatch(layout, field, ids, layout.positions_um((0.0, 0.0, 0.0), ids))
+
+
+def check_strobe(strobe, watch: HeadWatch | None) -> None:
+    """A head needs a strobe that fires chosen nozzles: a RigError (one line) if it cannot."""
+    if watch is not None and not callable(getattr(strobe, "select_nozzles", None)):
+        raise RigError(f"the strobe ({type(strobe).__name__}) cannot choose which nozzles fire "
+                       "(no select_nozzles), but the config has a head: section; use a strobe "
+                       "that drives a head, or leave head: out")
+
+
+def select(strobe, watch: HeadWatch) -> None:
+    """Fire the monitored nozzles together from the next flash on."""
+    check_strobe(strobe, watch)
+    try:
+        strobe.select_nozzles(list(watch.ids))
+    except Exception as exc:
+        raise RigError(f"the strobe refuses to fire nozzles {', '.join(watch.ids)}: "
+                       f"{type(exc).__name__}: {exc}") from None
+
+
+def pair_velocity(first: Droplet, second: Droplet) -> Velocity | None:
+    """The velocity from two droplets of one nozzle (None unless both are located and it is
+    finite: not measured, rather than out of tolerance)."""
+    if first.status is not DropletStatus.OK or second.status is not DropletStatus.OK:
+        return None
+    v = stereo.velocity_m_s(first.position_um, second.position_um, first.delay_us,
+                            second.delay_us)
+    if not np.isfinite(v).all():
+        return None
+    return Velocity(*map(float, v))
+
+
+def crowded(droplet: Droplet, per_view: Sequence[Sequence[ViewResult]], half_px: float) -> bool:
+    """Whether another droplet's centroid (any found in a view, matched or not) lies in
+    ``droplet``'s sizing window (``2·half_px`` square) in either view."""
+    own = {r.view: (r.u_px, r.v_px) for r in droplet.views}
+    for results in per_view:
+        for r in results:
+            if not r.ok or r.view not in own:
+                continue
+            u, v = own[r.view]
+            if (r.u_px, r.v_px) != (u, v) and abs(r.u_px - u) <= half_px \
+                    and abs(r.v_px - v) <= half_px:
+                return True
+    return False
+
+
+def _tagged(event: Event, nozzle: str) -> Event:
+    return replace(event, message=f"nozzle {nozzle}: {event.message}",
+                   details={"nozzle": nozzle, **event.details})
+
+
+def nozzle_events(nozzle: str, droplets: Sequence[Droplet], velocity: Velocity | None,
+                  offset_um, tolerance, cycle: int, t_s: float) -> list[Event]:
+    """The tolerance events of one nozzle's droplets, each naming it; the box is checked on the
+    first droplet moved by ``-offset_um`` (where it would be from a nozzle at the reference)."""
+    first = droplets[0]
+    if tolerance.box_um and first.status is DropletStatus.OK:
+        first = replace(first, x_um=first.x_um - offset_um[0], y_um=first.y_um - offset_um[1],
+                        z_um=first.z_um - offset_um[2])
+    events = cycle_events([first, *droplets[1:]], velocity, tolerance, cycle, t_s)
+    return [_tagged(e, nozzle) for e in events]
+
+
+def _placeholder(nozzle: str, cycle: int, frame_index: int, t_s: float, delay_us: float,
+                 status: DropletStatus, views, why: str) -> Droplet:
+    results = tuple(ViewResult(v.name, DetectStatus.ERROR, message=why) for v in views)
+    return Droplet(cycle=cycle, frame_index=frame_index, t_s=t_s, delay_us=delay_us,
+                   status=status, views=results, nozzle=nozzle)
+
+
+class HeadMonitoring:
+    """One cycle of a head's monitored nozzles, on a :class:`dropwatch.monitor.loop.Monitor`'s
+    rig, calibration, sizer and process. ``locator``: what has ``detect_all_views`` and
+    ``locate_all`` (default: :mod:`dropwatch.monitor.locate_many`)."""
+
+    def __init__(self, watch: HeadWatch, locator=None) -> None:
+        self.watch = watch
+        self.locator = locator or importlib.import_module("dropwatch.monitor.locate_many")
+        self.offsets = dict(zip(watch.ids, watch.offsets_um))
+
+    def cycle(self, monitor, cycle: int) -> CycleRecord:
+        t0 = monitor.clock()
+        timing = {"capture_s": 0.0, "detect_s": 0.0, "locate_s": 0.0, "size_s": 0.0}
+        sizer = monitor.sizer if monitor.sizer is not None and monitor.sizer.due(cycle) else None
+        per_delay: list[dict[str, Droplet]] = []
+        strays: list[Droplet] = []
+        events: list[Event] = []
+        for delay_us in monitor.monitor.delays_us:
+            ta = monitor.clock()
+            frame, fault = monitor._grab(delay_us, cycle)
+            timing["capture_s"] += monitor.clock() - ta
+            if frame is None:
+                events += [fault] if fault else []
+                per_delay.append(self._all(cycle, -1, monitor.clock(), delay_us,
+                                           DropletStatus.NO_FRAME, monitor.rig.views,
+                                           "no frame"))
+                continue
+            verdict, event = monitor._check_trigger(frame, cycle)
+            events += [event] if event else []
+            if verdict is not None and verdict.mismatch:  # never a position from another flash
+                per_delay.append(self._all(cycle, frame.index, frame.t_s, frame.delay_us,
+                                           DropletStatus.WRONG_FLASH, monitor.rig.views,
+                                           f"not its flash ({verdict.agreement.value})"))
+                continue
+            found, found_strays, frame_events = self._frame(monitor, frame, cycle, sizer,
+                                                           timing)
+            per_delay.append(found)
+            strays += found_strays
+            events += frame_events
+        nozzles = [(n, [d[n] for d in per_delay]) for n in self.watch.ids]
+        velocities = {n: pair_velocity(d[0], d[1]) for n, d in nozzles}
+        tolerance = monitor.monitor.tolerance
+        for n, d in nozzles:
+            events += nozzle_events(n, d, velocities[n], self.offsets[n], tolerance, cycle, t0)
+        process = monitor.process
+        rows = [(n, d, velocities[n]) for n, d in nozzles]
+        head_velocity = process.head_droplets(rows)[1]
+        head_sample, samples = None, {}
+        try:
+            in_flight = (monitor.dispatcher.corrections_in_flight()
+                         if monitor.dispatcher else 0)
+            head_sample, samples, process_events = process.observe(
+                rows, cycle, t0, corrections_in_flight=in_flight)
+            events += process_events
+        except Exception as exc:  # a broken policy must not stop monitoring
+            log.exception("process statistics failed at cycle %d", cycle)
+            events.append(Event(EventKind.PLUGIN_FAULT, cycle=cycle, t_s=t0,
+                                message=f"process/correction policy failed: "
+                                        f"{type(exc).__name__}: {exc}",
+                                details={"error": str(exc), "role": "policy"}))
+        cycles = tuple(NozzleCycle(n, tuple(d), velocities[n], samples.get(n), process.fault(n))
+                       for n, d in nozzles)
+        timing["total_s"] = monitor.clock() - t0
+        return CycleRecord(cycle=cycle, t_s=t0, droplets=tuple(x for c in cycles
+                                                                for x in c.droplets),
+                           velocity=head_velocity, events=tuple(events), timing_s=timing,
+                           process=head_sample, nozzles=cycles, strays=tuple(strays))
+
+    def _all(self, cycle, frame_index, t_s, delay_us, status, views, why) -> dict[str, Droplet]:
+        return {n: _placeholder(n, cycle, frame_index, t_s, delay_us, status, views, why)
+                for n in self.watch.ids}
+
+    def _frame(self, monitor, frame, cycle: int, sizer, timing):
+        """One frame's droplet per nozzle, its strays and its events (ambiguities)."""
+        rig, w = monitor.rig, self.watch
+        tb = tc = monitor.clock()
+        try:
+            per_view = self.locator.detect_all_views(rig.detector, frame.image, rig.views,
+                                                     rig.polarity)
+            tc = monitor.clock()
+            located = self.locator.locate_all(per_view, monitor.pair, w.layout, w.reference_um,
+                                              w.ids, cycle=cycle, frame=frame, search="full")
+        except Exception as exc:  # a matcher's fault is this frame's, not the run's
+            log.exception("locating the head's droplets failed at cycle %d", cycle)
+            return (self._all(cycle, frame.index, frame.t_s, frame.delay_us,
+                              DropletStatus.UNDETECTED, rig.views,
+                              f"locate: {type(exc).__name__}: {exc}"), [], [])
+        td = monitor.clock()
+        timing["detect_s"] += tc - tb
+        timing["locate_s"] += td - tc
+        found = {d.nozzle: d for d in located.droplets}
+        out = {}
+        for n in w.ids:
+            d = found.get(n)
+            if d is None:  # the matcher owes one droplet per fired nozzle: said, not guessed
+                d = _placeholder(n, cycle, frame.index, frame.t_s, frame.delay_us,
+                                 DropletStatus.UNDETECTED, rig.views, "locate: no droplet")
+            elif sizer is not None and d.status is DropletStatus.OK:
+                half = getattr(getattr(sizer, "sizer", None), "window_px", WINDOW_PX) / 2
+                if crowded(d, per_view, half):
+                    d.__dict__.update(size_why=CROWDED_WHY)  # the loop's own, as the sizer's
+                else:
+                    d = sizer.sized(d, frame.image, rig.views, d.views)
+            out[n] = d
+        if sizer is not None:
+            timing["size_s"] += monitor.clock() - td
+        events = []
+        if located.ambiguities:
+            nozzles = [n for n in w.ids if out[n].status is DropletStatus.AMBIGUOUS]
+            events.append(Event(EventKind.DETECTOR_FAILURE, cycle=cycle, t_s=frame.t_s,
+                                message=f"at {frame.delay_us:g} µs: ambiguous: "
+                                        f"{'; '.join(located.ambiguities)}",
+                                details={"delay_us": frame.delay_us, "nozzles": nozzles,
+                                         "ambiguities": list(located.ambiguities)}))
+        return out, list(located.strays), events
+
+
+def status_word(cycles: Sequence[NozzleCycle]) -> str:
+    """How many nozzles are watched and which are not jetting, in one phrase: ``8 nozzles: 7
+    ok, A5 clogged`` (a fault's name, or ``missing`` for one not located this cycle)."""
+    bad = [(c.nozzle, c.fault or "missing") for c in cycles if not c.jetting]
+    ok = len(cycles) - len(bad)
+    text = f"{len(cycles)} nozzles: {ok} ok"
+    shown = bad[:4]
+    if shown:
+        text += ", " + ", ".join(f"{n} {why}" for n, why in shown)
+    if len(bad) > len(shown):
+        text += f", +{len(bad) - len(shown)} more"
+    return text

@@ -1,0 +1,140 @@
+"""A scripted head for the loop's tests: a row of nozzles at 45° (so both views separate them),
+a strobe that takes the firing pattern, a camera whose frames carry each fired nozzle's true
+droplet, a detector that sees every one of them, and a small matcher standing in for
+``dropwatch.monitor.locate_many`` (pairs each view's k-th droplet, triangulates, and names the
+nearest fired nozzle). ``make_head_monitor`` wires them to the real Monitor, Recorder and
+Dispatcher, as :mod:`scripted_loop` does for one nozzle."""
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from dropwatch.config import MonitorSection, ProcessSection
+from dropwatch.geometry import stereo
+from dropwatch.geometry.calibration import cube_points_um, fit_calibration
+from dropwatch.head.fields import plan_fields
+from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
+from dropwatch.monitor.loop import Monitor
+from dropwatch.monitor.loop_head import HeadWatch
+from dropwatch.monitor.rig import Rig
+from dropwatch.nozzles import HeadLayout, NozzleRow
+from dropwatch.process.head_process import HeadProcess
+from dropwatch.storage.recorder import Recorder
+from dropwatch.types import DetectStatus, Droplet, DropletStatus, Frame, Polarity, ViewResult
+
+from scripted_loop import P, Q, VIEWS, Alarm, Strobe
+
+PITCH_UM = 100.0
+LAYOUT = HeadLayout([NozzleRow("A", 4, PITCH_UM, 45.0)])
+SPEEDS_M_S = {"A1": 1.00, "A2": 1.05, "A3": 1.10, "A4": 1.15}  # µm/µs too
+
+
+def watch(ids=None) -> HeadWatch:
+    field = plan_fields(LAYOUT, span_um=1000.0, centre_um=(0.0, 0.0, 0.0))[0]
+    ids = tuple(ids or field.nozzles)
+    return HeadWatch(LAYOUT, field, ids, LAYOUT.positions_um((0.0, 0.0, 0.0), ids))
+
+
+class HeadStrobe(Strobe):
+    selected: list | None = None
+
+    def select_nozzles(self, ids):
+        self.selected = list(ids)
+
+
+class HeadCamera:
+    """Each frame: the fired nozzles' droplets at the strobe's delay, 0.3 µm of scatter; the
+    nozzles in ``dead`` never jet; ``speeds`` (per nozzle, µm/µs) may be changed mid-run."""
+
+    def __init__(self, strobe, reference_um, dead=(), seed=1):
+        self.strobe, self.reference = strobe, np.asarray(reference_um, float)
+        self.dead, self.speeds = set(dead), dict(SPEEDS_M_S)
+        self.rng, self.n = np.random.default_rng(seed), 0
+
+    def grab(self, timeout_s):
+        self.n += 1
+        fired = self.strobe.selected or []
+        tips = LAYOUT.positions_um(self.reference, fired)
+        truth = []
+        for nozzle, tip in zip(fired, tips):
+            fall = (self.strobe.delay_us - 400.0) * self.speeds[nozzle]
+            pos = tip + (0.0, 0.0, -fall) + self.rng.normal(0.0, 0.3, 3)
+            truth.append({"nozzle": nozzle, "droplet_um": pos,
+                          "present": nozzle not in self.dead})
+        return Frame(np.zeros((480, 640), np.uint8), self.n, float(self.n),
+                     self.strobe.delay_us, truth={"nozzles": truth})
+
+    def close(self): ...
+
+
+class HeadDetector:
+    """Every present droplet of the last frame, in the same order in both views."""
+
+    def __init__(self, camera):
+        self.camera, self.last = camera, None
+
+    def detect_all(self, image, views, polarity):
+        present = [t["droplet_um"] for t in self.last.truth["nozzles"] if t["present"]]
+        return [[ViewResult(v.name, DetectStatus.OK, *stereo.project(M, p), 12.0)
+                 for p in present] for v, M in zip(views, (P, Q))]
+
+    def detect(self, image, views, polarity):  # never used on a head
+        raise AssertionError("the head's loop must use detect_all")
+
+
+class ScriptedLocator:
+    """The agreed interface of locate_many: detect_all_views and locate_all."""
+
+    def detect_all_views(self, detector, image, views, polarity):
+        return detector.detect_all(image, views, polarity)
+
+    def locate_all(self, per_view, pair, layout, reference_um, fired, *, cycle, frame,
+                   search="full"):
+        tips = layout.positions_um(reference_um, fired)
+        base = dict(cycle=cycle, frame_index=frame.index, t_s=frame.t_s,
+                    delay_us=frame.delay_us, search=search)
+        found = {}
+        for real, mirror in zip(*per_view):
+            x, y, z, r = pair.triangulate_one(real.u_px, real.v_px, mirror.u_px, mirror.v_px)
+            k = int(np.argmin(np.hypot(tips[:, 0] - x, tips[:, 1] - y)))
+            found[fired[k]] = Droplet(status=DropletStatus.OK, x_um=x, y_um=y, z_um=z,
+                                      residual_px=r, views=(real, mirror), nozzle=fired[k],
+                                      **base)
+        droplets = tuple(found.get(n) or Droplet(status=DropletStatus.MISSING, nozzle=n, **base)
+                         for n in fired)
+        return SimpleNamespace(droplets=droplets, strays=(), ambiguities=())
+
+
+def make_head_monitor(tmp_path, *, dead=(), process=None, ids=None, strobe=None,
+                      tolerance=None, policy=None):
+    """(monitor, recorder, camera, alarm): ``process`` a ProcessSection (None: health only)."""
+    w = watch(ids)
+    strobe = strobe or HeadStrobe()
+    camera = HeadCamera(strobe, w.reference_um, dead)
+    detector = HeadDetector(camera)
+    grab = camera.grab
+
+    def remembering_grab(timeout_s):
+        detector.last = grab(timeout_s)
+        return detector.last
+
+    camera.grab = remembering_grab
+    good = Alarm()
+    rig = Rig(stage=None, strobe=strobe, camera=camera, detector=detector,
+              alarms=[("good", good)], polarity=Polarity.DARK, views=VIEWS)
+    world = cube_points_um((0, 0, 0), 400)
+    cal = fit_calibration(world, stereo.project(P, world), stereo.project(Q, world))
+    monitor = MonitorSection(tolerance=tolerance or {"speed_m_s": (0.9, 1.3)},
+                             tracking_window_px=0)
+    recorder = Recorder(tmp_path / "run.sqlite")
+    dispatcher = Dispatcher(rig.alarms, tmp_path / "outbox.sqlite",
+                            DeliveryPolicy(backoff_initial_s=0.01, drain_timeout_s=0.3))
+    head_process = HeadProcess(process, w.ids, w.offsets_um, policy) if process else None
+    m = Monitor(rig, cal, monitor, recorder, dispatcher, process=head_process, head=w,
+                locator=ScriptedLocator())
+    return m, recorder, camera, good
+
+
+def process_section(**overrides) -> ProcessSection:
+    return ProcessSection(**{"subgroup_cycles": 4, "baseline_subgroups": 3, "clog_cycles": 3,
+                             "landing_tolerance_um": None, **overrides})
