@@ -11,6 +11,7 @@ from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from dropwatch.monitor.loop_head import status_word
 from dropwatch.monitor.run_stats import RunStats
 from dropwatch.types import CycleRecord, DropletStatus
 
@@ -18,12 +19,18 @@ NON_TTY_PERIOD_S = 2.0  # without a terminal, a status line every so often inste
 
 
 def status_text(stats: RunStats) -> str:
+    """One line: counts, the last droplet's position (on a head: how many nozzles are watched
+    and which are not jetting) and velocity (a head's: its nozzles' mean), landing, alarms."""
     last = stats.last
     pos = vel = "-"
-    if last is not None:
+    where = "pos"
+    if last is not None and last.nozzles:
+        where, pos = "head", status_word(last.nozzles)
+    elif last is not None:
         first = last.droplets[0]
         if first.status is DropletStatus.OK:
             pos = f"({first.x_um:+.1f}, {first.y_um:+.1f}, {first.z_um:+.1f}) µm"
+    if last is not None:
         if last.velocity is not None:
             v = last.velocity
             vel = f"({v.vx_m_s:+.3f}, {v.vy_m_s:+.3f}, {v.vz_m_s:+.3f}) m/s"
@@ -36,7 +43,7 @@ def status_text(stats: RunStats) -> str:
         if p.error_x_um == p.error_x_um:
             lands += f" off by {np.hypot(p.error_x_um, p.error_y_um):.1f} µm"
     return (f"cycle {stats.cycles}  {stats.droplets_per_s:.0f} drops/s  located "
-            f"{stats.located}/{stats.droplets}  pos {pos}  vel {vel}{vol}{lands}  alarms: "
+            f"{stats.located}/{stats.droplets}  {where} {pos}  vel {vel}{vol}{lands}  alarms: "
             f"{alarms}")
 
 
@@ -90,10 +97,15 @@ def print_summary(console: Console, stats: RunStats, record_path, dispatcher=Non
         (x, y), volts = process.offset_um, process.drive_offset_V
         table.add_row("correction in effect", f"head ({x:+.2f}, {y:+.2f}) µm, drive "
                                               f"{volts:+.3f} V")
+    last = stats.last
+    if last is not None and last.nozzles:
+        table.add_row("nozzles watched", status_word(last.nozzles))
     for name, st in (process.summary() if process is not None else {}).items():
         table.add_row(f"nozzle {process.nozzle}: {name}",
                       f"{st['mean']:+.4g} ± {st['std']:.3g} (trend "
                       f"{st['trend_per_1000']:+.2g}/1000)")
+    for nozzle, text in nozzle_lines(process):
+        table.add_row(f"nozzle {nozzle}", text)
     for kind, n in sorted(stats.events.items()):
         table.add_row(f"events: {kind}", str(n))
     for worker in dispatcher.workers if dispatcher else ():
@@ -106,6 +118,26 @@ def print_summary(console: Console, stats: RunStats, record_path, dispatcher=Non
     table.add_row("record", f"{record_path}: {record_note}" if record_note else str(record_path))
     console.print(status_text(stats), highlight=False, soft_wrap=True)
     console.print(table)
+
+
+def nozzle_lines(process) -> list[tuple[str, str]]:
+    """A head's monitored nozzles, one line each: fault, mean speed and landing error, volume
+    since the baseline (none for a rig of one nozzle, or a head without a process section)."""
+    processes = getattr(process, "processes", None) or {}
+    lines = []
+    for nozzle, p in processes.items():
+        st = p.summary()
+        parts = [process.fault(nozzle) or "ok"]
+        if "speed_m_s" in st:
+            parts.append(f"speed {st['speed_m_s']['mean']:.3f} ± {st['speed_m_s']['std']:.3f} "
+                         "m/s")
+        if "landing_error_x_um" in st:
+            parts.append(f"landing error ({st['landing_error_x_um']['mean']:+.2f}, "
+                         f"{st['landing_error_y_um']['mean']:+.2f}) µm")
+        if "volume_pl" in st:
+            parts.append(f"volume {st['volume_pl']['mean']:.2f} pL")
+        lines.append((nozzle, ", ".join(parts)))
+    return lines
 
 
 @contextlib.contextmanager

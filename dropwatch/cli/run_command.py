@@ -18,8 +18,10 @@ from dropwatch.geometry import calibration as cal_mod
 from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
 from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
 from dropwatch.monitor.loop import Monitor
+from dropwatch.monitor.loop_head import check_strobe, head_watch
 from dropwatch.monitor.rig import build_rig
 from dropwatch.plugin_host import build_registry, make_plugin_manager
+from dropwatch.process.head_process import for_config as head_process_for_config
 from dropwatch.process.nozzle_process import for_config as process_for_config
 from dropwatch.storage.faults import StorageHealth
 from dropwatch.storage.outbox import Outbox
@@ -96,6 +98,8 @@ def _calibrate_and_monitor(args, console: Console, config, registry, recorder: R
     record_path = recorder.path
     rig = build_rig(config, registry)
     try:
+        watch = head_watch(section, config.source)  # a head: its nozzles, before calibrating
+        check_strobe(rig.strobe, watch)
         if args.calibration:
             calibration = cal_mod.load_calibration(args.calibration)
             cal_mod.check_rig(calibration, section.rig.name, config.rig_fingerprint(),
@@ -105,14 +109,18 @@ def _calibrate_and_monitor(args, console: Console, config, registry, recorder: R
                 calibration = calibrate_rig(rig, config, progress=advance)
             cal_mod.save_calibration(calibration, cal_path)
             console.print(f"calibrated: {calibration.summary()}; saved to {cal_path}")
-        # Parked the way calibration approached its points, so backlash is taken up alike.
-        visit(rig, section.monitor.stage_um or section.calibration.centre_um,
-              section.calibration.approach_um, section.calibration.settle_timeout_s)
+        # Parked the way calibration approached its points, so backlash is taken up alike; a
+        # head at its monitored field's reference, which puts those nozzles in the views.
+        park = watch.reference_um if watch else (section.monitor.stage_um
+                                                 or section.calibration.centre_um)
+        visit(rig, park, section.calibration.approach_um, section.calibration.settle_timeout_s)
         d = section.delivery
         dispatcher = Dispatcher(rig.alarms, d.outbox_path,
                                 DeliveryPolicy(**d.model_dump(exclude={"outbox_path"})))
+        process = (head_process_for_config(section, watch.ids, watch.offsets_um, rig.policy)
+                   if watch else process_for_config(section, rig.policy))
         monitor = Monitor(rig, calibration, section.monitor, recorder, dispatcher,
-                          process=process_for_config(section, rig.policy))
+                          process=process, head=watch)
         status = StatusLine(console)
         stop = interrupts.StopRequest()
         end = "error"  # what the record says if the loop raises

@@ -6,7 +6,8 @@ registers (function 3) and mirrored as input registers (function 4); only ``ACK`
 (holding register, functions 6/16). docs/plugins/modbus.md is the user's copy of this table:
 change both together, and bump ``LAYOUT_VERSION`` when an address moves. Registers added after
 the end move nothing, so they keep the version: a PLC program written for the 49 registers of
-version 1 reads the same values at the same addresses.
+version 1 reads the same values at the same addresses. On a rig with a head of many nozzles the
+head block (:mod:`.nozzle_map`: per-nozzle slots and the nozzle-status bitmap) follows, from 77.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Callable, Iterable
 
 from dropwatch.api import CycleRecord, DropletStatus, Event, EventKind, RecentEvents
 
+from . import nozzle_map
 from .words import U16, U32, WordOrder, f32, u32
 
 _NAN = float("nan")
@@ -84,8 +86,11 @@ class RegisterImage:
     never come from two different updates)."""
 
     def __init__(self, word_order: WordOrder, kinds: Iterable[EventKind], stale_after_s: float,
-                 clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.time, head=None) -> None:
         self.word_order = word_order
+        # a head of many nozzles (a HeadLayout): its block after the one-nozzle map
+        self.nozzles = nozzle_map.NozzleImage(head) if head is not None else None
+        self.register_count = nozzle_map.size(head) if head is not None else SIZE
         self.kinds = frozenset(kinds)
         self.stale_after_s = stale_after_s
         self.clock = clock  # wall clock: the PLC compares UPDATED with its own time
@@ -159,6 +164,8 @@ class RegisterImage:
                 self.size = (volume, record.diameter_um)
                 flags |= Status.SIZE_CURRENT
             self.flags = flags
+            if self.nozzles is not None:
+                self.nozzles.apply(record)
             self.updated_s = self.clock()
 
     def acknowledge(self, mask: int) -> None:
@@ -184,9 +191,9 @@ class RegisterImage:
             return self._status(self.clock()), self.alarms
 
     def registers(self) -> list[int]:
-        """All SIZE registers, from one consistent state."""
+        """All ``register_count`` registers, from one consistent state."""
         o = self.word_order
-        regs = [0] * SIZE
+        regs = [0] * self.register_count
 
         def put(address: int, words: list[int]) -> None:
             regs[address:address + len(words)] = words
@@ -205,5 +212,7 @@ class RegisterImage:
                 put(address, f32(value, o))
             for bit, count in enumerate(self.counters):
                 put(counter_address(bit), u32(count, o))
+            if self.nozzles is not None:
+                self.nozzles.put(regs, o)
         regs[LAYOUT] = LAYOUT_VERSION
         return regs

@@ -55,16 +55,16 @@ class ModbusServerSettings(Settings):
                                  "no event or measurement arrived for this long, s.")
 
 
-def _device(unit_id: int, acknowledge: bool, action) -> SimDevice:
+def _device(unit_id: int, acknowledge: bool, action, size: int = regmap.SIZE) -> SimDevice:
     """Separate blocks per table (the tuple form), so coil and discrete-input numbers are bit
     numbers and the input registers can mirror the holding registers."""
     regs = lambda address, n, readonly=True: SimData(  # noqa: E731
         address, values=[0] * n, datatype=DataType.REGISTERS, readonly=readonly)
     holding = [regs(0, regmap.ACK), regs(regmap.ACK, 1, readonly=not acknowledge),
-               regs(regmap.ACK + 1, regmap.SIZE - regmap.ACK - 1)]
+               regs(regmap.ACK + 1, size - regmap.ACK - 1)]
     coils = [SimData(0, count=16, values=False, datatype=DataType.BITS)]
     inputs = [SimData(0, count=32, values=False, datatype=DataType.BITS)]
-    return SimDevice(unit_id, simdata=(coils, inputs, holding, [regs(0, regmap.SIZE)]),
+    return SimDevice(unit_id, simdata=(coils, inputs, holding, [regs(0, size)]),
                      action=action)
 
 
@@ -72,7 +72,8 @@ class ModbusServerAlarm:
     def __init__(self, settings: ModbusServerSettings, context: RigContext | None = None) -> None:
         self.settings = settings
         self.image = regmap.RegisterImage(settings.word_order, settings.events,
-                                          settings.stale_after_s)
+                                          settings.stale_after_s,
+                                          head=getattr(context, "head", None))
         self.port: int | None = None  # the bound port, once listening (settings.port may be 0)
         self._ready = threading.Event()
         self._error: BaseException | None = None
@@ -118,7 +119,8 @@ class ModbusServerAlarm:
     async def _serve(self) -> None:
         s = self.settings
         # one whole frame at a time; malformed requests answered quietly (guard.py)
-        server = GuardedTcpServer(_device(s.unit_id, s.acknowledge, self._action),
+        server = GuardedTcpServer(_device(s.unit_id, s.acknowledge, self._action,
+                                          self.image.register_count),
                                  address=(s.host, s.port))
         await server.serve_forever(background=True)  # raises if it cannot listen
         try:
@@ -142,7 +144,7 @@ class ModbusServerAlarm:
         wrote; the next read shows the image again)."""
         if set_values is None:
             if function_code in (3, 4, 23):
-                registers[:regmap.SIZE] = self.image.registers()
+                registers[:self.image.register_count] = self.image.registers()
             elif function_code == 2:
                 registers[:2] = self.image.bits()
             elif function_code == 1:
