@@ -158,3 +158,25 @@ def test_a_droplet_with_another_in_its_sizing_window_is_crowded_in_either_view()
     near_in_real = [[own.views[0], _view("real", 60.0, 140.0)], alone[1]]
     assert crowded(own, near_in_real, 48.0)
     assert CROWDED_WHY.startswith("size: ")
+
+
+def test_the_status_line_and_summary_say_how_many_nozzles_are_watched_and_which_are_faulty(
+        tmp_path):
+    import io
+
+    from rich.console import Console
+
+    from dropwatch.cli.console import print_summary, status_text
+
+    monitor, recorder, _, _ = make_head_monitor(tmp_path, dead={"A3"},
+                                                process=process_section())
+    stats = monitor.run(4)
+    recorder.close()
+    line = status_text(stats)
+    assert "head 4 nozzles: 3 ok, A3 clogged" in line
+    assert "located 24/32" in line
+    out = io.StringIO()
+    print_summary(Console(file=out, width=200), stats, recorder.path, None, monitor.process)
+    text = out.getvalue()
+    assert "nozzles watched" in text and "4 nozzles: 3 ok, A3 clogged" in text
+    assert "nozzle A3" in text and "clogged" in text
