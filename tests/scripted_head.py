@@ -106,7 +106,7 @@ class ScriptedLocator:
 
 
 def make_head_monitor(tmp_path, *, dead=(), process=None, ids=None, strobe=None,
-                      tolerance=None, policy=None):
+                      tolerance=None, policy=None, sizer=None):
     """(monitor, recorder, camera, alarm): ``process`` a ProcessSection (None: health only)."""
     w = watch(ids)
     strobe = strobe or HeadStrobe()
@@ -131,7 +131,7 @@ def make_head_monitor(tmp_path, *, dead=(), process=None, ids=None, strobe=None,
                             DeliveryPolicy(backoff_initial_s=0.01, drain_timeout_s=0.3))
     head_process = HeadProcess(process, w.ids, w.offsets_um, policy) if process else None
     m = Monitor(rig, cal, monitor, recorder, dispatcher, process=head_process, head=w,
-                locator=ScriptedLocator())
+                locator=ScriptedLocator(), sizer=sizer)
     return m, recorder, camera, good
 
 

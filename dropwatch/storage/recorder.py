@@ -33,6 +33,11 @@ drops whole cycles, the newest, and counts them (``lost_cycles``, ``lost_rows``)
 :meth:`Recorder.record` for why the newest. ``close(timeout_s)`` stops retrying after that long
 and counts what is left as lost, in one logged line.
 
+On a head of many nozzles each droplet row names its nozzle (``droplets.nozzle``; NULL on a rig
+of one nozzle, and for a stray: a droplet located that traces to no fired nozzle), the cycle row
+holds the head's velocity and process sample (nozzle ``head``), and ``nozzle_cycles`` one row
+per monitored nozzle and cycle: its velocity, fault and process sample.
+
 One file may hold several runs (``run_id``), one after the other. A run's row in ``runs`` gets
 its end when the recorder is closed with one: ``ended_s`` (wall clock) and ``end_reason`` (one of
 :data:`END_REASONS`: it ran its cycles, SIGINT or SIGTERM stopped it, or an error did); both

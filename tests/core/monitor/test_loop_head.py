@@ -180,3 +180,35 @@ def test_the_status_line_and_summary_say_how_many_nozzles_are_watched_and_which_
     text = out.getvalue()
     assert "nozzles watched" in text and "4 nozzles: 3 ok, A3 clogged" in text
     assert "nozzle A3" in text and "clogged" in text
+
+
+class FakeSizer:
+    """Sizes any droplet at 10 pL; its window ``window_px`` wide."""
+
+    def __init__(self, window_px):
+        self.window_px, self.sized = window_px, []
+
+    def size(self, image, views, results, position_um):
+        from dropwatch.sizing.fitted_size import DropletSize
+
+        self.sized.append(results)
+        return DropletSize("", diameter_um=26.7, volume_pl=10.0, volume_se_pl=0.1)
+
+
+@pytest.mark.parametrize("window_px, crowd", [(20, False), (96, True)])
+def test_a_droplet_is_sized_unless_another_is_in_its_window(tmp_path, window_px, crowd):
+    from dropwatch.config import SizeSection
+    from dropwatch.monitor.loop_size import LoopSizer
+
+    # the row's nozzles are 28 px apart in each view: inside a 96 px window, outside a 20 px one
+    fake = FakeSizer(window_px)
+    monitor, recorder, _, _ = make_head_monitor(tmp_path, sizer=LoopSizer(SizeSection(), fake))
+    (record,) = run(monitor, 1)
+    recorder.close()
+    if crowd:
+        assert fake.sized == []
+        assert {d.size_why for d in record.droplets} == {CROWDED_WHY}
+    else:
+        assert len(fake.sized) == 8  # each nozzle's two droplets, with their own two views
+        assert all(d.volume_pl == 10.0 and d.size_why == "" for d in record.droplets)
+        assert [c.volume_pl for c in record.nozzles] == [10.0] * 4
