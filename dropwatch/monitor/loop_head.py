@@ -99,6 +99,25 @@ def pair_velocity(first: Droplet, second: Droplet) -> Velocity | None:
     return Velocity(*map(float, v))
 
 
+def nozzle_velocities(nozzles: Sequence[tuple[str, Sequence[Droplet]]]
+                      ) -> dict[str, Velocity | None]:
+    """Each nozzle's velocity from its first two droplets, all nozzles in one array step (as
+    :func:`pair_velocity` takes them one by one)."""
+    ok = [n for n, d in nozzles
+          if d[0].status is DropletStatus.OK and d[1].status is DropletStatus.OK]
+    out: dict[str, Velocity | None] = dict.fromkeys((n for n, _ in nozzles), None)
+    if not ok:
+        return out
+    by = dict(nozzles)
+    first = np.array([(by[n][0].x_um, by[n][0].y_um, by[n][0].z_um) for n in ok])
+    second = np.array([(by[n][1].x_um, by[n][1].y_um, by[n][1].z_um) for n in ok])
+    v = stereo.velocity_m_s(first, second, by[ok[0]][0].delay_us, by[ok[0]][1].delay_us)
+    for n, row in zip(ok, v.tolist()):
+        if all(map(np.isfinite, row)):
+            out[n] = Velocity(*row)
+    return out
+
+
 def crowded(droplet: Droplet, per_view: Sequence[Sequence[ViewResult]], half_px: float) -> bool:
     """Whether another droplet's centroid (any found in a view, matched or not) lies in
     ``droplet``'s sizing window (``2·half_px`` square) in either view."""
@@ -178,19 +197,19 @@ class HeadMonitoring:
             strays += found_strays
             events += frame_events
         nozzles = [(n, [d[n] for d in per_delay]) for n in self.watch.ids]
-        velocities = {n: pair_velocity(d[0], d[1]) for n, d in nozzles}
+        velocities = nozzle_velocities(nozzles)
         tolerance = monitor.monitor.tolerance
         for n, d in nozzles:
             events += nozzle_events(n, d, velocities[n], self.offsets[n], tolerance, cycle, t0)
         process = monitor.process
         rows = [(n, d, velocities[n]) for n, d in nozzles]
-        head_velocity = process.head_droplets(rows)[1]
+        head = process.head_droplets(rows)
         head_sample, samples = None, {}
         try:
             in_flight = (monitor.dispatcher.corrections_in_flight()
                          if monitor.dispatcher else 0)
             head_sample, samples, process_events = process.observe(
-                rows, cycle, t0, corrections_in_flight=in_flight)
+                rows, cycle, t0, corrections_in_flight=in_flight, head=head)
             events += process_events
         except Exception as exc:  # a broken policy must not stop monitoring
             log.exception("process statistics failed at cycle %d", cycle)
@@ -203,7 +222,7 @@ class HeadMonitoring:
         timing["total_s"] = monitor.clock() - t0
         return CycleRecord(cycle=cycle, t_s=t0, droplets=tuple(x for c in cycles
                                                                 for x in c.droplets),
-                           velocity=head_velocity, events=tuple(events), timing_s=timing,
+                           velocity=head[1], events=tuple(events), timing_s=timing,
                            process=head_sample, nozzles=cycles, strays=tuple(strays))
 
     def _all(self, cycle, frame_index, t_s, delay_us, status, views, why) -> dict[str, Droplet]:

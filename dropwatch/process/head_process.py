@@ -85,10 +85,11 @@ class HeadProcess:
     # -- one cycle ----------------------------------------------------------------------------
 
     def observe(self, nozzles: Sequence[tuple[str, Sequence[Droplet], Velocity | None]],
-                cycle: int, t_s: float, corrections_in_flight: int = 0
+                cycle: int, t_s: float, corrections_in_flight: int = 0, head=None
                 ) -> tuple[ProcessSample | None, dict[str, ProcessSample | None], list[Event]]:
         """The head's sample, each nozzle's, and the events: ``nozzles`` holds (id, its
-        droplets one per delay, its velocity) for every monitored nozzle, in order."""
+        droplets one per delay, its velocity) for every monitored nozzle, in order; ``head``:
+        :meth:`head_droplets` of them, when the caller has it already."""
         events: list[Event] = []
         samples: dict[str, ProcessSample | None] = {}
         if self.head is None:
@@ -102,7 +103,7 @@ class HeadProcess:
                 samples[nozzle] = None
             return None, samples, events
         # The head first: a correction it proposes now makes every nozzle's next cycles settle.
-        droplets, velocity = self.head_droplets(nozzles)
+        droplets, velocity = head or self.head_droplets(nozzles)
         head_sample, head_events = self.head.observe(droplets, velocity, cycle, t_s,
                                                      corrections_in_flight)
         for nozzle, droplets, velocity in nozzles:
@@ -128,19 +129,23 @@ class HeadProcess:
                             delay_us=x.delay_us, status=status, nozzle=HEAD)
                     for x in first], None
         out = []
+        offset = np.mean([self.offsets_um[n] for n, _, _ in taken], axis=0)
         for k, x in enumerate(first):
             at = [d[k] for _, d, _ in taken]
-            shifted = np.mean([(d.x_um, d.y_um, d.z_um) - self.offsets_um[n]
-                               for (n, _, _), d in zip(taken, at)], axis=0)
+            # the mean of (position − offset): the mean position less the mean offset
+            shifted = np.array([sum(d.x_um for d in at), sum(d.y_um for d in at),
+                                sum(d.z_um for d in at)]) / len(at) - offset
             out.append(Droplet(cycle=x.cycle, frame_index=at[0].frame_index, t_s=at[0].t_s,
                                delay_us=at[0].delay_us, status=DropletStatus.OK,
                                x_um=float(shifted[0]), y_um=float(shifted[1]),
                                z_um=float(shifted[2]),
-                               residual_px=float(np.mean([d.residual_px for d in at])),
+                               residual_px=sum(d.residual_px for d in at) / len(at),
                                volume_pl=sized_mean(at, "volume_pl"),
                                diameter_um=sized_mean(at, "diameter_um"), nozzle=HEAD))
-        v = np.mean([(v.vx_m_s, v.vy_m_s, v.vz_m_s) for _, _, v in taken], axis=0)
-        return out, Velocity(*map(float, v))
+        n = len(taken)
+        return out, Velocity(sum(v.vx_m_s for _, _, v in taken) / n,
+                             sum(v.vy_m_s for _, _, v in taken) / n,
+                             sum(v.vz_m_s for _, _, v in taken) / n)
 
 
 def for_config(core, ids: Sequence[str], offsets_um, policy=None) -> HeadProcess:
