@@ -212,3 +212,32 @@ def test_a_droplet_is_sized_unless_another_is_in_its_window(tmp_path, window_px,
         assert len(fake.sized) == 8  # each nozzle's two droplets, with their own two views
         assert all(d.volume_pl == 10.0 and d.size_why == "" for d in record.droplets)
         assert [c.volume_pl for c in record.nozzles] == [10.0] * 4
+
+
+def test_the_run_watches_the_heads_first_field_unless_told_and_parks_at_its_reference():
+    from types import SimpleNamespace
+
+    from dropwatch.config import CalibrationSection, ConfigError, HeadSection
+    from dropwatch.head.fields import plan_fields
+    from dropwatch.monitor.loop_head import head_watch
+
+    rows = [{"name": "A", "count": 8, "pitch_um": 100.0}, {"name": "B", "count": 8,
+                                                          "pitch_um": 100.0,
+                                                          "offset_um": (0, 300, 0)}]
+    core = SimpleNamespace(head=HeadSection(rows=rows, field_span_um=300.0),
+                           calibration=CalibrationSection())
+    fields = plan_fields(core.head.layout(), span_um=300.0,
+                         centre_um=core.calibration.centre_um)
+    w = head_watch(core)
+    assert w.ids == fields[0].nozzles == ("A1", "A2", "A3", "A4")
+    assert w.reference_um == fields[0].reference_um
+    assert w.offsets_um[1] == pytest.approx((100.0, 0.0, 0.0))
+    core.head = HeadSection(rows=rows, field_span_um=300.0, monitor_nozzles=["B6", "B7"])
+    w = head_watch(core)
+    assert w.ids == ("B6", "B7") and w.field.nozzles == ("B5", "B6", "B7", "B8")
+    core.head = HeadSection(rows=rows, field_span_um=300.0, monitor_nozzles=["A4", "A5"])
+    with pytest.raises(ConfigError) as err:
+        head_watch(core, "rig.yaml")
+    assert str(err.value).startswith("rig.yaml: head.monitor_nozzles: nozzles A4, A5 are not "
+                                     "all in one field of view")
+    assert head_watch(SimpleNamespace(head=None)) is None
