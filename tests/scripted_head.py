@@ -15,7 +15,7 @@ from dropwatch.geometry.calibration import cube_points_um, fit_calibration
 from dropwatch.head.fields import plan_fields
 from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
 from dropwatch.monitor.loop import Monitor
-from dropwatch.monitor.loop_head import HeadWatch
+from dropwatch.monitor.loop_head import watch_field
 from dropwatch.monitor.rig import Rig
 from dropwatch.nozzles import HeadLayout, NozzleRow
 from dropwatch.process.head_process import HeadProcess
@@ -29,17 +29,21 @@ LAYOUT = HeadLayout([NozzleRow("A", 4, PITCH_UM, 45.0)])
 SPEEDS_M_S = {"A1": 1.00, "A2": 1.05, "A3": 1.10, "A4": 1.15}  # µm/µs too
 
 
-def watch(ids=None) -> HeadWatch:
-    field = plan_fields(LAYOUT, span_um=1000.0, centre_um=(0.0, 0.0, 0.0))[0]
-    ids = tuple(ids or field.nozzles)
-    return HeadWatch(LAYOUT, field, ids, LAYOUT.positions_um((0.0, 0.0, 0.0), ids))
+def watch(ids=None, fire_every=1):
+    field = plan_fields(LAYOUT, span_um=1000.0, centre_um=(0.0, 0.0, 0.0),
+                        fire_every=fire_every)[0]
+    return watch_field(LAYOUT, field, ids or field.nozzles)
 
 
 class HeadStrobe(Strobe):
     selected: list | None = None
 
+    def __init__(self):
+        self.patterns = []  # every pattern it was told, in order
+
     def select_nozzles(self, ids):
         self.selected = list(ids)
+        self.patterns.append(self.selected)
 
 
 class HeadCamera:
@@ -106,9 +110,9 @@ class ScriptedLocator:
 
 
 def make_head_monitor(tmp_path, *, dead=(), process=None, ids=None, strobe=None,
-                      tolerance=None, policy=None, sizer=None):
+                      tolerance=None, policy=None, sizer=None, fire_every=1):
     """(monitor, recorder, camera, alarm): ``process`` a ProcessSection (None: health only)."""
-    w = watch(ids)
+    w = watch(ids, fire_every)
     strobe = strobe or HeadStrobe()
     camera = HeadCamera(strobe, w.reference_um, dead)
     detector = HeadDetector(camera)
@@ -129,7 +133,7 @@ def make_head_monitor(tmp_path, *, dead=(), process=None, ids=None, strobe=None,
     recorder = Recorder(tmp_path / "run.sqlite")
     dispatcher = Dispatcher(rig.alarms, tmp_path / "outbox.sqlite",
                             DeliveryPolicy(backoff_initial_s=0.01, drain_timeout_s=0.3))
-    head_process = HeadProcess(process, w.ids, w.offsets_um, policy) if process else None
+    head_process = HeadProcess(process, w.ids, w.shifts_um, policy) if process else None
     m = Monitor(rig, cal, monitor, recorder, dispatcher, process=head_process, head=w,
                 locator=ScriptedLocator(), sizer=sizer)
     return m, recorder, camera, good

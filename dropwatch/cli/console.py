@@ -25,7 +25,7 @@ def status_text(stats: RunStats) -> str:
     pos = vel = "-"
     where = "pos"
     if last is not None and last.nozzles:
-        where, pos = "head", status_word(last.nozzles)
+        where, pos = "head", status_word(list(stats.latest.values()))
     elif last is not None:
         first = last.droplets[0]
         if first.status is DropletStatus.OK:
@@ -99,7 +99,7 @@ def print_summary(console: Console, stats: RunStats, record_path, dispatcher=Non
                                               f"{volts:+.3f} V")
     last = stats.last
     if last is not None and last.nozzles:
-        table.add_row("nozzles watched", status_word(last.nozzles))
+        table.add_row("nozzles watched", status_word(list(stats.latest.values())))
     for name, st in (process.summary() if process is not None else {}).items():
         table.add_row(f"nozzle {process.nozzle}: {name}",
                       f"{st['mean']:+.4g} ± {st['std']:.3g} (trend "

@@ -117,7 +117,7 @@ def _calibrate_and_monitor(args, console: Console, config, registry, recorder: R
         d = section.delivery
         dispatcher = Dispatcher(rig.alarms, d.outbox_path,
                                 DeliveryPolicy(**d.model_dump(exclude={"outbox_path"})))
-        process = (head_process_for_config(section, watch.ids, watch.offsets_um, rig.policy)
+        process = (head_process_for_config(section, watch.ids, watch.shifts_um, rig.policy)
                    if watch else process_for_config(section, rig.policy))
         monitor = Monitor(rig, calibration, section.monitor, recorder, dispatcher,
                           process=process, head=watch)

@@ -61,7 +61,7 @@ class Monitor:
         if head is not None:
             self.head = HeadMonitoring(head, locator)
             if process is None:
-                process = HeadProcess(None, head.ids, head.offsets_um)
+                process = HeadProcess(None, head.ids, head.shifts_um)
             select(rig.strobe, head)
         # each located droplet's size (monitor.size; None: off); ``sizer`` replaces it
         self.sizer = sizer or LoopSizer.for_rig(monitor.size, rig.polarity, calibration)

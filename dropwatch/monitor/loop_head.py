@@ -1,12 +1,14 @@
 """The monitoring loop on a head of many nozzles: which nozzles it watches and where the stage
 parks for them (:func:`head_watch`), and one cycle of them (:class:`HeadMonitoring`).
 
-Each cycle, per strobe delay: one frame, every droplet of each view
+Each cycle fires one of the monitored nozzles' firing patterns (``head.fire_every``: the
+field's patterns, cut to the monitored nozzles, in turn; one pattern when every nozzle fires
+at once), and per strobe delay: one frame, every droplet of each view
 (:func:`dropwatch.monitor.locate_many.detect_all_views`), matched and traced back to the fired
-nozzles (``locate_all``): one droplet per monitored nozzle, ``Droplet.nozzle`` set. Each located
+nozzles (``locate_all``): one droplet per fired nozzle, ``Droplet.nozzle`` set. Each located
 droplet is sized unless another droplet's centroid lies in its sizing window in either view
 (the moments would sum both). Per nozzle: the velocity from its two delays, the tolerance checks
-(the box taken at the nozzle's offset from the head's reference, as if it stood there), and its
+(the box taken at the nozzle's place from the field's centre, as if it stood there), and its
 process (:class:`dropwatch.process.head_process.HeadProcess`). The head is watched in full
 views: no tracking windows.
 """
@@ -37,13 +39,16 @@ CROWDED_WHY = "size: another droplet's centroid in its sizing window"
 
 @dataclass(frozen=True)
 class HeadWatch:
-    """The nozzles ``dropwatch run`` monitors, their field, and each nozzle's offset from the
-    head's reference (``offsets_um`` (N, 3), stage frame)."""
+    """The nozzles ``dropwatch run`` monitors, their field, the firing patterns they jet in
+    (the field's, each cut to the monitored nozzles: one per cycle, in turn), and each
+    nozzle's place from the field's centre (``shifts_um`` (N, 3), stage frame): where a rig of
+    one nozzle has its nozzle, so one tolerance box and one landing target serve them all."""
 
     layout: HeadLayout
     field: FieldOfView
     ids: tuple[str, ...]
-    offsets_um: np.ndarray
+    shifts_um: np.ndarray
+    patterns: tuple[tuple[str, ...], ...]
 
     @property
     def reference_um(self) -> tuple[float, float, float]:
@@ -66,7 +71,18 @@ def head_watch(core, source: str = "config") -> HeadWatch | None:
         field = field_of(fields, ids)
     except ValueError as exc:
         raise ConfigError(f"{source}: head.monitor_nozzles: {exc}") from None
-    return HeadWatch(layout, field, ids, layout.positions_um((0.0, 0.0, 0.0), ids))
+    return watch_field(layout, field, ids)
+
+
+def watch_field(layout: HeadLayout, field: FieldOfView, ids: Sequence[str]) -> HeadWatch:
+    """The monitoring of nozzles ``ids`` of ``field``."""
+    ids = tuple(ids)
+    centre = np.mean(layout.positions_um(field.reference_um, field.nozzles), axis=0)
+    shifts = layout.positions_um(field.reference_um, ids) - centre
+    wanted = set(ids)
+    patterns = tuple(p for p in (tuple(n for n in pattern if n in wanted)
+                                 for pattern in field.patterns) if p)
+    return HeadWatch(layout, field, ids, shifts, patterns)
 
 
 def check_strobe(strobe, watch: HeadWatch | None) -> None:
@@ -78,12 +94,12 @@ def check_strobe(strobe, watch: HeadWatch | None) -> None:
 
 
 def select(strobe, watch: HeadWatch) -> None:
-    """Fire the monitored nozzles together from the next flash on."""
+    """Fire the monitored nozzles' first pattern from the next flash on."""
     check_strobe(strobe, watch)
     try:
-        strobe.select_nozzles(list(watch.ids))
+        strobe.select_nozzles(list(watch.patterns[0]))
     except Exception as exc:
-        raise RigError(f"the strobe refuses to fire nozzles {', '.join(watch.ids)}: "
+        raise RigError(f"the strobe refuses to fire nozzles {', '.join(watch.patterns[0])}: "
                        f"{type(exc).__name__}: {exc}") from None
 
 
@@ -139,13 +155,14 @@ def _tagged(event: Event, nozzle: str) -> Event:
 
 
 def nozzle_events(nozzle: str, droplets: Sequence[Droplet], velocity: Velocity | None,
-                  offset_um, tolerance, cycle: int, t_s: float) -> list[Event]:
+                  shift_um, tolerance, cycle: int, t_s: float) -> list[Event]:
     """The tolerance events of one nozzle's droplets, each naming it; the box is checked on the
-    first droplet moved by ``-offset_um`` (where it would be from a nozzle at the reference)."""
+    first droplet moved by ``-shift_um`` (where it would be from a nozzle at the field's
+    centre, as on a rig of one nozzle)."""
     first = droplets[0]
     if tolerance.box_um and first.status is DropletStatus.OK:
-        first = replace(first, x_um=first.x_um - offset_um[0], y_um=first.y_um - offset_um[1],
-                        z_um=first.z_um - offset_um[2])
+        first = replace(first, x_um=first.x_um - shift_um[0], y_um=first.y_um - shift_um[1],
+                        z_um=first.z_um - shift_um[2])
     events = cycle_events([first, *droplets[1:]], velocity, tolerance, cycle, t_s)
     return [_tagged(e, nozzle) for e in events]
 
@@ -165,7 +182,7 @@ class HeadMonitoring:
     def __init__(self, watch: HeadWatch, locator=None) -> None:
         self.watch = watch
         self.locator = locator or importlib.import_module("dropwatch.monitor.locate_many")
-        self.offsets = dict(zip(watch.ids, watch.offsets_um))
+        self.shifts = dict(zip(watch.ids, watch.shifts_um))
 
     def cycle(self, monitor, cycle: int) -> CycleRecord:
         t0 = monitor.clock()
@@ -174,33 +191,42 @@ class HeadMonitoring:
         per_delay: list[dict[str, Droplet]] = []
         strays: list[Droplet] = []
         events: list[Event] = []
+        patterns = self.watch.patterns
+        fired = patterns[cycle % len(patterns)]
+        refused = self._select(monitor, fired, cycle, t0) if len(patterns) > 1 else None
         for delay_us in monitor.monitor.delays_us:
+            if refused is not None:  # never a droplet of another pattern taken for this one's
+                events += [refused] if delay_us == monitor.monitor.delays_us[0] else []
+                per_delay.append(self._all(fired, cycle, -1, t0, delay_us,
+                                           DropletStatus.UNDETECTED, monitor.rig.views,
+                                           f"strobe: {refused.details['error']}"))
+                continue
             ta = monitor.clock()
             frame, fault = monitor._grab(delay_us, cycle)
             timing["capture_s"] += monitor.clock() - ta
             if frame is None:
                 events += [fault] if fault else []
-                per_delay.append(self._all(cycle, -1, monitor.clock(), delay_us,
+                per_delay.append(self._all(fired, cycle, -1, monitor.clock(), delay_us,
                                            DropletStatus.NO_FRAME, monitor.rig.views,
                                            "no frame"))
                 continue
             verdict, event = monitor._check_trigger(frame, cycle)
             events += [event] if event else []
             if verdict is not None and verdict.mismatch:  # never a position from another flash
-                per_delay.append(self._all(cycle, frame.index, frame.t_s, frame.delay_us,
+                per_delay.append(self._all(fired, cycle, frame.index, frame.t_s, frame.delay_us,
                                            DropletStatus.WRONG_FLASH, monitor.rig.views,
                                            f"not its flash ({verdict.agreement.value})"))
                 continue
-            found, found_strays, frame_events = self._frame(monitor, frame, cycle, sizer,
+            found, found_strays, frame_events = self._frame(monitor, frame, fired, cycle, sizer,
                                                            timing)
             per_delay.append(found)
             strays += found_strays
             events += frame_events
-        nozzles = [(n, [d[n] for d in per_delay]) for n in self.watch.ids]
+        nozzles = [(n, [d[n] for d in per_delay]) for n in fired]
         velocities = nozzle_velocities(nozzles)
         tolerance = monitor.monitor.tolerance
         for n, d in nozzles:
-            events += nozzle_events(n, d, velocities[n], self.offsets[n], tolerance, cycle, t0)
+            events += nozzle_events(n, d, velocities[n], self.shifts[n], tolerance, cycle, t0)
         process = monitor.process
         rows = [(n, d, velocities[n]) for n, d in nozzles]
         head = process.head_droplets(rows)
@@ -225,12 +251,27 @@ class HeadMonitoring:
                            velocity=head[1], events=tuple(events), timing_s=timing,
                            process=head_sample, nozzles=cycles, strays=tuple(strays))
 
-    def _all(self, cycle, frame_index, t_s, delay_us, status, views, why) -> dict[str, Droplet]:
+    @staticmethod
+    def _all(fired, cycle, frame_index, t_s, delay_us, status, views, why
+             ) -> dict[str, Droplet]:
         return {n: _placeholder(n, cycle, frame_index, t_s, delay_us, status, views, why)
-                for n in self.watch.ids}
+                for n in fired}
 
-    def _frame(self, monitor, frame, cycle: int, sizer, timing):
-        """One frame's droplet per nozzle, its strays and its events (ambiguities)."""
+    @staticmethod
+    def _select(monitor, fired, cycle: int, t_s: float) -> Event | None:
+        """Fire pattern ``fired`` this cycle; the plugin_fault when the strobe refuses."""
+        try:
+            monitor.rig.strobe.select_nozzles(list(fired))
+            return None
+        except Exception as exc:
+            return Event(EventKind.PLUGIN_FAULT, cycle=cycle, t_s=t_s,
+                         message=f"strobe select_nozzles({', '.join(fired)}) failed: "
+                                 f"{type(exc).__name__}: {exc}; this cycle is not measured",
+                         details={"error": f"{type(exc).__name__}: {exc}", "role": "strobe",
+                                  "nozzles": list(fired)})
+
+    def _frame(self, monitor, frame, fired, cycle: int, sizer, timing):
+        """One frame's droplet per fired nozzle, its strays and its events (ambiguities)."""
         rig, w = monitor.rig, self.watch
         tb = tc = monitor.clock()
         try:
@@ -238,10 +279,10 @@ class HeadMonitoring:
                                                      rig.polarity)
             tc = monitor.clock()
             located = self.locator.locate_all(per_view, monitor.pair, w.layout, w.reference_um,
-                                              w.ids, cycle=cycle, frame=frame, search="full")
+                                              fired, cycle=cycle, frame=frame, search="full")
         except Exception as exc:  # a matcher's fault is this frame's, not the run's
             log.exception("locating the head's droplets failed at cycle %d", cycle)
-            return (self._all(cycle, frame.index, frame.t_s, frame.delay_us,
+            return (self._all(fired, cycle, frame.index, frame.t_s, frame.delay_us,
                               DropletStatus.UNDETECTED, rig.views,
                               f"locate: {type(exc).__name__}: {exc}"), [], [])
         td = monitor.clock()
@@ -249,7 +290,7 @@ class HeadMonitoring:
         timing["locate_s"] += td - tc
         found = {d.nozzle: d for d in located.droplets}
         out = {}
-        for n in w.ids:
+        for n in fired:
             d = found.get(n)
             if d is None:  # the matcher owes one droplet per fired nozzle: said, not guessed
                 d = _placeholder(n, cycle, frame.index, frame.t_s, frame.delay_us,
@@ -265,7 +306,7 @@ class HeadMonitoring:
             timing["size_s"] += monitor.clock() - td
         events = []
         if located.ambiguities:
-            nozzles = [n for n in w.ids if out[n].status is DropletStatus.AMBIGUOUS]
+            nozzles = [n for n in fired if out[n].status is DropletStatus.AMBIGUOUS]
             events.append(Event(EventKind.DETECTOR_FAILURE, cycle=cycle, t_s=frame.t_s,
                                 message=f"at {frame.delay_us:g} µs: ambiguous: "
                                         f"{'; '.join(located.ambiguities)}",

@@ -8,7 +8,8 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
 
-from dropwatch.types import CycleRecord, DropletStatus, EventKind
+from dropwatch.nozzles import parse_nozzle_id
+from dropwatch.types import CycleRecord, DropletStatus, EventKind, NozzleCycle
 
 UNUSABLE = (DropletStatus.NO_FRAME, DropletStatus.WRONG_FLASH)
 
@@ -34,6 +35,8 @@ class RunStats:
     landing_error_sq_um2: float = 0.0
     landing_error_max_um: float = 0.0
     volume_pl: float = math.nan  # the last sized cycle's mean droplet volume
+    # On a head: each monitored nozzle's last cycle (a pattern fires some nozzles per cycle)
+    latest: dict[str, NozzleCycle] = field(default_factory=dict)
 
     def add(self, record: CycleRecord) -> None:
         p = record.process
@@ -53,6 +56,12 @@ class RunStats:
             if e.kind is EventKind.CAMERA_FAULT:
                 self.last_fault = e.message
         self.events.update(e.kind.value for e in record.events)
+        if record.nozzles:
+            fresh = any(c.nozzle not in self.latest for c in record.nozzles)
+            self.latest.update((c.nozzle, c) for c in record.nozzles)
+            if fresh:  # in the head's order: rows, then numbers
+                self.latest = dict(sorted(self.latest.items(),
+                                          key=lambda kv: parse_nozzle_id(kv[0])))
         self.total_s.append(record.timing_s["total_s"])
         self.last = record
 

@@ -4,13 +4,15 @@ statistics, control charts, tolerance, health: ``nozzle_fault`` and ``process_dr
 
 Why the head corrects and a nozzle does not: a head offset moves every nozzle at once, so it is
 corrected from the monitored nozzles together. The head's process sees, per cycle, the mean of
-the nozzles' droplets, each shifted by its nozzle's offset from the head's reference (so every
-nozzle stands where the reference is), and their mean velocity: its landing error is the
-nozzles' mean landing error and the policy corrects the head by it (the drive too: one waveform
-for the head). Nozzles with a fault (clogged, missing) and those not located in a cycle are left
-out of that cycle's mean; one that drops out moves the mean by its own deviation over the
-number of nozzles. A single nozzle's drift shows as its own ``process_drift`` (a speed drift
-there is the drive trim the survey proposes for heads that take them), never as a correction.
+the nozzles' droplets, each shifted by its nozzle's place from the field's centre (so every
+nozzle stands where a rig of one nozzle has its nozzle), and their mean velocity: its landing
+error is the nozzles' mean landing error and the policy corrects the head by it (the drive too:
+one waveform for the head). Nozzles with a fault (clogged, missing) and those not located in a
+cycle are left out of that cycle's mean; one that drops out moves the mean by its own deviation
+over the number of nozzles. With firing patterns (``head.fire_every``) the patterns take turns,
+and a subgroup of a whole number of turns keeps the mean steady. A single nozzle's drift shows
+as its own ``process_drift`` (a speed drift there is the drive trim the survey proposes for
+heads that take them), never as a correction.
 The correction machinery is the one-nozzle rig's: the head's process is a NozzleProcess with the
 policy, the confirmed correction is told to every process (their charts take it out).
 
@@ -34,16 +36,16 @@ HEAD = "head"  # the head's process's name in events and the record (never a noz
 
 
 class HeadProcess:
-    """Per-nozzle processes for ``ids`` (offsets ``offsets_um`` (N, 3) from the head's
-    reference, stage frame) and the head's, which has ``policy``. ``section`` None: health only.
-    """
+    """Per-nozzle processes for ``ids`` (``shifts_um`` (N, 3): each nozzle's place from the
+    field's centre, stage frame) and the head's, which has ``policy``. ``section`` None: health
+    only."""
 
-    def __init__(self, section: ProcessSection | None, ids: Sequence[str], offsets_um,
+    def __init__(self, section: ProcessSection | None, ids: Sequence[str], shifts_um,
                  policy=None) -> None:
         self.section = section
         self.ids = tuple(ids)
-        self.offsets_um = {i: np.asarray(o, dtype=float)
-                           for i, o in zip(self.ids, np.asarray(offsets_um, dtype=float))}
+        self.shifts_um = {i: np.asarray(o, dtype=float)
+                          for i, o in zip(self.ids, np.asarray(shifts_um, dtype=float))}
         self.nozzle = HEAD
         self.policy = policy
         if section is None:
@@ -116,7 +118,7 @@ class HeadProcess:
 
     def head_droplets(self, nozzles) -> tuple[list[Droplet], Velocity | None]:
         """The head's droplet per delay and velocity: the mean of the nozzles located at both
-        delays and without a fault, each shifted by its offset; ``missing`` when no nozzle
+        delays and without a fault, each shifted by its place; ``missing`` when no nozzle
         jetted, ``undetected`` (no verdict) when some did but none was measured whole."""
         taken = [(n, d, v) for n, d, v in nozzles
                  if v is not None and all(x.status is DropletStatus.OK for x in d)
@@ -129,12 +131,12 @@ class HeadProcess:
                             delay_us=x.delay_us, status=status, nozzle=HEAD)
                     for x in first], None
         out = []
-        offset = np.mean([self.offsets_um[n] for n, _, _ in taken], axis=0)
+        shift = np.mean([self.shifts_um[n] for n, _, _ in taken], axis=0)
         for k, x in enumerate(first):
             at = [d[k] for _, d, _ in taken]
-            # the mean of (position − offset): the mean position less the mean offset
+            # the mean of (position − shift): the mean position less the mean shift
             shifted = np.array([sum(d.x_um for d in at), sum(d.y_um for d in at),
-                                sum(d.z_um for d in at)]) / len(at) - offset
+                                sum(d.z_um for d in at)]) / len(at) - shift
             out.append(Droplet(cycle=x.cycle, frame_index=at[0].frame_index, t_s=at[0].t_s,
                                delay_us=at[0].delay_us, status=DropletStatus.OK,
                                x_um=float(shifted[0]), y_um=float(shifted[1]),
@@ -148,6 +150,6 @@ class HeadProcess:
                              sum(v.vz_m_s for _, _, v in taken) / n)
 
 
-def for_config(core, ids: Sequence[str], offsets_um, policy=None) -> HeadProcess:
+def for_config(core, ids: Sequence[str], shifts_um, policy=None) -> HeadProcess:
     """The process of a head's monitored nozzles (health only without a process section)."""
-    return HeadProcess(core.process, ids, offsets_um, policy)
+    return HeadProcess(core.process, ids, shifts_um, policy)

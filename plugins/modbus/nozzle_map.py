@@ -2,7 +2,7 @@
 (which it moves nothing of) when the rig has a head of many nozzles (``RigContext.head``).
 
 ``HEAD_NOZZLES`` … ``FAULTY``: counts; then ``NOZZLE_SLOTS`` slots of ``SLOT_WIDTH`` registers,
-one per monitored nozzle in monitoring order (the first ``NOZZLE_SLOTS`` of them), each: the
+one per monitored nozzle in the head's order (the first ``NOZZLE_SLOTS`` of them), each: the
 nozzle's 1-based index in the head (0: an empty slot), its status bits, speed, landing error
 x and y, volume; then the nozzle-status bitmap, one bit per nozzle of the head (bit ``k % 16``
 of register ``BITMAP + k // 16`` for the nozzle of 0-based index ``k``: A1 is bit 0 of
@@ -66,7 +66,10 @@ class NozzleImage:
     def apply(self, record: CycleRecord) -> None:
         if not record.nozzles:
             return
-        self.monitored = [c.nozzle for c in record.nozzles if c.nozzle in self.layout]
+        fresh = [c.nozzle for c in record.nozzles
+                 if c.nozzle in self.layout and c.nozzle not in self.slots]
+        if fresh:  # a pattern fires some nozzles a cycle: the slots follow the head's order
+            self.monitored = sorted({*self.monitored, *fresh}, key=self.layout.index)
         for c in record.nozzles:
             if c.nozzle not in self.layout:
                 continue

@@ -10,7 +10,8 @@ from dropwatch.monitor.loop_head import CROWDED_WHY, check_strobe, crowded, stat
 from dropwatch.monitor.rig import RigError
 from dropwatch.types import DetectStatus, Droplet, DropletStatus, EventKind, ViewResult
 
-from scripted_head import SPEEDS_M_S, HeadStrobe, make_head_monitor, process_section, watch
+from scripted_head import (LAYOUT, SPEEDS_M_S, HeadStrobe, make_head_monitor, process_section,
+                           watch)
 from scripted_loop import Strobe
 
 IDS = ("A1", "A2", "A3", "A4")
@@ -96,12 +97,13 @@ def test_statistics_and_drift_are_per_nozzle_and_name_it(tmp_path):
     assert records[-1].process.nozzle == "head"
 
 
-def test_the_tolerance_box_is_each_nozzles_own_at_its_offset(tmp_path):
-    # the box around where a nozzle at the reference would put its first droplet: every
+def test_the_tolerance_box_is_each_nozzles_own_at_its_place_in_the_field(tmp_path):
+    # the box around the field's centre, where a rig of one nozzle has its nozzle: every
     # nozzle of the row is inside it, though they stand 100 µm apart
     w = watch()
-    ref = np.asarray(w.reference_um)
-    box = {"x": (ref[0] - 5, ref[0] + 5), "y": (ref[1] - 5, ref[1] + 5)}
+    centre = np.mean(LAYOUT.positions_um(w.reference_um, w.ids), axis=0)
+    assert np.ptp(LAYOUT.positions_um(w.reference_um, w.ids)[:, 0]) > 200
+    box = {"x": (centre[0] - 5, centre[0] + 5), "y": (centre[1] - 5, centre[1] + 5)}
     monitor, recorder, camera, _ = make_head_monitor(
         tmp_path, tolerance={"box_um": box, "speed_m_s": (1.02, 1.3)})
     (record,) = run(monitor, 1)
@@ -231,7 +233,8 @@ def test_the_run_watches_the_heads_first_field_unless_told_and_parks_at_its_refe
     w = head_watch(core)
     assert w.ids == fields[0].nozzles == ("A1", "A2", "A3", "A4")
     assert w.reference_um == fields[0].reference_um
-    assert w.offsets_um[1] == pytest.approx((100.0, 0.0, 0.0))
+    assert w.shifts_um[1] - w.shifts_um[0] == pytest.approx((100.0, 0.0, 0.0))
+    assert np.mean(w.shifts_um, axis=0) == pytest.approx((0.0, 0.0, 0.0))  # about its centre
     core.head = HeadSection(rows=rows, field_span_um=300.0, monitor_nozzles=["B6", "B7"])
     w = head_watch(core)
     assert w.ids == ("B6", "B7") and w.field.nozzles == ("B5", "B6", "B7", "B8")
@@ -241,3 +244,23 @@ def test_the_run_watches_the_heads_first_field_unless_told_and_parks_at_its_refe
     assert str(err.value).startswith("rig.yaml: head.monitor_nozzles: nozzles A4, A5 are not "
                                      "all in one field of view")
     assert head_watch(SimpleNamespace(head=None)) is None
+
+
+def test_with_firing_patterns_the_cycles_fire_them_in_turn_and_each_nozzle_is_watched(tmp_path):
+    from dropwatch.cli.console import status_text
+
+    monitor, recorder, camera, _ = make_head_monitor(tmp_path, dead={"A3"}, fire_every=2,
+                                                    process=process_section())
+    records = []
+    stats = monitor.run(6, on_cycle=lambda r, s: records.append(r))
+    recorder.close()
+    odd, even = ["A1", "A3"], ["A2", "A4"]
+    # the first pattern at start, then one a cycle: neighbours never jet side by side
+    assert camera.strobe.patterns == [odd] + [odd, even] * 3
+    assert [[c.nozzle for c in r.nozzles] for r in records] == [odd, even] * 3
+    assert all({d.nozzle for d in r.droplets} == {c.nozzle for c in r.nozzles} for r in records)
+    faults = events_of(records, EventKind.NOZZLE_FAULT)
+    # A3's third cycle without a droplet is the run's fifth (cycles 0, 2, 4)
+    assert [(e.cycle, e.details["nozzle"]) for e in faults] == [(4, "A3")]
+    assert "head 4 nozzles: 3 ok, A3 clogged" in status_text(stats)
+    assert list(stats.latest) == list(IDS)

@@ -18,9 +18,8 @@ from dropwatch_plugins.modbus.server import ModbusServerAlarm, ModbusServerSetti
 from test_modbus_server import mbpoll
 
 HEAD = HeadLayout([NozzleRow("A", 20, 100.0), NozzleRow("B", 20, 100.0, offset_um=(0, 500, 0))])
-WATCHED = ("A3", "A4", "A5", "A6", "B17")
 needs_mbpoll = pytest.mark.skipif(shutil.which("mbpoll") is None,
-                                  reason="mbpoll is not installed (Debian: apt-get install mbpoll)")
+                                  reason="mbpoll is not installed (apt-get install mbpoll)")
 
 
 def _nozzle(nozzle, speed=None, fault="", volume=float("nan"), error=None):
@@ -95,3 +94,17 @@ def test_a_read_past_the_bitmap_is_an_illegal_address_and_the_first_77_are_as_be
         assert first[regmap.CYCLE + 1] == 3  # the cycle, big word order
     finally:
         client.close()
+
+
+def test_with_firing_patterns_every_nozzle_keeps_its_slot_in_the_heads_order():
+    image = regmap.RegisterImage("big", regmap.ALARM_BITS, 5.0, head=HEAD)
+    odd = (_nozzle("A5", fault="clogged"), _nozzle("A3", 6.0))
+    even = (_nozzle("A4", 6.25), _nozzle("A6", 5.5))
+    for cycle, nozzles in enumerate((odd, even, odd)):
+        image.apply_record(CycleRecord(cycle, 0.0, tuple(d for c in nozzles for d in c.droplets),
+                                       None, (), {"total_s": 0.01}, None, nozzles))
+    regs = image.registers()
+    assert regs[nozzle_map.MONITORED] == 4 and regs[nozzle_map.FAULTY] == 1
+    slots = [regs[nozzle_map.slot_address(k) + nozzle_map.INDEX] for k in range(5)]
+    assert slots == [3, 4, 5, 6, 0]
+    assert regs[nozzle_map.BITMAP] == 0b101100  # A3, A4, A6
