@@ -329,10 +329,11 @@ class CycleRecord:
     """Everything one monitoring cycle measured: a droplet per strobe delay, the velocity between
     the first two located ones, the events raised and how long each step took.
 
-    On a head of many nozzles (``nozzles`` not empty): ``droplets`` holds every monitored
-    nozzle's droplets, nozzle by nozzle in ``nozzles`` order (each tagged ``Droplet.nozzle``),
+    On a head of many nozzles (``nozzles`` not empty): ``droplets`` holds the droplets of the
+    nozzles fired this cycle (all monitored ones, or one firing pattern), nozzle by nozzle in
+    ``nozzles`` order (each tagged ``Droplet.nozzle``),
     ``nozzles`` each one's velocity and process sample, ``velocity`` and ``process`` the head's
-    (its nozzles' mean, each shifted by its offset from the head's reference: what the head
+    (its nozzles' mean, each shifted by its place from the field's centre: what the head
     correction acts on), and ``strays`` the droplets located that trace to no fired nozzle."""
 
     cycle: int
