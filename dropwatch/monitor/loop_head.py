@@ -317,8 +317,10 @@ class HeadMonitoring:
 
 def status_word(cycles: Sequence[NozzleCycle]) -> str:
     """How many nozzles are watched and which are not jetting, in one phrase: ``8 nozzles: 7
-    ok, A5 clogged`` (a fault's name, or ``missing`` for one not located this cycle)."""
-    bad = [(c.nozzle, c.fault or "missing") for c in cycles if not c.jetting]
+    ok, A5 clogged`` (a fault's name, or for one not located in its last cycle its first
+    droplet's status: ``missing``, ``ambiguous``, ``undetected``…)."""
+    bad = [(c.nozzle, c.fault or (c.droplets[0].status.value if c.droplets else "missing"))
+           for c in cycles if not c.jetting]
     ok = len(cycles) - len(bad)
     text = f"{len(cycles)} nozzles: {ok} ok"
     shown = bad[:4]

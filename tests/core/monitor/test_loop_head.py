@@ -60,6 +60,7 @@ def test_a_dead_monitored_nozzle_raises_nozzle_fault_naming_it_and_no_other(tmp_
     last = records[-1]
     assert [c.fault for c in last.nozzles] == ["", "", "clogged", ""]
     assert status_word(last.nozzles) == "4 nozzles: 3 ok, A3 clogged"
+    assert status_word(records[0].nozzles) == "4 nozzles: 3 ok, A3 missing"  # before the fault
     assert "nozzle_fault" in {e.kind.value for e in alarm.events}  # delivered
 
 
