@@ -15,7 +15,7 @@ from dropwatch.geometry.calibration import cube_points_um, fit_calibration
 from dropwatch.head.fields import plan_fields
 from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
 from dropwatch.monitor.loop import Monitor
-from dropwatch.monitor.loop_head import watch_field
+from dropwatch.monitor.loop_head_watch import watch_field
 from dropwatch.monitor.rig import Rig
 from dropwatch.nozzles import HeadLayout, NozzleRow
 from dropwatch.process.head_process import HeadProcess

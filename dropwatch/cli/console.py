@@ -11,7 +11,7 @@ from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from dropwatch.monitor.loop_head import status_word
+from dropwatch.monitor.loop_head_watch import status_word
 from dropwatch.monitor.run_stats import RunStats
 from dropwatch.types import CycleRecord, DropletStatus
 

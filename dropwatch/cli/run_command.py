@@ -18,7 +18,7 @@ from dropwatch.geometry import calibration as cal_mod
 from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
 from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
 from dropwatch.monitor.loop import Monitor
-from dropwatch.monitor.loop_head import check_strobe, head_watch
+from dropwatch.monitor.loop_head_watch import check_strobe, head_watch
 from dropwatch.monitor.rig import build_rig
 from dropwatch.plugin_host import build_registry, make_plugin_manager
 from dropwatch.process.head_process import for_config as head_process_for_config

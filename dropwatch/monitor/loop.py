@@ -25,7 +25,8 @@ from dropwatch.config import MonitorSection
 from dropwatch.geometry.calibration import Calibration
 from dropwatch.monitor.alarm_delivery import Dispatcher
 from dropwatch.monitor.locate import detect_views, locate
-from dropwatch.monitor.loop_head import HeadMonitoring, HeadWatch, pair_velocity, select
+from dropwatch.monitor.loop_head import HeadMonitoring, pair_velocity
+from dropwatch.monitor.loop_head_watch import HeadWatch, select
 from dropwatch.monitor.loop_size import LoopSizer
 from dropwatch.monitor.rig import Rig
 from dropwatch.monitor.run_stats import RunStats

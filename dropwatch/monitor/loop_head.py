@@ -1,5 +1,5 @@
 """The monitoring loop on a head of many nozzles: which nozzles it watches and where the stage
-parks for them (:func:`head_watch`), and one cycle of them (:class:`HeadMonitoring`).
+parks for them (:mod:`.loop_head_watch`), and one cycle of them (:class:`HeadMonitoring`).
 
 Each cycle fires one of the monitored nozzles' firing patterns (``head.fire_every``: the
 field's patterns, cut to the monitored nozzles, in turn; one pattern when every nozzle fires
@@ -17,17 +17,14 @@ from __future__ import annotations
 
 import importlib
 import logging
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Sequence
 
 import numpy as np
 
-from dropwatch.config import ConfigError
 from dropwatch.geometry import stereo
-from dropwatch.head.fields import FieldOfView, field_of, plan_fields
-from dropwatch.monitor.rig import RigError
+from dropwatch.monitor.loop_head_watch import HeadWatch
 from dropwatch.monitor.tolerance import cycle_events
-from dropwatch.nozzles import HeadLayout
 from dropwatch.sizing.fitted_size import WINDOW_PX
 from dropwatch.types import (CycleRecord, DetectStatus, Droplet, DropletStatus, Event, EventKind,
                              NozzleCycle, Velocity, ViewResult)
@@ -35,72 +32,6 @@ from dropwatch.types import (CycleRecord, DetectStatus, Droplet, DropletStatus, 
 log = logging.getLogger(__name__)
 
 CROWDED_WHY = "size: another droplet's centroid in its sizing window"
-
-
-@dataclass(frozen=True)
-class HeadWatch:
-    """The nozzles ``dropwatch run`` monitors, their field, the firing patterns they jet in
-    (the field's, each cut to the monitored nozzles: one per cycle, in turn), and each
-    nozzle's place from the field's centre (``shifts_um`` (N, 3), stage frame): where a rig of
-    one nozzle has its nozzle, so one tolerance box and one landing target serve them all."""
-
-    layout: HeadLayout
-    field: FieldOfView
-    ids: tuple[str, ...]
-    shifts_um: np.ndarray
-    patterns: tuple[tuple[str, ...], ...]
-
-    @property
-    def reference_um(self) -> tuple[float, float, float]:
-        """Where the stage parks the head's reference: the field's."""
-        return self.field.reference_um
-
-
-def head_watch(core, source: str = "config") -> HeadWatch | None:
-    """The head's monitoring from a config's core sections (None: no ``head`` section):
-    ``head.monitor_nozzles``, or the head's first field's nozzles."""
-    head = core.head
-    if head is None:
-        return None
-    layout = head.layout()
-    centre = head.field_centre_um or core.calibration.centre_um
-    fields = plan_fields(layout, span_um=head.field_span_um, centre_um=centre,
-                         fire_every=head.fire_every)
-    ids = tuple(head.monitor_nozzles or fields[0].nozzles)
-    try:
-        field = field_of(fields, ids)
-    except ValueError as exc:
-        raise ConfigError(f"{source}: head.monitor_nozzles: {exc}") from None
-    return watch_field(layout, field, ids)
-
-
-def watch_field(layout: HeadLayout, field: FieldOfView, ids: Sequence[str]) -> HeadWatch:
-    """The monitoring of nozzles ``ids`` of ``field``."""
-    ids = tuple(ids)
-    centre = np.mean(layout.positions_um(field.reference_um, field.nozzles), axis=0)
-    shifts = layout.positions_um(field.reference_um, ids) - centre
-    wanted = set(ids)
-    patterns = tuple(p for p in (tuple(n for n in pattern if n in wanted)
-                                 for pattern in field.patterns) if p)
-    return HeadWatch(layout, field, ids, shifts, patterns)
-
-
-def check_strobe(strobe, watch: HeadWatch | None) -> None:
-    """A head needs a strobe that fires chosen nozzles: a RigError (one line) if it cannot."""
-    if watch is not None and not callable(getattr(strobe, "select_nozzles", None)):
-        raise RigError(f"the strobe ({type(strobe).__name__}) cannot choose which nozzles fire "
-                       "(no select_nozzles), but the config has a head: section; use a strobe "
-                       "that drives a head, or leave head: out")
-
-
-def select(strobe, watch: HeadWatch) -> None:
-    """Fire the monitored nozzles' first pattern from the next flash on."""
-    check_strobe(strobe, watch)
-    try:
-        strobe.select_nozzles(list(watch.patterns[0]))
-    except Exception as exc:
-        raise RigError(f"the strobe refuses to fire nozzles {', '.join(watch.patterns[0])}: "
-                       f"{type(exc).__name__}: {exc}") from None
 
 
 def pair_velocity(first: Droplet, second: Droplet) -> Velocity | None:
@@ -313,19 +244,3 @@ class HeadMonitoring:
                                 details={"delay_us": frame.delay_us, "nozzles": nozzles,
                                          "ambiguities": list(located.ambiguities)}))
         return out, list(located.strays), events
-
-
-def status_word(cycles: Sequence[NozzleCycle]) -> str:
-    """How many nozzles are watched and which are not jetting, in one phrase: ``8 nozzles: 7
-    ok, A5 clogged`` (a fault's name, or for one not located in its last cycle its first
-    droplet's status: ``missing``, ``ambiguous``, ``undetected``…)."""
-    bad = [(c.nozzle, c.fault or (c.droplets[0].status.value if c.droplets else "missing"))
-           for c in cycles if not c.jetting]
-    ok = len(cycles) - len(bad)
-    text = f"{len(cycles)} nozzles: {ok} ok"
-    shown = bad[:4]
-    if shown:
-        text += ", " + ", ".join(f"{n} {why}" for n, why in shown)
-    if len(bad) > len(shown):
-        text += f", +{len(bad) - len(shown)} more"
-    return text

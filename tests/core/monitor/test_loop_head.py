@@ -6,7 +6,8 @@ import sqlite3
 import numpy as np
 import pytest
 
-from dropwatch.monitor.loop_head import CROWDED_WHY, check_strobe, crowded, status_word
+from dropwatch.monitor.loop_head import CROWDED_WHY, crowded
+from dropwatch.monitor.loop_head_watch import check_strobe, status_word
 from dropwatch.monitor.rig import RigError
 from dropwatch.types import DetectStatus, Droplet, DropletStatus, EventKind, ViewResult
 
@@ -222,7 +223,7 @@ def test_the_run_watches_the_heads_first_field_unless_told_and_parks_at_its_refe
 
     from dropwatch.config import CalibrationSection, ConfigError, HeadSection
     from dropwatch.head.fields import plan_fields
-    from dropwatch.monitor.loop_head import head_watch
+    from dropwatch.monitor.loop_head_watch import head_watch
 
     rows = [{"name": "A", "count": 8, "pitch_um": 100.0}, {"name": "B", "count": 8,
                                                           "pitch_um": 100.0,
