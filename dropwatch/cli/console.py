@@ -101,7 +101,7 @@ def print_summary(console: Console, stats: RunStats, record_path, dispatcher=Non
     if last is not None and last.nozzles:
         table.add_row("nozzles watched", status_word(list(stats.latest.values())))
     for name, st in (process.summary() if process is not None else {}).items():
-        table.add_row(f"nozzle {process.nozzle}: {name}",
+        table.add_row(f"{process.label}: {name}",
                       f"{st['mean']:+.4g} ± {st['std']:.3g} (trend "
                       f"{st['trend_per_1000']:+.2g}/1000)")
     for nozzle, text in nozzle_lines(process):

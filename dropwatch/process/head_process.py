@@ -46,7 +46,7 @@ class HeadProcess:
         self.ids = tuple(ids)
         self.shifts_um = {i: np.asarray(o, dtype=float)
                           for i, o in zip(self.ids, np.asarray(shifts_um, dtype=float))}
-        self.nozzle = HEAD
+        self.nozzle = self.label = HEAD
         self.policy = policy
         if section is None:
             self.head = None
