@@ -1,7 +1,7 @@
 # The simulated rig with a print head of many nozzles (issue 17): configs/sim.yaml's rig with a
 # `head:` of two staggered rows of 32 nozzles at 180 dpi, and a few bad nozzles planted in the
-# simulated head for `dropwatch survey` to find. Until the loop monitors many nozzles, `dropwatch
-# run` watches the head's first nozzle (A1, at the head's reference), as on a one-nozzle rig.
+# simulated head for `dropwatch survey` to find. `dropwatch run` monitors the head's first field
+# (A1–A6; head.monitor_nozzles chooses others), its two firing patterns in turn.
 rig:
   name: sim-head-45        # calibrations record this name and are checked against it
   seed: 1                  # simulating plugins draw their noise (and each nozzle's spread) here
