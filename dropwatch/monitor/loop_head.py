@@ -160,9 +160,9 @@ class HeadMonitoring:
             events += nozzle_events(n, d, velocities[n], self.shifts[n], tolerance, cycle, t0)
         process = monitor.process
         rows = [(n, d, velocities[n]) for n, d in nozzles]
-        head = process.head_droplets(rows)
-        head_sample, samples = None, {}
+        head, head_sample, samples = ([], None), None, {}
         try:
+            head = process.head_droplets(rows)
             in_flight = (monitor.dispatcher.corrections_in_flight()
                          if monitor.dispatcher else 0)
             head_sample, samples, process_events = process.observe(

@@ -266,3 +266,18 @@ def test_with_firing_patterns_the_cycles_fire_them_in_turn_and_each_nozzle_is_wa
     assert [(e.cycle, e.details["nozzle"]) for e in faults] == [(4, "A3")]
     assert "head 4 nozzles: 3 ok, A3 clogged" in status_text(stats)
     assert list(stats.latest) == list(IDS)
+
+
+def test_a_process_that_raises_costs_its_statistics_not_the_cycle(tmp_path):
+    monitor, recorder, _, _ = make_head_monitor(tmp_path, process=process_section())
+
+    def broken(*args, **kwargs):
+        raise ZeroDivisionError("a bug")
+    monitor.process.observe = broken
+    records = run(monitor, 2)
+    recorder.close()
+    assert [len(r.nozzles) for r in records] == [4, 4]
+    faults = events_of(records, EventKind.PLUGIN_FAULT)
+    assert [e.details["role"] for e in faults] == ["policy", "policy"]
+    assert "ZeroDivisionError: a bug" in faults[0].message
+    assert all(c.velocity is not None for r in records for c in r.nozzles)
