@@ -13,10 +13,6 @@ from dropwatch.cli.main import main
 SIM_HEAD = Path(__file__).parents[2] / "configs" / "sim-head.yaml"
 # The second field of row A holds A9, which the simulated head has dead.
 WATCHED = ["A8", "A9", "A10"]
-# Until the matcher (dropwatch/monitor/locate_many.py, issue 17's many droplets) lands.
-pytestmark = pytest.mark.skipif(
-    not (Path(__file__).parents[2] / "dropwatch" / "monitor" / "locate_many.py").exists(),
-    reason="no dropwatch.monitor.locate_many yet")
 
 
 def head_config(folder: Path) -> Path:
