@@ -1,11 +1,9 @@
 """A scripted head for the loop's tests: a row of nozzles at 45° (so both views separate them),
 a strobe that takes the firing pattern, a camera whose frames carry each fired nozzle's true
-droplet, a detector that sees every one of them, and a small matcher standing in for
-``dropwatch.monitor.locate_many`` (pairs each view's k-th droplet, triangulates, and names the
-nearest fired nozzle). ``make_head_monitor`` wires them to the real Monitor, Recorder and
-Dispatcher, as :mod:`scripted_loop` does for one nozzle."""
-
-from types import SimpleNamespace
+droplet, and a detector that sees every one of them (their exact projections).
+``make_head_monitor`` wires them to the real Monitor (with the real matcher,
+``dropwatch.monitor.locate_many``), Recorder and Dispatcher, as :mod:`scripted_loop` does for one
+nozzle."""
 
 import numpy as np
 
@@ -20,7 +18,7 @@ from dropwatch.monitor.rig import Rig
 from dropwatch.nozzles import HeadLayout, NozzleRow
 from dropwatch.process.head_process import HeadProcess
 from dropwatch.storage.recorder import Recorder
-from dropwatch.types import DetectStatus, Droplet, DropletStatus, Frame, Polarity, ViewResult
+from dropwatch.types import DetectStatus, Frame, Polarity, ViewResult
 
 from scripted_loop import P, Q, VIEWS, Alarm, Strobe
 
@@ -86,29 +84,6 @@ class HeadDetector:
         raise AssertionError("the head's loop must use detect_all")
 
 
-class ScriptedLocator:
-    """The agreed interface of locate_many: detect_all_views and locate_all."""
-
-    def detect_all_views(self, detector, image, views, polarity):
-        return detector.detect_all(image, views, polarity)
-
-    def locate_all(self, per_view, pair, layout, reference_um, fired, *, cycle, frame,
-                   search="full"):
-        tips = layout.positions_um(reference_um, fired)
-        base = dict(cycle=cycle, frame_index=frame.index, t_s=frame.t_s,
-                    delay_us=frame.delay_us, search=search)
-        found = {}
-        for real, mirror in zip(*per_view):
-            x, y, z, r = pair.triangulate_one(real.u_px, real.v_px, mirror.u_px, mirror.v_px)
-            k = int(np.argmin(np.hypot(tips[:, 0] - x, tips[:, 1] - y)))
-            found[fired[k]] = Droplet(status=DropletStatus.OK, x_um=x, y_um=y, z_um=z,
-                                      residual_px=r, views=(real, mirror), nozzle=fired[k],
-                                      **base)
-        droplets = tuple(found.get(n) or Droplet(status=DropletStatus.MISSING, nozzle=n, **base)
-                         for n in fired)
-        return SimpleNamespace(droplets=droplets, strays=(), ambiguities=())
-
-
 def make_head_monitor(tmp_path, *, dead=(), process=None, ids=None, strobe=None,
                       tolerance=None, policy=None, sizer=None, fire_every=1):
     """(monitor, recorder, camera, alarm): ``process`` a ProcessSection (None: health only)."""
@@ -135,7 +110,7 @@ def make_head_monitor(tmp_path, *, dead=(), process=None, ids=None, strobe=None,
                             DeliveryPolicy(backoff_initial_s=0.01, drain_timeout_s=0.3))
     head_process = HeadProcess(process, w.ids, w.shifts_um, policy) if process else None
     m = Monitor(rig, cal, monitor, recorder, dispatcher, process=head_process, head=w,
-                locator=ScriptedLocator(), sizer=sizer)
+                sizer=sizer)
     return m, recorder, camera, good
 
 
