@@ -32,6 +32,7 @@ def test_run_on_the_sim_head_monitors_its_nozzles_and_names_the_dead_one(tmp_pat
     assert main(["run", str(head_config(tmp_path)), "--cycles", "4"]) == 0
     err = capsys.readouterr().err
     assert "head 3 nozzles: 2 ok, A9 clogged" in err
+    assert (tmp_path / "run.calibration.yaml").exists()
     db = sqlite3.connect(tmp_path / "run.sqlite")
     # fire_every 2: A9 alone, then A8 and A10, in turn; each droplet row names its nozzle
     rows = db.execute("SELECT cycle, nozzle, status FROM droplets WHERE delay_us = 400 "
@@ -45,3 +46,16 @@ def test_run_on_the_sim_head_monitors_its_nozzles_and_names_the_dead_one(tmp_pat
                         "NULL").fetchall()
     assert {n for n, _ in speeds} == {"A8", "A10"}
     assert all(speed == pytest.approx(1.0, abs=0.05) for _, speed in speeds)
+
+
+def test_a_head_with_a_strobe_that_cannot_choose_nozzles_is_a_one_line_error_at_start(
+        tmp_path, capsys, monkeypatch):
+    from dropwatch_plugins.sim import devices
+
+    monkeypatch.delattr(devices.SimHeadStrobe, "select_nozzles")
+    assert main(["run", str(head_config(tmp_path)), "--cycles", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    # one line, before calibrating (which prints its own line) and before the record's run
+    assert len(err) == 1 and err[0].startswith("dropwatch: error: ")
+    assert "cannot choose which nozzles fire (no select_nozzles)" in err[0]
+    assert not (tmp_path / "run.calibration.yaml").exists()  # as the run above saves it
