@@ -106,6 +106,13 @@ def _candidates(k, F, uv_r, uv_m, pregate, plate_z, d, vertical, nozzle_xy, orde
     (``xs`` the nozzles' x sorted, ``order`` their indices) within ``radius``. Row c of ``out``
     = (i, j, x, y, z, residual, passes the gate, nozzle or -1); returns the number of rows."""
     n, m = uv_r.shape[0], uv_m.shape[0]
+    _check_prior(nozzle_xy, order, xs)
+    if uv_r.shape[1] < 2 or uv_m.shape[1] < 2 or d.shape[0] < 3 or F.shape[0] < 3 \
+            or F.shape[1] < 3:
+        raise ValueError("correspondence: centroids must be N×2, the direction a 3-vector "
+                         "and F 3×3")
+    if out.shape[0] < n * m or out.shape[1] < 8:
+        raise ValueError("correspondence: the candidates' scratch needs N·M rows of 8")
     ideal_m = np.empty((m, 2))
     for j in range(m):
         ideal_m[j, 0], ideal_m[j, 1] = compiled_triangulation._ideal(
@@ -139,6 +146,18 @@ def _candidates(k, F, uv_r, uv_m, pregate, plate_z, d, vertical, nozzle_xy, orde
 
 
 @njit(cache=True, nogil=True)
+def _check_prior(nozzle_xy, order, xs):
+    """Raise unless ``order`` (indices into ``nozzle_xy``, K×2) and ``xs`` are one per
+    nozzle: the compiled loops index with them unchecked."""
+    if order.shape[0] != xs.shape[0] or order.shape[0] > nozzle_xy.shape[0] \
+            or (nozzle_xy.shape[0] > 0 and nozzle_xy.shape[1] < 2):
+        raise ValueError("correspondence: the nozzles' order and x must be one per nozzle")
+    for q in range(order.shape[0]):
+        if not 0 <= order[q] < nozzle_xy.shape[0]:
+            raise ValueError("correspondence: a nozzle index out of range")
+
+
+@njit(cache=True, nogil=True)
 def _nearest(tx, ty, nozzle_xy, order, xs, radius):
     """The nozzle nearest to (tx, ty) within ``radius`` (its index, -1: none) and its distance;
     ``xs`` the nozzles' x sorted, ``order`` their indices: only those within the radius in x
@@ -160,6 +179,11 @@ def nearest_nozzles(points_xy, nozzle_xy, radius, out_nozzle, out_distance):
     """For each point (P×2, at the plate) the nearest nozzle (K×2) within ``radius`` into
     ``out_nozzle`` (-1: none) and its distance into ``out_distance`` (inf when none is within
     the radius in x), in one compiled loop over the nozzles sorted by x."""
+    if out_nozzle.shape[0] < points_xy.shape[0] or out_distance.shape[0] < points_xy.shape[0] \
+            or (points_xy.shape[0] > 0 and points_xy.shape[1] < 2) \
+            or (nozzle_xy.shape[0] > 0 and nozzle_xy.shape[1] < 2):
+        raise ValueError("nearest_nozzles: points and nozzles must be N×2, the outputs one "
+                         "per point")
     order = np.argsort(nozzle_xy[:, 0], kind="mergesort")
     xs = np.empty(order.shape[0])
     for q in range(order.shape[0]):
@@ -169,37 +193,67 @@ def nearest_nozzles(points_xy, nozzle_xy, radius, out_nozzle, out_distance):
                                                   order, xs, radius)
 
 
+class NozzlePrior:
+    """The fired nozzles (K×3 µm) as the correspondence reads them, made once per set of
+    nozzles (the loop fires the same patterns again and again): their XY, their indices
+    sorted by x and those x, the plate's z (their mean)."""
+
+    def __init__(self, nozzles_um) -> None:
+        nozzles = np.array(nozzles_um, float).reshape(-1, 3)
+        self.nozzles_um = nozzles
+        self.xy = np.ascontiguousarray(nozzles[:, :2])
+        self.order = np.argsort(nozzles[:, 0], kind="stable").astype(np.int64)
+        self.xs = np.ascontiguousarray(nozzles[self.order, 0])
+        self.plate_z_um = float(nozzles[:, 2].mean()) if len(nozzles) else 0.0
+        for a in (nozzles, self.xy, self.order, self.xs):
+            a.setflags(write=False)
+
+
+_DOWN = np.array([0.0, 0.0, -1.0])
+_DOWN.setflags(write=False)
+
+
 def correspond(pair, uv_real_px, uv_mirror_px, nozzles_um, *, prior_radius_um: float,
-               gate_px: float = DEFAULT_GATE_PX, direction=None) -> Correspondence:
+               gate_px: float = DEFAULT_GATE_PX, direction=None,
+               prior: NozzlePrior | None = None) -> Correspondence:
     """Pair the real view's droplets (N×2 centroids) with the mirror view's (M×2) through the
     calibrated ``pair``, with the fired nozzles' positions (K×3 µm; the plate is at their mean
-    z) as the prior. See the module's doc."""
-    uv_r = np.ascontiguousarray(np.asarray(uv_real_px, float).reshape(-1, 2))
-    uv_m = np.ascontiguousarray(np.asarray(uv_mirror_px, float).reshape(-1, 2))
-    nozzles = np.asarray(nozzles_um, float).reshape(-1, 3)
+    z) as the prior (``prior``: the same nozzles as a :class:`NozzlePrior` made before, which
+    saves making it per frame). See the module's doc."""
+    uv_r = np.ascontiguousarray(uv_real_px, dtype=float).reshape(-1, 2)
+    uv_m = np.ascontiguousarray(uv_mirror_px, dtype=float).reshape(-1, 2)
     n, m = len(uv_r), len(uv_m)
     if n == 0 or m == 0:
         return _empty()
     vertical = direction is None
-    d = np.array([0.0, 0.0, -1.0]) if vertical else np.asarray(direction, float)
+    d = _DOWN if vertical else np.asarray(direction, float)
     if not vertical and not abs(d[2]) > 1e-9 * np.linalg.norm(d):
         raise ValueError(f"a flight direction must not be horizontal, got {tuple(d)}")
-    order = np.argsort(nozzles[:, 0], kind="stable").astype(np.int64)
-    xs = np.ascontiguousarray(nozzles[order, 0])
-    plate_z = float(nozzles[:, 2].mean()) if len(nozzles) else 0.0
+    if prior is None:
+        prior = NozzlePrior(nozzles_um)
     out = np.empty((n * m, 8))
-    count = _candidates(pair.packed, fundamental(pair), uv_r, uv_m,
-                        PREGATE_FACTOR * gate_px + 1.0, plate_z, d, vertical,
-                        np.ascontiguousarray(nozzles[:, :2]), order, xs, float(prior_radius_um),
-                        float(gate_px), out)
-    chosen = np.empty(count, np.int64)
-    made, doubtful = _select(out, count, n, m, chosen)
-    c = chosen[:made]
+    chosen = np.empty(n * m, np.int64)
+    count, made, doubtful = _pair_up(pair.packed, fundamental(pair), uv_r, uv_m,
+                                     PREGATE_FACTOR * gate_px + 1.0, prior.plate_z_um, d,
+                                     vertical, prior.xy, prior.order, prior.xs,
+                                     float(prior_radius_um), float(gate_px), out, chosen)
+    rows = out[chosen[:made]]
     ambiguities: tuple[Ambiguity, ...] = ()
     if doubtful:  # the rare case: group the pairings that cannot be told apart, for the report
         ambiguities = _ambiguities(out[:count], n, m)
-    return Correspondence(out[c, :2].astype(np.int64), out[c, 2:5], out[c, 5],
-                          out[c, 7].astype(np.int64), ambiguities)
+    return Correspondence(rows[:, :2].astype(np.int64), rows[:, 2:5], rows[:, 5],
+                          rows[:, 7].astype(np.int64), ambiguities)
+
+
+@njit(cache=True, nogil=True)
+def _pair_up(k, F, uv_r, uv_m, pregate, plate_z, d, vertical, nozzle_xy, order, xs, radius,
+             gate, out, chosen):
+    """:func:`_candidates` then :func:`_select` in one compiled call: (candidates, chosen,
+    doubtful)."""
+    count = _candidates(k, F, uv_r, uv_m, pregate, plate_z, d, vertical, nozzle_xy, order, xs,
+                        radius, gate, out)
+    made, doubtful = _select(out, count, uv_r.shape[0], uv_m.shape[0], chosen)
+    return count, made, doubtful
 
 
 @njit(cache=True, nogil=True)
@@ -208,6 +262,11 @@ def _select(out, count, n, m, chosen):
     into ``chosen``, then among the droplets in no plausible pair those that are each other's
     only one by the gate alone (strays); returns how many were chosen and how many plausible
     or gate-passing pairs were left because a droplet had more than one."""
+    if count > out.shape[0] or count > chosen.shape[0] or (count > 0 and out.shape[1] < 8):
+        raise ValueError("correspondence: count beyond the candidates or the chosen scratch")
+    for c in range(count):
+        if not (0 <= out[c, 0] < n and 0 <= out[c, 1] < m):
+            raise ValueError("correspondence: a candidate's droplet index out of range")
     deg_r, deg_m = np.zeros(n, np.int64), np.zeros(m, np.int64)
     for c in range(count):
         if out[c, 7] >= 0.0:

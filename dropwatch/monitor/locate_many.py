@@ -16,14 +16,15 @@ from calling the detector.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
-from dropwatch.geometry.correspondence import DEFAULT_GATE_PX, correspond
-from dropwatch.head.attribution import RADIUS_PITCH_FRACTION, attribute
+from dropwatch.geometry.correspondence import DEFAULT_GATE_PX, NozzlePrior, correspond
+from dropwatch.head.attribution import RADIUS_PITCH_FRACTION
 from dropwatch.monitor.locate import detect_views
 from dropwatch.nozzles import HeadLayout
 from dropwatch.types import (DetectStatus, Droplet, DropletStatus, Frame, Polarity, ViewRect,
@@ -81,27 +82,42 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
     fired = tuple(fired)
     base = dict(cycle=cycle, frame_index=frame.index, t_s=frame.t_s, delay_us=frame.delay_us,
                 search=search)
-    ok = {name: [] for name in VIEW_NAMES}
+    real: list[ViewResult] = []
+    mirror: list[ViewResult] = []
+    sides = {"real": real, "mirror": mirror}
     errors, blockers = [], []  # detector faults; merged or border-cut droplets
     for position, results in enumerate(per_view):
+        by_place = real if position == 0 else mirror
         for r in results:
             status = r.status
             if status is _OK:
-                ok[r.view if r.view in ok else VIEW_NAMES[min(position, 1)]].append(r)
-            elif status is DetectStatus.ERROR:
+                sides.get(r.view, by_place).append(r)
+            elif status is _ERROR:
                 errors.append(r)
-            elif status is DetectStatus.SEVERAL or status is DetectStatus.EDGE:
+            elif status is _SEVERAL or status is _EDGE:
                 blockers.append(r)
     if errors:  # no view can be trusted: every fired nozzle's droplet says why
         return FrameDroplets(tuple(Droplet(status=DropletStatus.UNDETECTED, views=tuple(errors),
                                            nozzle=n, **base) for n in fired))
-    real, mirror = ok["real"], ok["mirror"]
-    nozzles_um = layout.positions_um(reference_um, fired)
+    prior = _prior(layout, reference_um, fired)
+    nozzles_um = prior.nozzles_um
     radius = float(radius_um) if radius_um is not None else (
         RADIUS_PITCH_FRACTION * layout.pitch_um())
     corr = correspond(pair, _uv(real), _uv(mirror), nozzles_um, prior_radius_um=radius,
-                      gate_px=gate_px, direction=direction)
-    att = attribute(corr.position_um, nozzles_um, radius_um=radius, direction=direction)
+                      gate_px=gate_px, direction=direction, prior=prior)
+    # the attribution: each pair's trace back to the plate, made by the correspondence's own
+    # compiled pass (dropwatch.head.attribution.attribute's, the same nearest nozzle within
+    # the radius along the same flight line), and the nozzles claimed more than once
+    attributed = corr.nozzle.tolist()
+    owner = [-1] * len(fired)
+    claims: dict[int, list[int]] = {}
+    for p, k in enumerate(attributed):
+        if k >= 0:
+            if owner[k] < 0 and k not in claims:
+                owner[k] = p
+            else:
+                claims.setdefault(k, [owner[k]]).append(p)
+                owner[k] = -1
     lines: list[str] = []
     ambiguous: dict[int, tuple[ViewResult, ...]] = {}
     for amb in corr.ambiguities:
@@ -113,22 +129,21 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
         else:
             where = "; ".join(f"{r.view} ({r.u_px:.1f}, {r.v_px:.1f}) px" for r in views)
             lines.append(f"droplets of no fired nozzle at {where}: {amb.why}")
-    for k, claims in att.conflicts:
+    for k, ps in sorted(claims.items()):
         where = " and ".join("({:.1f}, {:.1f}, {:.1f}) µm".format(*corr.position_um[p])
-                             for p in claims)
-        lines.append(f"{fired[k]}: {len(claims)} droplets trace back to it, at {where}")
-        ambiguous[k] = tuple(v for p in claims for v in _views(corr, real, mirror, p))
-    # droplets of one view that nothing paired (the other view saw no partner): they hold a
-    # nozzle's droplet in doubt as a merged or border-cut one does
+                             for p in ps)
+        lines.append(f"{fired[k]}: {len(ps)} droplets trace back to it, at {where}")
+        ambiguous[k] = tuple(v for p in ps for v in _views(corr, real, mirror, p))
     pairs = corr.pairs.tolist()
-    paired = ({i for i, _ in pairs}, {j for _, j in pairs})
-    for amb in corr.ambiguities:
-        paired[0].update(amb.real)
-        paired[1].update(amb.mirror)
-    blockers += [r for side, results in enumerate((real, mirror))
-                 for i, r in enumerate(results) if i not in paired[side]]
-    attributed = att.nozzle.tolist()
-    owner = _owners(attributed, len(fired))
+    if corr.ambiguities or len(pairs) < len(real) or len(pairs) < len(mirror):
+        # droplets of one view that nothing paired (the other view saw no partner): they hold
+        # a nozzle's droplet in doubt as a merged or border-cut one does
+        paired = ({i for i, _ in pairs}, {j for _, j in pairs})
+        for amb in corr.ambiguities:
+            paired[0].update(amb.real)
+            paired[1].update(amb.mirror)
+        blockers += [r for side, results in enumerate((real, mirror))
+                     for i, r in enumerate(results) if i not in paired[side]]
     positions, residuals = corr.position_um.tolist(), corr.residual_px.tolist()
 
     template = {**_DEFAULTS, "status": DropletStatus.OK, **base}
@@ -140,22 +155,20 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
         # is a third of locate_all's time at 32 droplets
         (x, y, z), (i, j) = positions[p], pairs[p]
         d = new(Droplet)
-        fields = d.__dict__
-        fields.update(template)
-        fields.update(x_um=x, y_um=y, z_um=z, residual_px=residuals[p],
-                      views=(real[i], mirror[j]), nozzle=nozzle_id)
+        d.__dict__.update(template, x_um=x, y_um=y, z_um=z, residual_px=residuals[p],
+                          views=(real[i], mirror[j]), nozzle=nozzle_id)
         return d
 
     droplets = []
     merged: dict[tuple[int, ...], list[str]] = {}  # merged blobs -> the nozzles they may hold
     for k, nozzle_id in enumerate(fired):
+        p = owner[k]
+        if p >= 0 and not (ambiguous and k in ambiguous):
+            droplets.append(located(p, nozzle_id))
+            continue
         if k in ambiguous:
             droplets.append(Droplet(status=DropletStatus.AMBIGUOUS, views=ambiguous[k],
                                     nozzle=nozzle_id, **base))
-            continue
-        p = owner[k]
-        if p >= 0:
-            droplets.append(located(p, nozzle_id))
             continue
         hit = _blocking(pair, blockers, nozzles_um[k], radius, direction)
         if hit and any(r.status is DetectStatus.SEVERAL for r in hit):
@@ -176,11 +189,30 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
     return FrameDroplets(tuple(droplets), strays, tuple(lines))
 
 
+@functools.lru_cache(maxsize=256)
+def _prior_of(layout: HeadLayout, reference_um: tuple, fired: tuple) -> NozzlePrior:
+    return NozzlePrior(layout.positions_um(reference_um, fired))
+
+
+def _prior(layout: HeadLayout, reference_um, fired: tuple) -> NozzlePrior:
+    """The fired nozzles' prior for a reference point, made once per (layout, reference,
+    firing pattern): a survey steps through a few fields, the loop fires the same patterns."""
+    try:
+        ref = tuple(float(c) for c in reference_um)
+    except TypeError:
+        ref = (float(reference_um),)  # let positions_um say what is wrong with it
+    return _prior_of(layout, ref, fired)
+
+
 def _uv(results: Sequence[ViewResult]) -> np.ndarray:
-    return np.array([(r.u_px, r.v_px) for r in results], dtype=float).reshape(-1, 2)
+    uv = np.empty((len(results), 2))
+    uv[:, 0] = [r.u_px for r in results]
+    uv[:, 1] = [r.v_px for r in results]
+    return uv
 
 
-_OK = DetectStatus.OK
+_OK, _ERROR = DetectStatus.OK, DetectStatus.ERROR
+_SEVERAL, _EDGE = DetectStatus.SEVERAL, DetectStatus.EDGE
 
 
 def _views(corr, real, mirror, p: int) -> tuple[ViewResult, ViewResult]:
@@ -190,17 +222,6 @@ def _views(corr, real, mirror, p: int) -> tuple[ViewResult, ViewResult]:
 
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(Droplet)
              if f.default is not dataclasses.MISSING}
-
-
-def _owners(nozzle: list[int], k: int) -> list[int]:
-    """Per nozzle the one droplet attributed to it, or -1 (none, or more than one)."""
-    owner = [-1] * k
-    claims = [0] * k
-    for p, n in enumerate(nozzle):
-        if n >= 0:
-            owner[n] = p
-            claims[n] += 1
-    return [o if c == 1 else -1 for o, c in zip(owner, claims)]
 
 
 def _where(r: ViewResult) -> str:
