@@ -76,6 +76,14 @@ def triangulate_one(k, u_real_px, v_real_px, u_mirror_px, v_mirror_px):
     out; NaN too for rays that do not determine a point (see :data:`DEGENERATE_RATIO`)."""
     ua, va = _ideal(k, _LENS_REAL, u_real_px, v_real_px)
     ub, vb = _ideal(k, _LENS_MIRROR, u_mirror_px, v_mirror_px)
+    return triangulate_ideal(k, ua, va, ub, vb)
+
+
+@njit(cache=True, nogil=True)
+def triangulate_ideal(k, ua, va, ub, vb):
+    """:func:`triangulate_one` from the centroids with their lenses already undone
+    (:func:`_ideal`): a caller pairing N droplets with M undoes each lens once, not N·M
+    times."""
     w = (ua, va, ub, vb)
     # row j of the 4×3 system: A_j = w_j·T_j[:3] − R_j[:3], b_j = R_j[3] − w_j·T_j[3]
     m00 = m01 = m02 = m11 = m12 = m22 = r0 = r1 = r2 = 0.0

@@ -128,8 +128,8 @@ def _candidates(k, F, uv_r, uv_m, pregate, plate_z, d, vertical, nozzle_xy, orde
         for j in range(m):
             if not abs(l0 * ideal_m[j, 0] + l1 * ideal_m[j, 1] + l2) <= pregate * norm:
                 continue
-            x, y, z, r = compiled_triangulation.triangulate_one(k, uv_r[i, 0], uv_r[i, 1],
-                                                                uv_m[j, 0], uv_m[j, 1])
+            x, y, z, r = compiled_triangulation.triangulate_ideal(k, a0, a1, ideal_m[j, 0],
+                                                                  ideal_m[j, 1])
             o = out[c]
             c += 1
             o[0], o[1], o[2], o[3], o[4], o[5] = i, j, x, y, z, r

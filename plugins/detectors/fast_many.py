@@ -87,10 +87,17 @@ def plan_view(contrast, level, d, vx0, vy0, dmin, biggest, pad, runs, parent, bl
     largest droplet's size. A blob touching the top edge is a nozzle; one larger than
     ``biggest`` (small px) or droplet-sized (``dmin`` px across) but no disk's shape is
     several droplets merged; a droplet-sized disk is a droplet; anything else a satellite,
-    counted for the droplet right below it. A disk's shape is
+    counted for the droplet right below it. Raises (ValueError) on scratch too short for the
+    contrast image (:func:`.fast_window.check_scratch`; ``row_ext`` a row per contrast row,
+    ``plan`` and ``drops`` MAX_BLOBS rows). A disk's shape is
     :func:`.fast_window.disk_shaped` of its pixel count (the single droplet's search tests its
     contour's area the same way)."""
     h, w = contrast.shape
+    fast_window.check_scratch(h, w, runs, parent, blobs)
+    if row_ext.shape[0] < h or plan.shape[0] < fast_window.MAX_BLOBS \
+            or plan.shape[1] < K_SIZE_COLS or drops.shape[0] < fast_window.MAX_BLOBS:
+        raise ValueError("plan_view: row_ext needs a row per contrast row, plan and drops "
+                         "MAX_BLOBS rows")
     fast_window._extreme(contrast, 0, 0, w, h, False, row_ext)
     nr = fast_window._runs(contrast, 0, 0, w, h, False, level, level, row_ext, runs)
     nb = fast_window._blobs(runs, nr, parent, blobs)
@@ -150,8 +157,20 @@ def measure_droplets(image, plan, nb, drops, margin, view, sp, p, runs, parent, 
     ``sp`` is (strip, gap, extend, rows) px, ``p`` the kernel's parameters (its seed and
     satellites set per droplet), ``g`` geometry scratch. ``out[t]`` =
     :func:`.fast_window.window_kernel`'s result, status -1 for a window the view's edge cuts
-    below 8 px."""
+    below 8 px. Raises (ValueError) on arrays too short for what they index, a view beyond
+    the frame, or scratch too small for a window (the kernel's own checks)."""
+    ih, iw = image.shape
+    if view.shape[0] < 4 or sp.shape[0] < 4 or g.shape[0] < fast_window.G_SIZE \
+            or p.shape[0] < fast_window.P_SIZE or out.shape[0] < drops.shape[0] \
+            or out.shape[1] < 8 or nb > plan.shape[0] or plan.shape[1] < K_SIZE_COLS:
+        raise ValueError("measure_droplets: view, strips, geometry, parameters, plan or out "
+                         "too short")
     vx0, vy0, vx1, vy1 = view[0], view[1], view[2], view[3]
+    if not (0 <= vx0 <= vx1 <= iw and 0 <= vy0 <= vy1 <= ih):
+        raise ValueError("measure_droplets: the view reaches beyond the frame")
+    for t in range(drops.shape[0]):
+        if not 0 <= drops[t] < nb:
+            raise ValueError("measure_droplets: a droplet's row beyond the plan's blobs")
     for t in range(drops.shape[0]):
         b = drops[t]
         cx, cy = plan[b, K_U], plan[b, K_V]

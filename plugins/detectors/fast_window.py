@@ -351,16 +351,46 @@ def _blob_peak(image, x0, y0, dark, level, runs, nr, k):
 
 
 @_jit
+def check_scratch(h, w, runs, parent, blobs):
+    """Raise unless ``runs`` and ``parent`` hold the runs of an ``h`` × ``w`` image (h·(w//2 + 1),
+    at most (w + 1)//2 a row) and ``blobs`` MAX_BLOBS rows: the compiled loops write into them
+    unchecked, so a short scratch array would be memory corrupted."""
+    need = h * (w // 2 + 1)
+    if runs.shape[0] < need or runs.shape[1] < R_SIZE or parent.shape[0] < need \
+            or blobs.shape[0] < MAX_BLOBS or blobs.shape[1] < B_SIZE:
+        raise ValueError("fast detector: scratch too small for the window (runs and parent "
+                         "need h·(w//2 + 1) rows, blobs MAX_BLOBS)")
+
+
+@_jit
+def check_window(image, g, p):
+    """Raise unless the geometry ``g`` and parameters ``p`` are whole and the window and its
+    ground strips lie inside ``image``: the compiled loops read them unchecked."""
+    if g.shape[0] < G_SIZE or p.shape[0] < P_SIZE:
+        raise ValueError("fast detector: geometry or parameter array too short")
+    ih, iw = image.shape
+    if not (0 <= g[G_X0] < g[G_X1] <= iw and 0 <= g[G_Y0] < g[G_Y1] <= ih):
+        raise ValueError("fast detector: the window reaches beyond the frame")
+    for at in range(G_STRIPS, G_STRIPS + 20, 5):
+        if not (0 <= g[at] < g[at + 1] <= ih and 0 <= g[at + 2] < g[at + 3] <= iw):
+            raise ValueError("fast detector: a ground strip reaches beyond the frame")
+
+
+@_jit
 def window_kernel(image, g, p, runs, parent, blobs):
     """Window mode on ``image`` (2-D uint8/uint16, C-contiguous) in the window of geometry ``g``
     with the parameters ``p`` (grey levels already on the frame's scale). ``runs`` (float64,
     at least h·(w + 1)/2 × R_SIZE), ``parent`` (int64, as many) and ``blobs`` (float64,
     MAX_BLOBS × B_SIZE) are scratch. Returns (status, message, u, v, diameter, peak contrast,
     satellites, count): full-frame centroid; ``count`` is the number of droplet-sized blobs for
-    SEVERAL. On an ok or edge return ``parent[0]`` is the droplet's row of ``blobs``."""
+    SEVERAL. On an ok or edge return ``parent[0]`` is the droplet's row of ``blobs``. Raises
+    (ValueError) on a window or strip beyond the frame or scratch too small for the window
+    (:func:`check_window`, :func:`check_scratch`): nothing is written beyond the arrays."""
     nan = np.nan
+    check_window(image, g, p)
     x0, y0, x1, y1 = int(g[G_X0]), int(g[G_Y0]), int(g[G_X1]), int(g[G_Y1])
     w, h = x1 - x0, y1 - y0
+    check_scratch(h, w, runs, parent, blobs)
     dark = p[P_DARK] > 0.5
     floor = p[P_FLOOR]
     sats_in = p[P_SATELLITES]
