@@ -162,7 +162,13 @@ def _nearest(tx, ty, nozzle_xy, order, xs, radius):
     """The nozzle nearest to (tx, ty) within ``radius`` (its index, -1: none) and its distance;
     ``xs`` the nozzles' x sorted, ``order`` their indices: only those within the radius in x
     are looked at."""
-    lo = np.searchsorted(xs, tx - radius)
+    lo, hi, left = 0, xs.shape[0], tx - radius  # the first x at least tx − radius
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if xs[mid] < left:
+            lo = mid + 1
+        else:
+            hi = mid
     best, which = math.inf, -1
     for q in range(lo, xs.shape[0]):
         if xs[q] > tx + radius:
