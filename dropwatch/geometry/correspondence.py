@@ -16,10 +16,13 @@ than one plausible partner, or a partner claimed by several) as such, never reso
 guess. Leftover droplets that trace to no nozzle are paired by the gate alone when that is
 unique (a stray droplet); otherwise they are an ambiguity too.
 
-Compiled: one loop over the N × M candidates gates each by its distance from the epipolar line
-(the fundamental matrix, lens undone; on this rig a gate on v) before the compiled
-triangulation, traces the survivors and matches them to the nozzles (sorted by x); only the
-choice among the plausible pairs is numpy. Pure: arrays in, arrays out.
+Compiled: one call loops over the N × M candidates, gates each by its distance from the
+epipolar line (the fundamental matrix, each centroid's lens undone once; on this rig a gate on
+v) before the triangulation, traces the survivors and matches them to the nozzles (sorted by
+x, a :class:`NozzlePrior` a caller may make once per set of fired nozzles), then chooses the
+pairs; only the rare ambiguities are grouped in Python. The compiled passes check the sizes
+of the arrays they are given and raise rather than write beyond one. Pure: arrays in, arrays
+out.
 """
 
 from __future__ import annotations

@@ -4,7 +4,9 @@ A droplet flies from its nozzle along the vertical (or along its velocity, when 
 point where that line meets the plate (the nozzles' z) lies within a misdirection's reach of
 its nozzle, and about a pitch from the next. :func:`attribute` gives each droplet the nearest
 nozzle within ``radius_um`` there, and reports — never resolves — two droplets that claim one
-nozzle and a droplet that reaches none. Pure: positions in, indices out.
+nozzle and a droplet that reaches none. Pure: positions in, indices out. (The per-frame
+:func:`dropwatch.monitor.locate_many.locate_all` reads the same nearest nozzle from the
+correspondence's compiled pass, which traces every pair it makes the same way.)
 """
 
 from __future__ import annotations
