@@ -47,6 +47,8 @@ R_Y, R_XA, R_XB, R_S0, R_S1, R_S2, R_HI, R_BLOB = range(8)
 R_SIZE = 8
 
 _INV_PI = 1.0 / math.pi
+# uint8 rows up to this wide are summed in float32, exactly (255·Σx² over 56 px < 2²⁴)
+ROW_F32_PX = 56
 
 
 @njit(cache=True, nogil=True)
@@ -213,28 +215,80 @@ def _runs(image, x0, y0, w, h, dark, level, high, row_extremes, runs):
         a, b, sq, thr = level, -1.0, np.int32(1), np.int32(math.ceil(level))
     else:
         a, b, sq, thr = -level, 1.0, np.int32(-1), np.int32(-math.floor(level))
+    # a uint8 row of at most ROW_F32_PX (a droplet's window): its sums in float32, every one
+    # a whole number below 2²⁴ (Σ q·x² ≤ 255·Σx²), so exact in any order, 8 pixels a step
+    # instead of 4; the weights' sums are then a·Σx^k + b·Σq·x^k, the same sums rounded once;
+    # q reaches ``high`` iff sq·q ≤ hthr (found exactly below)
+    exact = image.itemsize == 1 and w <= ROW_F32_PX and math.isfinite(level) \
+        and math.isfinite(high) and abs(level) < 1.0e6
+    hthr = 0.0
+    if exact:
+        k = math.floor(min(max(a - high, -1.0e6), 1.0e6)) if dark else \
+            math.floor(min(max(-(level + high), -1.0e6), 1.0e6))
+        for _ in range(2):  # the largest k whose contrast a + b·sq·k reaches high
+            if a + b * (sq * (k + 1)) >= high:
+                k += 1
+        for _ in range(2):
+            if not a + b * (sq * k) >= high:
+                k -= 1
+        hthr = float(k)
+    sqf, thrf, hthrf = np.float32(sq), np.float32(thr), np.float32(hthr)
+    one, zero = np.float32(1.0), np.float32(0.0)
     nr = 0
     for y in range(h):
         if sq * row_extremes[y] >= thr:
             continue  # not even the row's extreme has weight
         row = image[y0 + y, x0:x0 + w]
         # one pass over the row: the sums of the weights, how many pixels are weighted
-        # (and at satellite height), their Σ x, and where a run of them starts (edges)
-        s0 = s1 = s2 = n = sx = hi = edges = 0.0
-        prev = 0.0
-        for x in range(w):
-            c = a + b * row[x]
-            on = 1.0 if c > 0.0 else 0.0
-            wt = c * on
-            fx = float(x)
-            s0 += wt
-            s1 += wt * fx
-            s2 += wt * fx * fx
-            n += on
-            sx += on * fx
-            hi += on if c >= high else 0.0
-            edges += on * (1.0 - prev)
-            prev = on
+        # (and at satellite height), their Σ x, and whether they form one run (edges: how
+        # many runs start)
+        if exact:
+            # float32 names of their own (numba would unify a name's types to float64); x
+            # counted in float32 (an int64 → float32 conversion does not vectorise)
+            n32 = sx32 = sxx32 = q0_32 = q1_32 = q2_32 = hi32 = x32 = zero
+            for x in range(w):
+                g32 = np.float32(row[x])
+                on32 = one if sqf * g32 < thrf else zero
+                qm32 = g32 * on32
+                n32 += on32
+                sx32 += on32 * x32
+                sxx32 += on32 * x32 * x32
+                q0_32 += qm32
+                q1_32 += qm32 * x32
+                q2_32 += qm32 * x32 * x32
+                hi32 += on32 if sqf * g32 <= hthrf else zero
+                x32 += one
+            n, sx, sxx = float(n32), float(sx32), float(sxx32)
+            s0 = a * n + b * float(q0_32)
+            s1 = a * sx + b * float(q1_32)
+            s2 = a * sxx + b * float(q2_32)
+            hi = float(hi32)
+            edges = 2.0  # unless one run: n weighted x's with the least Σx² for their Σx are
+            if n > 0.0:  # consecutive, from the first
+                f = (2.0 * sx / n - n + 1.0) * 0.5
+                if f == math.floor(f):
+                    la, fb = f + n - 1.0, f - 1.0
+                    if sxx == (la * (la + 1.0) * (2.0 * la + 1.0)
+                               - fb * (fb + 1.0) * (2.0 * fb + 1.0)) / 6.0:
+                        edges = 1.0
+            else:
+                edges = 0.0
+        else:
+            s0 = s1 = s2 = n = sx = hi = edges = 0.0
+            prev = 0.0
+            for x in range(w):
+                c = a + b * row[x]
+                on = 1.0 if c > 0.0 else 0.0
+                wt = c * on
+                fx = float(x)
+                s0 += wt
+                s1 += wt * fx
+                s2 += wt * fx * fx
+                n += on
+                sx += on * fx
+                hi += on if c >= high else 0.0
+                edges += on * (1.0 - prev)
+                prev = on
         if edges == 1.0:  # one run (the usual row of a droplet): its ends from n and Σ x
             first = (2.0 * sx / n - n + 1.0) * 0.5
             _put(runs, nr, y, first, first + n - 1.0, s0, s1, s2, hi)

@@ -1,0 +1,42 @@
+"""The window kernel's runs pass sums a uint8 row of a droplet's window (up to ROW_F32_PX) in
+float32, exactly (every partial sum a whole number below 2²⁴), and tells a single run from
+the sums: the same runs, extents, satellite-high counts and weight sums as the float64 loop
+that a uint16 frame of the same grey levels takes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dropwatch_plugins.detectors import fast_window as fw
+
+
+def runs_of(image, dark, level, high):
+    h, w = image.shape
+    extremes = np.empty(h * (w // 2 + 1), np.int64)
+    for y in range(h):
+        extremes[y] = image[y].min() if dark else image[y].max()
+    runs = np.zeros((h * (w // 2 + 1), fw.R_SIZE))
+    n = fw._runs(image, 0, 0, w, h, dark, level, high, extremes, runs)
+    return runs[:n, :fw.R_BLOB]
+
+
+@pytest.mark.parametrize("dark", [True, False], ids=["dark", "bright"])
+@pytest.mark.parametrize("w", [9, 45, fw.ROW_F32_PX])
+def test_uint8_rows_give_the_float64_loops_runs(dark, w):
+    rng = np.random.default_rng(w)
+    img = rng.normal(150.0, 3.0, (40, w))
+    yy, xx = np.mgrid[:40, :w]
+    for cx, cy, r in ((w / 2, 20.0, w / 4), (2.0, 8.0, 3.0), (w - 3.0, 30.0, 2.5)):
+        img[(xx - cx) ** 2 + (yy - cy) ** 2 <= r * r] += -90.0 if dark else 90.0
+    img[5, ::3] = 60 if dark else 240  # a row of many runs
+    img = np.clip(np.round(img), 0, 255).astype(np.uint8)
+    level = 120.5 if dark else 180.25
+    for high in (5.0, 30.0, 30.5, -4.0):  # integral highs hit grey levels exactly
+        got = runs_of(img, dark, level, high)
+        want = runs_of(img.astype(np.uint16), dark, level, high)
+        assert got.shape == want.shape and len(got) > 15
+        np.testing.assert_array_equal(got[:, [fw.R_Y, fw.R_XA, fw.R_XB, fw.R_HI]],
+                                      want[:, [fw.R_Y, fw.R_XA, fw.R_XB, fw.R_HI]])
+        np.testing.assert_allclose(got[:, fw.R_S0:fw.R_S2 + 1], want[:, fw.R_S0:fw.R_S2 + 1],
+                                   rtol=1e-12, atol=1e-9)
