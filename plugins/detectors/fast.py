@@ -70,16 +70,16 @@ for one fresh from memory), ~80 µs for both full views cold (see ``benchmarks/`
 from __future__ import annotations
 
 import math
-from typing import Literal, Sequence
+from typing import Sequence
 
 import cv2
 import numpy as np
-from pydantic import Field
 
 from dropwatch.api import (DetectStatus, Polarity, Registration, RigContext, ViewRect,
                            ViewResult, hookimpl)
 
-from . import fast_many, fast_window, paper, sizes
+from . import fast_many, fast_window, paper, sizes, window_blobs
+from .fast_settings import FastDetectorSettings
 
 _OK, _NONE, _EDGE = DetectStatus.OK, DetectStatus.NONE, DetectStatus.EDGE
 _SEVERAL, _ERROR = DetectStatus.SEVERAL, DetectStatus.ERROR
@@ -105,93 +105,6 @@ _BEYOND = ("the droplet's blob reaches beyond its search window (larger or more 
            "max_diameter_px, or merged with another blob)")
 
 
-class FastDetectorSettings(sizes.PixelSizes):
-    window_max_px: int = Field(
-        128, ge=16,
-        description="A view at most this many pixels wide and high is a tracking window (window "
-                    "mode); a larger one is searched whole (cold mode), pixels.")
-    weight_fraction: float = Field(
-        0.1, gt=0, lt=0.5,
-        description="Each pixel weighs its contrast minus this fraction of the peak contrast "
-                    "(zero below) in the intensity-weighted centroid; the cut is kept at least "
-                    "half the minimum contrast above the ground everywhere in the window.")
-    min_contrast_grey8: float = Field(
-        12.0, gt=0,
-        description="A droplet's peak contrast must reach this many grey levels on the 8-bit "
-                    "scale (×257 for 16-bit frames); less is 'none'. Keep it above the noise: "
-                    "an empty window's extreme pixel is ~4 noise sigmas off the ground (a lone "
-                    "noise pixel is then still 'none', being no droplet-sized blob).")
-    min_diameter_um: float = Field(
-        30.0, gt=0,
-        description="Smallest diameter of a droplet, µm (at the rig's scene.um_per_px); a "
-                    "smaller blob is a satellite.")
-    max_diameter_um: float = Field(
-        120.0, gt=0,
-        description="Largest diameter of a droplet, µm (with its blur): sets the cold mode's "
-                    "ground filter; a larger blob is not a droplet ('none').")
-    several_weight_ratio: float = Field(
-        0.5, gt=0, le=1,
-        description="Status 'several' when a second blob's integrated contrast is more than "
-                    "this fraction of the droplet's (a satellite's is ~1/16, and blur does not "
-                    "change it as it does the blobs' areas).")
-    min_satellite_area_px: int = Field(
-        4, ge=1,
-        description="Smallest blob counted as a satellite (its bounding box's area), pixels; "
-                    "its peak contrast must also reach the minimum contrast.")
-    shading_correction: bool = Field(
-        True,
-        description="Correct the centroid for the light's shading across the droplet, taken "
-                    "from the ground's gradient relative to its level above black (exact for "
-                    "vignetting and a backlight; for a front-lit droplet it assumes the ground "
-                    "is lit like the droplet).")
-    black_level_grey8: float = Field(
-        2.0, ge=0,
-        description="Grey level of no light (the camera's offset), 8-bit scale: the shading is "
-                    "the ground's level above it.")
-    min_ground_grey8: float = Field(
-        2.0, gt=0,
-        description="No shading correction when the ground is less than this far above "
-                    "black_level_grey8, grey levels on the 8-bit scale (an unlit front-lit "
-                    "ground says nothing about the light).")
-    ground_strip_px: int = Field(
-        16, ge=1,
-        description="Width of the ground strips left and right of a window, pixels (inside a "
-                    "window that is its own view: 2).")
-    ground_gap_px: int = Field(
-        16, ge=0,
-        description="Distance of the ground strips from the window's left and right sides, "
-                    "pixels: the ground is sampled this far outside the window, inside the "
-                    "rig's view of the same name.")
-    ground_extend_px: int = Field(
-        24, ge=0,
-        description="The ground strips reach this far above and below the window, pixels "
-                    "(within the view): a longer lever for the vertical gradient.")
-    ground_rows_px: int = Field(
-        12, ge=0,
-        description="Rows of each half-strip: the top and the bottom this many rows of the "
-                    "strips' span (0: its upper and lower halves). On the simulated rig 12 rows "
-                    "of 16 px give a mean centroid error of 0.0082 px front-lit and 0.0069 px "
-                    "backlit, against 0.0093 and 0.0070 px for the halves of 8 px strips, from "
-                    "a quarter of the rows read.")
-    hard_views: Literal["paper", "report"] = Field(
-        "paper",
-        description="Cold mode: what decides a view whose droplet the quick search cannot take "
-                    "as a clean disk (a ligament, a touching satellite, the nozzle it hangs "
-                    "from, a lensing spot that fools the running-max ground, or no droplet "
-                    "found at all): 'paper', the paper detector's cut of the view (slower); "
-                    "'report', the quick search's own status.")
-    decimation: Literal[1, 2, 4, 8] = Field(
-        4, description="Cold mode: the view is searched at 1/decimation of its resolution.")
-    cold_threshold_fraction: float = Field(
-        0.2, gt=0, lt=1,
-        description="Cold mode: blobs are where the decimated contrast exceeds this fraction of "
-                    "its highest value in the view (and the minimum contrast).")
-    cold_margin_px: int = Field(
-        8, ge=2,
-        description="Cold mode: the full-resolution window reaches this far beyond the "
-                    "droplet's decimated blob on each side, pixels (its blurred skirt).")
-
-
 class FastDetector:
     """Window mode for tracking windows, cold mode for full views (see the module's doc).
 
@@ -214,16 +127,16 @@ class FastDetector:
         self._pairs: dict[int, tuple] = {}
         # the compiled window mode's scratch: the runs of weighted pixels and their union-find
         # parents (grown for larger windows), the blobs' statistics
-        self._runs = np.empty((0, fast_window.R_SIZE))
+        self._runs = np.empty((0, window_blobs.R_SIZE))
         self._parent = np.empty(0, np.int64)
-        self._blobs = np.empty((fast_window.MAX_BLOBS, fast_window.B_SIZE))
+        self._blobs = np.empty((window_blobs.MAX_BLOBS, window_blobs.B_SIZE))
         # detect_all's scratch: the plan of a view's blobs, per-row extremes, the droplets'
         # rows, the ground strips' settings, geometry, results
-        self._many = (np.empty((fast_window.MAX_BLOBS, fast_many.K_SIZE_COLS)),
-                      np.empty(0, np.int64), np.empty(fast_window.MAX_BLOBS, np.int64),
+        self._many = (np.empty((window_blobs.MAX_BLOBS, fast_many.K_SIZE_COLS)),
+                      np.empty(0, np.int64), np.empty(window_blobs.MAX_BLOBS, np.int64),
                       np.array([s.ground_strip_px, s.ground_gap_px, s.ground_extend_px,
                                 s.ground_rows_px], np.int64),
-                      np.zeros(fast_window.G_SIZE), np.empty((fast_window.MAX_BLOBS, 8)))
+                      np.zeros(fast_window.G_SIZE), np.empty((window_blobs.MAX_BLOBS, 8)))
         self._paper = None if s.hard_views == "report" else paper.PaperDetector(
             paper.PaperDetectorSettings(min_diameter_px=self.min_diameter_px,
                                         max_diameter_px=self.max_diameter_px), context)
@@ -237,11 +150,8 @@ class FastDetector:
                 and pair[2] is getattr(image, "dtype", None) and pair[1] == image.shape):
             return self._window_pair(image, views, pair)  # the tracking windows, seen before
         dark = polarity is Polarity.DARK or polarity == "dark"
-        scale = _SCALE.get(getattr(image, "dtype", None))
-        if scale is None or image.ndim != 2:
-            message = (f"the fast detector takes 2-D uint8 or uint16 frames, not "
-                       f"{getattr(image, 'dtype', type(image).__name__)} of shape "
-                       f"{getattr(image, 'shape', '?')}")
+        scale, message = _frame_scale(image)
+        if message:
             return [ViewResult(v.name, _ERROR, message=message) for v in views]
         shape = image.shape
         out = []
@@ -282,11 +192,8 @@ class FastDetector:
         :mod:`.fast_many`), merged droplets as one ``several`` result with the blob's rough
         centre and size, nozzle tips never."""
         dark = polarity is Polarity.DARK or polarity == "dark"
-        scale = _SCALE.get(getattr(image, "dtype", None))
-        if scale is None or image.ndim != 2:
-            message = (f"the fast detector takes 2-D uint8 or uint16 frames, not "
-                       f"{getattr(image, 'dtype', type(image).__name__)} of shape "
-                       f"{getattr(image, 'shape', '?')}")
+        scale, message = _frame_scale(image)
+        if message:
             return [[ViewResult(v.name, _ERROR, message=message)] for v in views]
         if not image.flags.c_contiguous:
             image = np.ascontiguousarray(image)
@@ -356,7 +263,7 @@ class FastDetector:
     def _reserve(self, max_runs: int) -> None:
         """Scratch for at least ``max_runs`` runs (a larger window than any before)."""
         if max_runs > len(self._runs):
-            self._runs = np.empty((max_runs, fast_window.R_SIZE))
+            self._runs = np.empty((max_runs, window_blobs.R_SIZE))
             self._parent = np.empty(max_runs, np.int64)
 
     def _keep(self, key, geo) -> None:
@@ -556,6 +463,17 @@ class FastDetector:
                 self._buffers.clear()
             self._buffers[key] = bufs
         return bufs
+
+
+def _frame_scale(image) -> tuple[float | None, str]:
+    """The grey scale of a frame the detector reads (uint8: 1, uint16: 257), or why it cannot
+    read it."""
+    scale = _SCALE.get(getattr(image, "dtype", None))
+    if scale is None or getattr(image, "ndim", 0) != 2:
+        return None, (f"the fast detector takes 2-D uint8 or uint16 frames, not "
+                      f"{getattr(image, 'dtype', type(image).__name__)} of shape "
+                      f"{getattr(image, 'shape', '?')}")
+    return scale, ""
 
 
 def _unclean(res: ViewResult) -> tuple[ViewResult, bool]:

@@ -32,7 +32,8 @@ import numpy as np
 from dropwatch.api import DetectStatus, ViewResult
 
 from . import fast_window
-from .fast_window import _jit
+from . import window_blobs
+from .window_blobs import _jit
 
 SATELLITE_REACH_DIAMETERS = 3.0  # how far above its droplet a satellite may trail
 GROWTH = 1.5  # a droplet's window grows by this when its blob reaches beyond it (twice at most)
@@ -88,26 +89,26 @@ def plan_view(contrast, level, d, vx0, vy0, dmin, biggest, pad, runs, parent, bl
     ``biggest`` (small px) or droplet-sized (``dmin`` px across) but no disk's shape is
     several droplets merged; a droplet-sized disk is a droplet; anything else a satellite,
     counted for the droplet right below it. Raises (ValueError) on scratch too short for the
-    contrast image (:func:`.fast_window.check_scratch`; ``row_ext`` a row per contrast row,
+    contrast image (:func:`.window_blobs.check_scratch`; ``row_ext`` a row per contrast row,
     ``plan`` and ``drops`` MAX_BLOBS rows). A disk's shape is
     :func:`.fast_window.disk_shaped` of its pixel count (the single droplet's search tests its
     contour's area the same way)."""
     h, w = contrast.shape
-    fast_window.check_scratch(h, w, runs, parent, blobs)
-    if row_ext.shape[0] < h or plan.shape[0] < fast_window.MAX_BLOBS \
-            or plan.shape[1] < K_SIZE_COLS or drops.shape[0] < fast_window.MAX_BLOBS:
+    window_blobs.check_scratch(h, w, runs, parent, blobs)
+    if row_ext.shape[0] < h or plan.shape[0] < window_blobs.MAX_BLOBS \
+            or plan.shape[1] < K_SIZE_COLS or drops.shape[0] < window_blobs.MAX_BLOBS:
         raise ValueError("plan_view: row_ext needs a row per contrast row, plan and drops "
                          "MAX_BLOBS rows")
-    fast_window._extreme(contrast, 0, 0, w, h, False, row_ext)
-    nr = fast_window._runs(contrast, 0, 0, w, h, False, level, level, row_ext, runs)
-    nb = fast_window._blobs(runs, nr, parent, blobs)
+    window_blobs.row_extremes_into(contrast, 0, 0, w, h, False, row_ext)
+    nr = window_blobs.weight_runs(contrast, 0, 0, w, h, False, level, level, row_ext, runs)
+    nb = window_blobs.label_blobs(runs, nr, parent, blobs)
     for b in range(nb):
-        x0, y0 = blobs[b, fast_window.B_X0], blobs[b, fast_window.B_Y0]
-        x1, y1 = blobs[b, fast_window.B_X1] + 1.0, blobs[b, fast_window.B_Y1] + 1.0
+        x0, y0 = blobs[b, window_blobs.B_X0], blobs[b, window_blobs.B_Y0]
+        x1, y1 = blobs[b, window_blobs.B_X1] + 1.0, blobs[b, window_blobs.B_Y1] + 1.0
         bw, bh = x1 - x0, y1 - y0
         hi = max(bw, bh)
         size = d * hi
-        disk = fast_window.disk_shaped(bw, bh, blobs[b, fast_window.B_N], bw * bh)
+        disk = fast_window.disk_shaped(bw, bh, blobs[b, window_blobs.B_N], bw * bh)
         if y0 == 0.0:
             kind = NOZZLE
         elif hi > biggest or (size >= dmin and not disk):
@@ -206,13 +207,13 @@ def measure_droplets(image, plan, nb, drops, margin, view, sp, p, runs, parent, 
 def elongation(blobs, i):
     """The ratio of the larger to the smaller principal variance of blob ``i``'s weights (1
     for a disk; two droplets merged side by side 0.4 diameters apart give about 1.5)."""
-    m00 = blobs[i, fast_window.B_M00]
+    m00 = blobs[i, window_blobs.B_M00]
     if not m00 > 0.0:
         return 1.0
-    u, v = blobs[i, fast_window.B_M10] / m00, blobs[i, fast_window.B_M01] / m00
-    a = blobs[i, fast_window.B_M20] / m00 - u * u
-    c = blobs[i, fast_window.B_M02] / m00 - v * v
-    b = blobs[i, fast_window.B_M11] / m00 - u * v
+    u, v = blobs[i, window_blobs.B_M10] / m00, blobs[i, window_blobs.B_M01] / m00
+    a = blobs[i, window_blobs.B_M20] / m00 - u * u
+    c = blobs[i, window_blobs.B_M02] / m00 - v * v
+    b = blobs[i, window_blobs.B_M11] / m00 - u * v
     half_gap = math.sqrt(0.25 * (a - c) ** 2 + b * b)
     lo = 0.5 * (a + c) - half_gap
     return (0.5 * (a + c) + half_gap) / lo if lo > 0.0 else math.inf

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from dropwatch.geometry import correspondence
-from dropwatch_plugins.detectors import fast_many, fast_window as fw
+from dropwatch_plugins.detectors import fast_many, fast_window as fw, window_blobs as wb
 from dropwatch_plugins.detectors.fast import FastDetector
 
 GROUND, INK = 200, 60
@@ -27,9 +27,9 @@ def window(x0=80, y0=80, x1=120, y1=120, bounds=(0, 0, 200, 200)):
     return fw.window_geometry(x0, y0, x1, y1, bounds, 16, 16, 24, 12)
 
 
-def scratch(runs: int, blobs: int = fw.MAX_BLOBS):
-    return (np.zeros((runs, fw.R_SIZE)), np.zeros(runs, np.int64),
-            np.zeros((blobs, fw.B_SIZE)))
+def scratch(runs: int, blobs: int = wb.MAX_BLOBS):
+    return (np.zeros((runs, wb.R_SIZE)), np.zeros(runs, np.int64),
+            np.zeros((blobs, wb.B_SIZE)))
 
 
 def params():
@@ -42,9 +42,9 @@ def test_the_window_kernel_measures_with_enough_scratch_and_raises_with_too_litt
     need = 40 * (40 // 2 + 1)
     status, _, u, v, *_ = fw.window_kernel(img, g, p, *scratch(need))
     assert status == fw.OK and abs(u - 100.0) < 0.05 and abs(v - 100.0) < 0.05
-    for short in (scratch(need - 1), scratch(need, fw.MAX_BLOBS - 1),
-                  (np.zeros((need, fw.R_SIZE - 1)), np.zeros(need, np.int64),
-                   np.zeros((fw.MAX_BLOBS, fw.B_SIZE)))):
+    for short in (scratch(need - 1), scratch(need, wb.MAX_BLOBS - 1),
+                  (np.zeros((need, wb.R_SIZE - 1)), np.zeros(need, np.int64),
+                   np.zeros((wb.MAX_BLOBS, wb.B_SIZE)))):
         with pytest.raises(ValueError, match="scratch too small"):
             fw.window_kernel(img, g, p, *short)
 
@@ -64,8 +64,8 @@ def test_plan_view_and_measure_droplets_raise_on_short_scratch():
     contrast = np.zeros((64, 32), np.uint8)
     contrast[20:26, 10:16] = 100
     runs, parent, blobs = scratch(64 * (32 // 2 + 1))
-    plan = np.zeros((fw.MAX_BLOBS, fast_many.K_SIZE_COLS))
-    drops = np.zeros(fw.MAX_BLOBS, np.int64)
+    plan = np.zeros((wb.MAX_BLOBS, fast_many.K_SIZE_COLS))
+    drops = np.zeros(wb.MAX_BLOBS, np.int64)
     args = (4, 0, 0, 12.0, 14.0, 4, runs, parent, blobs)
     nb, nd, _, _ = fast_many.plan_view(contrast, 20.0, *args, np.zeros(64, np.int64), plan,
                                        drops)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dropwatch_plugins.detectors import fast_window as fw
+from dropwatch_plugins.detectors import window_blobs as wb
 
 
 def runs_of(image, dark, level, high):
@@ -16,13 +16,13 @@ def runs_of(image, dark, level, high):
     extremes = np.empty(h * (w // 2 + 1), np.int64)
     for y in range(h):
         extremes[y] = image[y].min() if dark else image[y].max()
-    runs = np.zeros((h * (w // 2 + 1), fw.R_SIZE))
-    n = fw._runs(image, 0, 0, w, h, dark, level, high, extremes, runs)
-    return runs[:n, :fw.R_BLOB]
+    runs = np.zeros((h * (w // 2 + 1), wb.R_SIZE))
+    n = wb.weight_runs(image, 0, 0, w, h, dark, level, high, extremes, runs)
+    return runs[:n, :wb.R_BLOB]
 
 
 @pytest.mark.parametrize("dark", [True, False], ids=["dark", "bright"])
-@pytest.mark.parametrize("w", [9, 45, fw.ROW_F32_PX])
+@pytest.mark.parametrize("w", [9, 45, wb.ROW_F32_PX])
 def test_uint8_rows_give_the_float64_loops_runs(dark, w):
     rng = np.random.default_rng(w)
     img = rng.normal(150.0, 3.0, (40, w))
@@ -36,7 +36,7 @@ def test_uint8_rows_give_the_float64_loops_runs(dark, w):
         got = runs_of(img, dark, level, high)
         want = runs_of(img.astype(np.uint16), dark, level, high)
         assert got.shape == want.shape and len(got) > 15
-        np.testing.assert_array_equal(got[:, [fw.R_Y, fw.R_XA, fw.R_XB, fw.R_HI]],
-                                      want[:, [fw.R_Y, fw.R_XA, fw.R_XB, fw.R_HI]])
-        np.testing.assert_allclose(got[:, fw.R_S0:fw.R_S2 + 1], want[:, fw.R_S0:fw.R_S2 + 1],
+        np.testing.assert_array_equal(got[:, [wb.R_Y, wb.R_XA, wb.R_XB, wb.R_HI]],
+                                      want[:, [wb.R_Y, wb.R_XA, wb.R_XB, wb.R_HI]])
+        np.testing.assert_allclose(got[:, wb.R_S0:wb.R_S2 + 1], want[:, wb.R_S0:wb.R_S2 + 1],
                                    rtol=1e-12, atol=1e-9)
