@@ -219,6 +219,11 @@ def elongation(blobs, i):
     return (0.5 * (a + c) + half_gap) / lo if lo > 0.0 else math.inf
 
 
+# an ok result's fields but the measured ones (what ViewResult's own __init__ would set: a
+# frame of a head makes one per droplet, and the call is a third of the cost of making one)
+_OK_FIELDS = {**vars(ViewResult("", DetectStatus.OK)), "status": DetectStatus.OK}
+
+
 def measure_view(det, image, view, dark: bool, scale: float) -> list[ViewResult]:
     """Every droplet (and merged blob) of one full ``view`` for the detector ``det`` (its
     settings, scratch and decimated search), ``image`` C-contiguous (see the module)."""
@@ -261,10 +266,14 @@ def measure_view(det, image, view, dark: bool, scale: float) -> list[ViewResult]
                      np.array(bounds, np.int64), sp, p.copy(), det._runs, det._parent,
                      det._blobs, g, res)
     drops, res = drops[:nd], res[:nd]
-    make, name, ok, nan = det._result, view.name, DetectStatus.OK, math.nan
+    make, name = det._result, view.name
+    new, ok_fields = object.__new__, {**_OK_FIELDS, "view": name}
     for t, r in enumerate(res.tolist()):
-        if r[0] == 0.0:  # ok, the usual case, made here in one call
-            results.append(ViewResult(name, ok, r[2], r[3], r[4], nan, r[5], int(r[6])))
+        if r[0] == 0.0:  # ok, the usual case: its fields set in one write, no __init__ call
+            o = new(ViewResult)
+            o.__dict__.update(ok_fields, u_px=r[2], v_px=r[3], diameter_px=r[4], contrast=r[5],
+                              satellites=int(r[6]))
+            results.append(o)
         elif r[0] == fast_window.SEVERAL:  # another droplet inside its window: where it was
             k = plan[drops[t]]
             results.append(ViewResult(name, DetectStatus.SEVERAL, float(k[K_U]), float(k[K_V]),
