@@ -197,10 +197,14 @@ class FastDetector:
             return [[ViewResult(v.name, _ERROR, message=message)] for v in views]
         if not image.flags.c_contiguous:
             image = np.ascontiguousarray(image)
+        try:
+            small = self._frame_halved(image, views)
+        except Exception:  # noqa: BLE001 — each view then halves its own (and reports)
+            small = None
         out = []
         for view in views:
             try:
-                out.append(fast_many.measure_view(self, image, view, dark, scale))
+                out.append(fast_many.measure_view(self, image, view, dark, scale, small))
             except Exception as exc:  # noqa: BLE001 — a detector reports, never raises
                 out.append([ViewResult(view.name, _ERROR,
                                        message=f"fast detector failed: {type(exc).__name__}: "
@@ -379,12 +383,40 @@ class FastDetector:
             half *= 2.0
         return res, res.status is _OK and _disk_like(w, h, area)
 
-    def _decimated(self, image, view: ViewRect, dark: bool, scale: float):
+    def _frame_halved(self, image, views: Sequence[ViewRect]):
+        """The whole frame halved down to 1/decimation in one pass per halving, when every
+        view starts on the decimated grid and together they cover most of the frame (else
+        None): ``cv2.INTER_AREA`` by 2 averages each 2×2 block on its own, so a view's part
+        of it is exactly what halving the view alone gives, and one call over the frame's
+        full rows costs less than one per view over half rows (the rig's views are side by
+        side)."""
+        d = self.settings.decimation
+        ih, iw = image.shape
+        area = 0
+        for v in views:
+            x0, y0 = min(max(v.x_px, 0), iw), min(max(v.y_px, 0), ih)
+            if x0 % d or y0 % d:
+                return None
+            area += (min(max(v.x_px + v.w_px, x0), iw) - x0) * (
+                min(max(v.y_px + v.h_px, y0), ih) - y0)
+        sh, sw = ih // d, iw // d
+        if sh < 4 or sw < 4 or 4 * area < 3 * ih * iw:
+            return None
+        bufs = self._cold_buffers(sh, sw, image.dtype)
+        small = image[:sh * d, :sw * d]
+        for half in bufs[:-3]:
+            cv2.resize(small, (half.shape[1], half.shape[0]), dst=half,
+                       interpolation=cv2.INTER_AREA)
+            small = half
+        return small
+
+    def _decimated(self, image, view: ViewRect, dark: bool, scale: float, frame_small=None):
         """The cold search's first steps on a full view: the view's bounds in the frame, halved
         down to 1/decimation, its local contrast against a running max (``dark``) or min
         filter wider than a droplet. Returns (contrast, binary scratch of its shape, the view's
         bounds (x0, y0, x1, y1) in the frame, the highest contrast), or the ``none`` result of
-        a view too small or holding nothing above the minimum contrast."""
+        a view too small or holding nothing above the minimum contrast. ``frame_small``: the
+        whole frame already halved (:meth:`_frame_halved`), the view's part of it taken."""
         s = self.settings
         ih, iw = image.shape
         vx0, vy0 = min(max(view.x_px, 0), iw), min(max(view.y_px, 0), ih)
@@ -396,11 +428,14 @@ class FastDetector:
             return ViewResult(view.name, _NONE, message=f"view too small: "
                               f"{vx1 - vx0}×{vy1 - vy0} px in the frame")
         bufs = self._cold_buffers(sh, sw, image.dtype)
-        small = image[vy0:vy0 + sh * d, vx0:vx0 + sw * d]
-        for half in bufs[:-3]:  # halve down to 1/d
-            cv2.resize(small, (half.shape[1], half.shape[0]), dst=half,
-                       interpolation=cv2.INTER_AREA)
-            small = half
+        if frame_small is not None:
+            small = frame_small[vy0 // d:vy0 // d + sh, vx0 // d:vx0 // d + sw]
+        else:
+            small = image[vy0:vy0 + sh * d, vx0:vx0 + sw * d]
+            for half in bufs[:-3]:  # halve down to 1/d
+                cv2.resize(small, (half.shape[1], half.shape[0]), dst=half,
+                           interpolation=cv2.INTER_AREA)
+                small = half
         ground, contrast, binary = bufs[-3:]
         if dark:
             cv2.dilate(small, self._kernel, dst=ground)

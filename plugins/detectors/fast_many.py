@@ -224,11 +224,13 @@ def elongation(blobs, i):
 _OK_FIELDS = {**vars(ViewResult("", DetectStatus.OK)), "status": DetectStatus.OK}
 
 
-def measure_view(det, image, view, dark: bool, scale: float) -> list[ViewResult]:
+def measure_view(det, image, view, dark: bool, scale: float,
+                 frame_small=None) -> list[ViewResult]:
     """Every droplet (and merged blob) of one full ``view`` for the detector ``det`` (its
-    settings, scratch and decimated search), ``image`` C-contiguous (see the module)."""
+    settings, scratch and decimated search), ``image`` C-contiguous (see the module);
+    ``frame_small``: the whole frame already decimated, or None (the view halves its own)."""
     s = det.settings
-    found = det._decimated(image, view, dark, scale)
+    found = det._decimated(image, view, dark, scale, frame_small)
     if isinstance(found, ViewResult):
         return []  # nothing above the minimum contrast (or a view too small): no droplet
     contrast, _, bounds, top = found

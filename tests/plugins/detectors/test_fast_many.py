@@ -5,11 +5,14 @@ direct, 0.025 / 0.06 px mirror)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from benchmarks.head_frames import HeadCamera, diagonal_head
 from dropwatch.types import DetectStatus, Polarity
+from dropwatch_plugins.detectors import fast_many
 from dropwatch_plugins.detectors.fast import FastDetector
 
 from .test_fast import MAX_PX, MEAN_PX
@@ -102,3 +105,21 @@ def test_an_empty_frame_and_a_bad_frame(cam, detector):
     bad = detector.detect_all(np.zeros((4, 4, 3), np.uint8), cam.views, Polarity.DARK)
     assert [[r.status for r in rs] for rs in bad] == [[DetectStatus.ERROR]] * 2
     assert "2-D uint8 or uint16" in bad[0][0].message
+
+
+def test_the_frame_halved_once_gives_what_each_view_halved_alone_gives(cam, detector):
+    """detect_all halves the whole frame once when the views lie on the decimated grid (the
+    rig's side-by-side views): every result is the one each view's own halving gives,
+    field for field; a view off the grid (shifted 1 px) halves its own."""
+    layout = diagonal_head(2, 5, 160.0, row_step_um=(-60.0, 60.0, 0.0))
+    nozzles = layout.positions_um((0.0, 0.0, 0.0))
+    height_um = np.where(np.arange(10) < 5, 150.0, -150.0)
+    drops = nozzles + FLIGHT_UM + height_um[:, None] * (0.0, 0.0, 1.0)
+    shot = cam.shoot(nozzles, drops, np.random.default_rng(4))
+    assert detector._frame_halved(shot.image, cam.views) is not None
+    once = detector.detect_all(shot.image, cam.views, Polarity.DARK)
+    alone = [fast_many.measure_view(detector, shot.image, v, True, 1.0) for v in cam.views]
+    assert [len(r) for r in once] == [10, 10]
+    assert repr(once) == repr(alone)  # NaN fields too
+    off = [dataclasses.replace(v, x_px=v.x_px + 1, w_px=v.w_px - 1) for v in cam.views]
+    assert detector._frame_halved(shot.image, off) is None
