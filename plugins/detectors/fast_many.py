@@ -82,17 +82,16 @@ NOZZLE, DROPLET, MERGED, SATELLITE = 0.0, 1.0, 2.0, 3.0
 @_jit
 def plan_view(contrast, level, d, vx0, vy0, dmin, biggest, pad, runs, parent, blobs, row_ext,
               plan, drops):
-    """The blobs of the decimated ``contrast`` above ``level`` (the window mode's runs and
-    union–find, :mod:`.fast_window`), each classified into ``plan`` (see K_*), the droplets'
-    rows into ``drops``; returns the number of blobs, of droplets and of merged blobs, and the
-    largest droplet's size. A blob touching the top edge is a nozzle; one larger than
-    ``biggest`` (small px) or droplet-sized (``dmin`` px across) but no disk's shape is
+    """The blobs of the decimated ``contrast`` above ``level`` (its runs above the level and the
+    window mode's union–find, :mod:`.window_blobs`), each classified into ``plan`` (see K_*),
+    the droplets' rows into ``drops``; returns the number of blobs, of droplets and of merged
+    blobs, and the largest droplet's size. A blob touching the top edge is a nozzle; one larger
+    than ``biggest`` (small px) or droplet-sized (``dmin`` px across) but no disk's shape is
     several droplets merged; a droplet-sized disk is a droplet; anything else a satellite,
     counted for the droplet right below it. Raises (ValueError) on scratch too short for the
     contrast image (:func:`.window_blobs.check_scratch`; ``row_ext`` a row per contrast row,
-    ``plan`` and ``drops`` MAX_BLOBS rows). A disk's shape is
-    :func:`.fast_window.disk_shaped` of its pixel count (the single droplet's search tests its
-    contour's area the same way)."""
+    ``plan`` and ``drops`` MAX_BLOBS rows). A disk's shape is :func:`.fast_window.disk_shaped`
+    of its pixel count (the single droplet's search tests its contour's area the same way)."""
     h, w = contrast.shape
     window_blobs.check_scratch(h, w, runs, parent, blobs)
     if row_ext.shape[0] < h or plan.shape[0] < window_blobs.MAX_BLOBS \
@@ -100,7 +99,7 @@ def plan_view(contrast, level, d, vx0, vy0, dmin, biggest, pad, runs, parent, bl
         raise ValueError("plan_view: row_ext needs a row per contrast row, plan and drops "
                          "MAX_BLOBS rows")
     window_blobs.row_extremes_into(contrast, 0, 0, w, h, False, row_ext)
-    nr = window_blobs.weight_runs(contrast, 0, 0, w, h, False, level, level, row_ext, runs)
+    nr = window_blobs.threshold_runs(contrast, level, row_ext, runs)
     nb = window_blobs.label_blobs(runs, nr, parent, blobs)
     for b in range(nb):
         x0, y0 = blobs[b, window_blobs.B_X0], blobs[b, window_blobs.B_Y0]

@@ -176,6 +176,34 @@ def weight_runs(image, x0, y0, w, h, dark, level, high, row_extremes, runs):
 
 
 @_jit
+def threshold_runs(image, level, row_extremes, runs):
+    """The runs of ``image``'s pixels above ``level`` (the runs :func:`weight_runs` finds for
+    the bright polarity at that level, ends only: their weight sums left 0), row after row,
+    into ``runs``; returns their number. A row whose extreme (``row_extremes``, the rows'
+    maxima) is not above ``level`` is not read again. The many-droplet search's blob plan
+    needs only the blobs' boxes and pixel counts, and a decimated view's rows hold several
+    runs each (a row of droplets), which the weighted pass measures one pixel at a time."""
+    h, w = image.shape
+    nr = 0
+    for y in range(h):
+        if not row_extremes[y] > level:
+            continue
+        row = image[y]
+        x = 0
+        while x < w:
+            while x < w and not row[x] > level:
+                x += 1
+            if x == w:
+                break
+            start = x
+            while x < w and row[x] > level:
+                x += 1
+            _put(runs, nr, y, start, x - 1, 0.0, 0.0, 0.0, 0.0)
+            nr += 1
+    return nr
+
+
+@_jit
 def _put(runs, i, y, xa, xb, s0, s1, s2, hi):
     r = runs[i]
     r[R_Y], r[R_XA], r[R_XB], r[R_S0], r[R_S1], r[R_S2], r[R_HI] = y, xa, xb, s0, s1, s2, hi

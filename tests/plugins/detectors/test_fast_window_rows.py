@@ -40,3 +40,23 @@ def test_uint8_rows_give_the_float64_loops_runs(dark, w):
                                       want[:, [wb.R_Y, wb.R_XA, wb.R_XB, wb.R_HI]])
         np.testing.assert_allclose(got[:, wb.R_S0:wb.R_S2 + 1], want[:, wb.R_S0:wb.R_S2 + 1],
                                    rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("level", [37.0, 37.4])  # a whole level hits grey levels exactly
+def test_the_plans_runs_above_a_level_are_the_weighted_passs_runs(level):
+    """The many-droplet plan's runs (the decimated contrast above its level, ends only) are
+    exactly the runs the weighted pass finds at that level for the bright polarity: the
+    same rows, the same first and last columns, rows of many runs and runs at both ends of
+    a row included."""
+    rng = np.random.default_rng(17)
+    img = np.clip(rng.normal(20.0, 12.0, (60, 128)), 0, 255).astype(np.uint8)
+    img[10, :] = 200  # one run across the whole row
+    img[11, ::2] = 90  # 64 runs of one pixel
+    img[12, [0, 127]] = 90  # a run at each end
+    extremes = img.max(axis=1).astype(np.int64)
+    runs = np.zeros((60 * 65, wb.R_SIZE))
+    n = wb.threshold_runs(img, level, extremes, runs)
+    want = runs_of(img, False, level, level)
+    assert n == len(want) > 100
+    np.testing.assert_array_equal(runs[:n, [wb.R_Y, wb.R_XA, wb.R_XB]],
+                                  want[:, [wb.R_Y, wb.R_XA, wb.R_XB]])
