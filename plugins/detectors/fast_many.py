@@ -267,7 +267,7 @@ def measure_view(det, image, view, dark: bool, scale: float,
                      np.array(bounds, np.int64), sp, p.copy(), det._runs, det._parent,
                      det._blobs, g, res)
     drops, res = drops[:nd], res[:nd]
-    make, name = det._result, view.name
+    make, name, none = det._result, view.name, DetectStatus.NONE
     new, ok_fields = object.__new__, {**_OK_FIELDS, "view": name}
     for t, r in enumerate(res.tolist()):
         if r[0] == 0.0:  # ok, the usual case: its fields set in one write, no __init__ call
@@ -281,12 +281,13 @@ def measure_view(det, image, view, dark: bool, scale: float,
                                       float(k[K_SIZE]), contrast=r[5],
                                       message=f"{int(r[7])} droplet-sized blobs in the window: "
                                               "droplets too close in this view"))
-        elif r[0] > 0.0:
-            results.append(make(name, (int(r[0]), int(r[1]), *r[2:6], r[6], 0.0), p))
+        elif r[0] > 0.0:  # edge, or none (too small or large, too faint): left out
+            made = make(name, (int(r[0]), int(r[1]), *r[2:6], r[6], 0.0), p)
+            if made.status is not none:
+                results.append(made)
         elif r[0] == -2.0:
             results.append(ViewResult(
                 view.name, DetectStatus.SEVERAL, r[2], r[3], r[4], contrast=r[5],
                 message=f"a blob {r[7]:.2f} times as long as wide in its variances: droplets "
                         "merged (too close in this view)"))
-    none = DetectStatus.NONE
-    return [r for r in results if r.status is not none]
+    return results
