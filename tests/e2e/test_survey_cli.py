@@ -3,10 +3,11 @@ nozzles, 2 dead, 2 weak, 2 misdirected planted): it finds exactly the planted no
 per-nozzle speeds and angles agree with the simulator's truth, it writes the map, the printer
 files and the trims, it resumes an interrupted survey, and bad input is one line.
 
-Bounds. Speed: each nozzle within 0.5 % of its truth, the single-nozzle bound of `dropwatch
-sweep`'s test (a two-delay speed of a few droplets; 0.25 µm jitter over 300 µs is 0.12 % a
-droplet). Angles: within 4 standard errors of a nozzle's mean over its cycles, a droplet's
-angle scattering by √2·0.25 µm / 300 µm = 0.068° per axis. Volume: within 2 %, the sweep's
+Bounds: one nozzle's own precision. Speed and angles: within 4 standard errors of a nozzle's
+mean over its cycles, a droplet's two-delay speed scattering by √2·0.25 µm / 300 µm = 0.12 %
+(the droplets' 0.25 µm jitter over the 300 µm between the delays at 1 m/s) and its angle by
+0.068° per axis: what one nozzle of the one-nozzle rig scatters by (20 cycles: 0.038 % and
+0.009–0.014°, measured). Volume: within 2 %, the sweep's
 bound for one droplet (the fitted calibration's scale): every nozzle's, so no sizer window held a
 neighbouring droplet (fire_every 2: 80 px apart)."""
 
@@ -35,7 +36,7 @@ SIM_HEAD = REPO / "configs" / "sim-head.yaml"
 DROPLETS = 3
 JITTER_UM, DT_US = 0.25, 300.0
 ANGLE_SE_DEG = math.degrees(math.sqrt(2) * JITTER_UM / DT_US) / math.sqrt(DROPLETS)
-SPEED_REL = 0.005
+SPEED_REL = math.sqrt(2) * JITTER_UM / DT_US / math.sqrt(DROPLETS) * 4
 VOLUME_REL = 0.02
 
 
