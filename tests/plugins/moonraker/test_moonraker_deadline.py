@@ -120,9 +120,11 @@ def test_a_script_is_bounded_too_and_its_own_timeout_overrides(trickler):
 
 @pytest.mark.parametrize("trickler", ["none"], indirect=True)
 def test_a_prompt_answer_still_works(trickler):
-    client = MoonrakerClient(trickler.url, timeout_s=1.0)
+    # Taken when it is complete, not at the deadline: well inside a bound generous enough for a
+    # loaded CI machine (one answer took 0.83 s of a 1 s bound there).
+    client = MoonrakerClient(trickler.url, timeout_s=5.0)
     status, elapsed = timed(client.query, {"gcode": ["commands"]})
-    assert status == ANSWER["result"]["status"] and elapsed < 0.5
+    assert status == ANSWER["result"]["status"] and elapsed < 2.5
 
 
 def test_a_slow_answer_that_ends_within_the_bound_is_taken():
