@@ -55,7 +55,25 @@ def attribute(positions_um, nozzles_um, *, radius_um: float, direction=None) -> 
     nozzle = np.empty(len(pos), np.int64)
     dist = np.empty(len(pos))
     nearest_nozzles(at, np.ascontiguousarray(noz[:, :2]), float(radius_um), nozzle, dist)
-    counts = np.bincount(nozzle[nozzle >= 0], minlength=len(noz))
-    conflicts = tuple((int(k), tuple(int(i) for i in np.flatnonzero(nozzle == k)))
-                      for k in np.flatnonzero(counts > 1))
+    _, several = claims(nozzle.tolist(), len(noz))
+    conflicts = tuple((k, tuple(ps)) for k, ps in sorted(several.items()))
     return Attribution(nozzle, dist, conflicts, tuple(int(i) for i in np.flatnonzero(nozzle < 0)))
+
+
+def claims(nozzle_of: list[int], n_nozzles: int) -> tuple[list[int], dict[int, list[int]]]:
+    """Who claims each nozzle, from each droplet's nozzle index (-1: none): per nozzle the one
+    droplet attributed to it (-1: none, or several), and the nozzles several droplets claim,
+    with those droplets in order. Plain lists: the per-frame matcher calls it on every frame."""
+    owner = [-1] * n_nozzles
+    several: dict[int, list[int]] = {}
+    for p, k in enumerate(nozzle_of):
+        if k < 0:
+            continue
+        if k in several:
+            several[k].append(p)
+        elif owner[k] >= 0:
+            several[k] = [owner[k], p]
+            owner[k] = -1
+        else:
+            owner[k] = p
+    return owner, several

@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 
 from dropwatch.geometry.correspondence import DEFAULT_GATE_PX, NozzlePrior, correspond
-from dropwatch.head.attribution import RADIUS_PITCH_FRACTION
+from dropwatch.head.attribution import RADIUS_PITCH_FRACTION, claims
 from dropwatch.monitor.locate import detect_views
 from dropwatch.nozzles import HeadLayout
 from dropwatch.types import (DetectStatus, Droplet, DropletStatus, Frame, Polarity, ViewRect,
@@ -109,15 +109,7 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
     # compiled pass (dropwatch.head.attribution.attribute's, the same nearest nozzle within
     # the radius along the same flight line), and the nozzles claimed more than once
     attributed = corr.nozzle.tolist()
-    owner = [-1] * len(fired)
-    claims: dict[int, list[int]] = {}
-    for p, k in enumerate(attributed):
-        if k >= 0:
-            if owner[k] < 0 and k not in claims:
-                owner[k] = p
-            else:
-                claims.setdefault(k, [owner[k]]).append(p)
-                owner[k] = -1
+    owner, several = claims(attributed, len(fired))
     lines: list[str] = []
     ambiguous: dict[int, tuple[ViewResult, ...]] = {}
     for amb in corr.ambiguities:
@@ -129,7 +121,7 @@ def locate_all(per_view: Sequence[Sequence[ViewResult]], pair, layout: HeadLayou
         else:
             where = "; ".join(f"{r.view} ({r.u_px:.1f}, {r.v_px:.1f}) px" for r in views)
             lines.append(f"droplets of no fired nozzle at {where}: {amb.why}")
-    for k, ps in sorted(claims.items()):
+    for k, ps in sorted(several.items()):
         where = " and ".join("({:.1f}, {:.1f}, {:.1f}) µm".format(*corr.position_um[p])
                              for p in ps)
         lines.append(f"{fired[k]}: {len(ps)} droplets trace back to it, at {where}")
