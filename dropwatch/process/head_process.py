@@ -29,7 +29,7 @@ import numpy as np
 from dropwatch.config import ProcessSection
 from dropwatch.process.nozzle_health import NozzleHealth
 from dropwatch.process.nozzle_process import NozzleProcess
-from dropwatch.types import (Droplet, DropletStatus, Event, EventKind, ProcessSample, Velocity,
+from dropwatch.types import (Droplet, DropletStatus, Event, ProcessSample, Velocity,
                              sized_mean)
 
 HEAD = "head"  # the head's process's name in events and the record (never a nozzle id: no digit)
@@ -98,10 +98,7 @@ class HeadProcess:
             for nozzle, droplets, _ in nozzles:
                 fault = self.healths[nozzle].observe(droplets[0].status)
                 if fault is not None:
-                    events.append(Event(EventKind.NOZZLE_FAULT, cycle=cycle, t_s=t_s,
-                                        message=f"nozzle {nozzle}: {fault.message}",
-                                        details={"nozzle": nozzle, "fault": fault.fault,
-                                                 **fault.details}))
+                    events.append(fault.event(nozzle, cycle, t_s, f"nozzle {nozzle}"))
                 samples[nozzle] = None
             return None, samples, events
         # The head first: a correction it proposes now makes every nozzle's next cycles settle.

@@ -8,7 +8,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from dropwatch.config import ProcessSection
-from dropwatch.types import DropletStatus
+from dropwatch.types import DropletStatus, Event, EventKind
 
 
 @dataclass(frozen=True)
@@ -16,6 +16,13 @@ class Fault:
     fault: str  # "clogged" or "missing"
     message: str
     details: dict
+
+    def event(self, nozzle: str, cycle: int, t_s: float, label: str) -> Event:
+        """Its ``nozzle_fault`` event: the message begins with ``label`` (``nozzle A5``),
+        ``details`` name the nozzle and the fault."""
+        return Event(EventKind.NOZZLE_FAULT, cycle=cycle, t_s=t_s,
+                     message=f"{label}: {self.message}",
+                     details={"nozzle": nozzle, "fault": self.fault, **self.details})
 
 
 class NozzleHealth:

@@ -132,8 +132,7 @@ class NozzleProcess:
         events: list[Event] = []
         fault = self.health.observe(first.status)
         if fault is not None:
-            events.append(self._event(EventKind.NOZZLE_FAULT, cycle, t_s, fault.message,
-                                      fault=fault.fault, **fault.details))
+            events.append(fault.event(self.nozzle, cycle, t_s, self.label))
         # A correction the printer applies between a cycle's two droplets bends its velocity
         # (a 2 µm step over 300 µs is 7 mm/s): no verdict on the landing while one settles. (A
         # correction held up in flight is not applied yet: those cycles are steady.)
