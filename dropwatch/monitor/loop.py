@@ -89,9 +89,7 @@ class Monitor:
     def _grab(self, delay_us: float, cycle: int) -> tuple[Frame | None, Event | None]:
         m = self.monitor
         try:
-            self.rig.strobe.set_timing(delay_us, m.pulse_width_us)
-            getattr(self.rig.strobe, m.trigger)()
-            frame = self.rig.camera.grab(m.grab_timeout_s)
+            frame = self.rig.flash(delay_us, m.pulse_width_us, m.trigger, m.grab_timeout_s)
         except EOFError:  # a recorded source has ended: the run ends after this cycle
             self.ended = True
             return None, None

@@ -11,7 +11,7 @@ from dropwatch.hookspecs import RigContext
 from dropwatch.plugin_host import Registry
 from dropwatch.reasons import error_text
 from dropwatch.roles import ROLE_PROTOCOLS
-from dropwatch.types import Polarity, ViewRect
+from dropwatch.types import Frame, Polarity, ViewRect
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +31,15 @@ class Rig:
     views: tuple[ViewRect, ...]
     context: RigContext = field(repr=False, default=None)
     policy: Any = None  # the correction policy (None: open loop)
+
+    def flash(self, delay_us: float, pulse_width_us: float, trigger: str,
+              timeout_s: float) -> Frame:
+        """One strobed frame: the strobe's timing set, the droplet jetted (``trigger``
+        ``fire``) or the printer's next pulse awaited (``arm``), and the frame the camera
+        exposed. Raises what the plugins raise: each caller decides what a lost frame costs."""
+        self.strobe.set_timing(delay_us, pulse_width_us)
+        getattr(self.strobe, trigger)()
+        return self.camera.grab(timeout_s)
 
     def close(self) -> None:
         """Close every plugin, even if some fail to close."""

@@ -132,9 +132,7 @@ class Sweeper:
     def shoot(self, delay_us: float) -> Shot:
         p = self.plan
         try:
-            self.rig.strobe.set_timing(delay_us, p.pulse_width_us)
-            getattr(self.rig.strobe, p.trigger)()
-            frame = self.rig.camera.grab(p.grab_timeout_s)
+            frame = self.rig.flash(delay_us, p.pulse_width_us, p.trigger, p.grab_timeout_s)
         except Exception as exc:  # a lost frame is this frame's, not the sweep's end
             return Shot(why=f"no frame at {delay_us:g} µs: {error_text(exc)}")
         shot = Shot(frame)

@@ -129,9 +129,7 @@ class Surveyor:
         the frame was lost."""
         rig, p = self.rig, self.plan
         try:
-            rig.strobe.set_timing(delay_us, p.pulse_width_us)
-            getattr(rig.strobe, p.trigger)()
-            frame = rig.camera.grab(p.grab_timeout_s)
+            frame = rig.flash(delay_us, p.pulse_width_us, p.trigger, p.grab_timeout_s)
         except Exception:  # a lost frame is this frame's, not the survey's end
             return None
         self._last_image = frame.image
