@@ -220,6 +220,8 @@ class HeadMonitoring:
         timing["detect_s"] += tc - tb
         timing["locate_s"] += td - tc
         found = {d.nozzle: d for d in located.droplets}
+        if sizer is not None:
+            half = getattr(getattr(sizer, "sizer", None), "window_px", WINDOW_PX) / 2
         out = {}
         for n in fired:
             d = found.get(n)
@@ -227,7 +229,6 @@ class HeadMonitoring:
                 d = _placeholder(n, cycle, frame.index, frame.t_s, frame.delay_us,
                                  DropletStatus.UNDETECTED, rig.views, "locate: no droplet")
             elif sizer is not None and d.status is DropletStatus.OK:
-                half = getattr(getattr(sizer, "sizer", None), "window_px", WINDOW_PX) / 2
                 if crowded(d, per_view, half):
                     d.__dict__.update(size_why=CROWDED_WHY)  # the loop's own, as the sizer's
                 else:
