@@ -12,11 +12,11 @@ from rich.console import Console
 
 from dropwatch.cli import interrupts
 from dropwatch.cli.common import EXIT_RUNTIME, NumberArg
-from dropwatch.cli.console import StatusLine, print_summary, progress_bar
+from dropwatch.cli.console import StatusLine, print_summary
+from dropwatch.cli.rig_calibration import rig_calibration
 from dropwatch.config import ROLE_SECTIONS, ConfigError, load_config
-from dropwatch.geometry import calibration as cal_mod
 from dropwatch.monitor.alarm_delivery import DeliveryPolicy, Dispatcher
-from dropwatch.monitor.calibration_procedure import calibrate_rig, visit
+from dropwatch.monitor.calibration_procedure import visit
 from dropwatch.monitor.loop import Monitor
 from dropwatch.monitor.loop_head_watch import check_strobe, head_watch
 from dropwatch.monitor.rig import build_rig
@@ -100,14 +100,9 @@ def _calibrate_and_monitor(args, console: Console, config, registry, recorder: R
     try:
         watch = head_watch(section, config.source)  # a head: its nozzles, before calibrating
         check_strobe(rig.strobe, watch)
-        if args.calibration:
-            calibration = cal_mod.load_calibration(args.calibration)
-            cal_mod.check_rig(calibration, section.rig.name, config.rig_fingerprint(),
-                              args.calibration)
-        else:
-            with progress_bar(console, "calibrating") as advance:
-                calibration = calibrate_rig(rig, config, progress=advance)
-            cal_mod.save_calibration(calibration, cal_path)
+        calibration = rig_calibration(rig, config, console, args.calibration,
+                                      save_to=cal_path)
+        if not args.calibration:
             console.print(f"calibrated: {calibration.summary()}; saved to {cal_path}")
         # Parked the way calibration approached its points, so backlash is taken up alike; a
         # head at its monitored field's reference, which puts those nozzles in the views.
